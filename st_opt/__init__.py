@@ -1,0 +1,27 @@
+"""st_opt: constrained multi-view 3D human pose estimation.
+
+Structural Triangulation (Chen, Zhao, Wan, ECCV 2022) and the exact solvers
+that measure how far it is from the true optimum.
+
+>>> import st_opt
+>>> skel = st_opt.skeletons.get("h36m")
+>>> # problem = st_opt.Problem(skel, projections, keypoints, bone_lengths=lengths)
+>>> # result = st_opt.solve(problem, "st", n_steps=3)
+"""
+
+from . import skeletons
+from .exceptions import (DataError, DegenerateError, ProblemError, SolverError, SolverNotFound, StOptError,
+                         UnsupportedError)
+from .formulations import BoneLengths, Problem
+from .result import KKT, Result, Status
+from .skeleton import Skeleton
+from .solvers import available_solvers, solve
+from . import metrics, synthetic  # noqa: E402
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "Skeleton", "skeletons", "Problem", "BoneLengths", "solve", "available_solvers", "Result", "Status", "KKT",
+    "metrics", "synthetic", "StOptError", "ProblemError", "DegenerateError", "DataError", "SolverNotFound",
+    "SolverError", "UnsupportedError",
+]

@@ -1,0 +1,63 @@
+"""Thread-level parallelism over blocks of frames.
+
+numpy releases the GIL inside its array loops, BLAS and LAPACK calls, so the
+vectorised solvers run blocks of frames on several threads in one process.
+The number of threads defaults to the machine's cores (at most 8) and can be
+set with the ``ST_OPT_THREADS`` environment variable or per call.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from concurrent.futures import ThreadPoolExecutor
+
+from .exceptions import ProblemError
+
+__all__ = ["default_threads", "thread_map", "frame_blocks"]
+
+_POOLS: dict[int, ThreadPoolExecutor] = {}
+_LOCK = threading.Lock()
+
+
+def default_threads() -> int:
+    """Threads used when a call does not say: ``ST_OPT_THREADS`` or the core count (1 to 8)."""
+    env = os.environ.get("ST_OPT_THREADS")
+    if env:
+        try:
+            n = int(env)
+        except ValueError:
+            raise ProblemError(f"ST_OPT_THREADS: expected a positive integer, got {env!r}") from None
+        if n < 1:
+            raise ProblemError(f"ST_OPT_THREADS: expected a positive integer, got {env!r}")
+        return n
+    return max(1, min(8, os.cpu_count() or 1))
+
+
+def check_threads(threads) -> int:
+    if threads is None:
+        return default_threads()
+    if isinstance(threads, bool) or not isinstance(threads, int) or threads < 1:
+        raise ProblemError(f"threads: expected a positive integer or None, got {threads!r}")
+    return threads
+
+
+def thread_map(fn, items, threads: int):
+    """``[fn(x) for x in items]``, on up to ``threads`` threads, in order; exceptions propagate."""
+    items = list(items)
+    if threads <= 1 or len(items) <= 1 or threading.current_thread().name.startswith("st_opt"):
+        return [fn(x) for x in items]
+    with _LOCK:
+        pool = _POOLS.get(threads)
+        if pool is None:
+            pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="st_opt")
+    return list(pool.map(fn, items))
+
+
+def frame_blocks(n_frames: int, threads: int, min_block: int = 256) -> list[slice]:
+    """Split frames into contiguous blocks: about two per thread, none smaller than ``min_block``."""
+    if threads <= 1 or n_frames < 2 * min_block:
+        return [slice(0, n_frames)]
+    n = max(1, min(2 * threads, n_frames // min_block))
+    edges = [round(i * n_frames / n) for i in range(n + 1)]
+    return [slice(a, b) for a, b in zip(edges[:-1], edges[1:])]

@@ -1,0 +1,61 @@
+"""Input checks shared by the public entry points.
+
+Each helper raises :class:`~st_opt.exceptions.ProblemError` with a message of
+the form ``"<name>: expected <what>, got <what was given>"``.
+"""
+
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+
+from .exceptions import ProblemError
+
+__all__ = ["as_float_array", "check_finite", "check_shape", "describe"]
+
+
+def describe(value) -> str:
+    """A short description of ``value`` for error messages."""
+    if isinstance(value, np.ndarray):
+        return f"array of shape {value.shape} and dtype {value.dtype}"
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def as_float_array(value, name: str) -> np.ndarray:
+    """Convert ``value`` to a float64 array, refusing text, objects and complex numbers."""
+    if value is None:
+        raise ProblemError(f"{name}: expected a numeric array, got None")
+    try:
+        arr = np.asarray(value)
+    except Exception as exc:  # ragged lists and the like
+        raise ProblemError(f"{name}: expected a numeric array, got {describe(value)} ({exc})") from None
+    if arr.dtype == object:
+        try:
+            arr = arr.astype(np.float64)
+        except (TypeError, ValueError):
+            raise ProblemError(f"{name}: expected a numeric array, got an object array holding non-numbers") from None
+    if arr.dtype.kind not in "biuf":
+        raise ProblemError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
+    return np.asarray(arr, dtype=np.float64)
+
+
+def check_shape(arr: np.ndarray, name: str, allowed: Sequence[tuple], text: str) -> int:
+    """Check ``arr.shape`` against a list of patterns and return the index of the one that fits.
+
+    A pattern is a tuple of ints (a fixed size) and ``None`` (any size).
+    ``text`` is the human description of the expected shapes.
+    """
+    for index, pattern in enumerate(allowed):
+        if arr.ndim == len(pattern) and all(p is None or p == s for p, s in zip(pattern, arr.shape)):
+            return index
+    raise ProblemError(f"{name}: expected shape {text}, got {arr.shape}")
+
+
+def check_finite(arr: np.ndarray, name: str) -> None:
+    """Refuse NaN and infinite entries, naming the first offending index."""
+    bad = ~np.isfinite(arr)
+    if bad.any():
+        first = tuple(int(i) for i in np.argwhere(bad)[0])
+        raise ProblemError(f"{name}: expected finite values, got {arr[first]} at index {first} ({int(bad.sum())} non-finite entries)")

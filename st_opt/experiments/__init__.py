@@ -1,0 +1,1 @@
+"""Experiments: the virtual-camera study and friends."""

@@ -1,0 +1,99 @@
+"""The virtual-camera study of Sec. 4.1 / 4.3: accuracy of each method per setting.
+
+A *setting* is (layout, number of cameras, noise sigma). Its noise and poses are
+drawn from a seed derived from (seed, layout, cameras, sigma) alone, so a setting
+gives the same numbers however a study is split into pieces.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .. import metrics, synthetic
+from ..solvers import solve
+
+__all__ = ["setting_seed", "evaluate_setting", "format_table"]
+
+_LAYOUT_IDS = {"round": 1, "half": 2}
+
+
+def setting_seed(seed: int, layout: str, n_cameras: int, sigma: float) -> np.random.SeedSequence:
+    """The seed sequence of one setting (independent of every other setting)."""
+    return np.random.SeedSequence([int(seed), _LAYOUT_IDS[layout], int(n_cameras), int(round(float(sigma) * 1000))])
+
+
+def _method_label(method: str, n_steps: int | None) -> str:
+    return method if n_steps is None else f"{method}{n_steps}"
+
+
+def evaluate_setting(layout: str, n_cameras: int, sigma: float, n_frames: int = 500, seed: int = 0,
+                     methods=("dlt", "ls", "st"), n_steps=(3,)):
+    """Run ``methods`` on one virtual setting.
+
+    Parameters
+    ----------
+    layout : {"round", "half"}
+    n_cameras : int
+    sigma : float
+        Pixel noise (standard deviation).
+    n_frames : int
+    seed : int
+    methods : sequence of str
+        Registered method names; ``st`` runs once per entry of ``n_steps``.
+    n_steps : sequence of int
+
+    Returns
+    -------
+    list of dict
+        One row per method run with ``layout, cameras, sigma, method, frames, mpjpe_abs,
+        mpjpe_rel, mpble, mbls, pib, outperform_rate`` (share of frames whose MPJPE is not
+        worse than dlt's), ``solved`` (share of frames with a usable status). Lengths in mm.
+    """
+    rng = np.random.default_rng(setting_seed(seed, layout, n_cameras, sigma))
+    P = synthetic.camera_ring(n_cameras, layout)
+    truth = synthetic.sample_poses(n_frames, rng)
+    keypoints = synthetic.add_noise(synthetic.project(P, truth), sigma, rng)
+    scene = synthetic.VirtualScene(skeleton=_h36m(), projections=P, joints=truth,
+                                   bone_lengths=_h36m().bone_lengths(truth), keypoints=keypoints, sigma=float(sigma))
+    problem = scene.problem()
+    skel = scene.skeleton
+    runs = []
+    for method in methods:
+        for steps in (n_steps if method == "st" else (None,)):
+            res = solve(problem, method, **({} if steps is None else {"n_steps": int(steps)}))
+            runs.append((_method_label(method, steps), res))
+    per_frame = {label: metrics.per_frame_mpjpe(res.joints, truth) for label, res in runs}
+    reference = per_frame.get("dlt")
+    if reference is None:
+        reference = metrics.per_frame_mpjpe(solve(problem, "dlt").joints, truth)
+    rows = []
+    for label, res in runs:
+        rows.append({
+            "layout": layout, "cameras": int(n_cameras), "sigma": float(sigma), "method": label,
+            "frames": int(n_frames),
+            "mpjpe_abs": float(np.nanmean(per_frame[label])),
+            "mpjpe_rel": metrics.mpjpe_relative(res.joints, truth, root=skel.root),
+            "mpble": metrics.mpble(skel, res.joints, scene.bone_lengths),
+            "mbls": metrics.mbls(skel, res.joints, scene.bone_lengths),
+            "pib": metrics.pib(skel, res.joints, scene.bone_lengths),
+            "outperform_rate": float(np.mean(per_frame[label] <= reference)),
+            "solved": float(np.mean(res.frame_ok)),
+        })
+    return rows
+
+
+def _h36m():
+    from .. import skeletons
+    return skeletons.get("h36m")
+
+
+def format_table(rows, columns=("layout", "cameras", "sigma", "method", "mpjpe_abs", "mpjpe_rel", "mpble",
+                                "mbls", "pib", "outperform_rate")) -> str:
+    """A plain-text table of result rows."""
+    def cell(v):
+        return f"{v:.2f}" if isinstance(v, float) else str(v)
+    body = [[cell(r.get(c, "")) for c in columns] for r in rows]
+    widths = [max(len(c), *(len(b[i]) for b in body)) for i, c in enumerate(columns)]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(columns, widths))]
+    lines += ["  ".join(v.rjust(w) for v, w in zip(b, widths)) for b in body]
+    return "\n".join(lines)

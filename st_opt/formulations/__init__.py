@@ -1,0 +1,8 @@
+"""What the problem is: data, objective and constraints, stated once for every solver."""
+
+from .constraints import BoneLengths, Constraint
+from .objectives import AlgebraicObjective
+from .problem import Problem
+from .reduced import ReducedQuadratic
+
+__all__ = ["Problem", "AlgebraicObjective", "Constraint", "BoneLengths", "ReducedQuadratic"]

@@ -1,0 +1,88 @@
+"""Accuracy metrics of estimated poses against ground truth.
+
+All take joints of shape (F, J, 3) (or (J, 3) for one frame) in the units of
+the calibration and return values in those units, except :func:`pib`, a share.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ._validation import as_float_array
+from .exceptions import ProblemError
+
+__all__ = ["mpjpe", "mpjpe_relative", "per_frame_mpjpe", "mpble", "mbls", "pib"]
+
+
+def _pair(estimate, truth):
+    X = as_float_array(estimate, "estimate")
+    Y = as_float_array(truth, "truth")
+    if X.ndim == 2:
+        X = X[None]
+    if Y.ndim == 2:
+        Y = Y[None]
+    if X.ndim != 3 or X.shape[-1] != 3:
+        raise ProblemError(f"estimate: expected shape (F, J, 3) or (J, 3), got {np.shape(estimate)}")
+    if Y.shape[1:] != X.shape[1:] or Y.shape[0] not in (1, X.shape[0]):
+        raise ProblemError(f"truth: expected shape {X.shape} (or one frame), got {np.shape(truth)}")
+    return X, np.broadcast_to(Y, X.shape)
+
+
+def per_frame_mpjpe(estimate, truth, root: int | None = None) -> np.ndarray:
+    """Mean per-joint position error of each frame, shape (F,).
+
+    With ``root`` given, both poses are first translated so that that joint is at
+    the origin (Protocol #1, "relative" MPJPE).
+    """
+    X, Y = _pair(estimate, truth)
+    if root is not None:
+        X = X - X[:, root:root + 1]
+        Y = Y - Y[:, root:root + 1]
+    return np.linalg.norm(X - Y, axis=-1).mean(axis=-1)
+
+
+def mpjpe(estimate, truth) -> float:
+    """Absolute mean per-joint position error over all frames and joints."""
+    return float(per_frame_mpjpe(estimate, truth).mean())
+
+
+def mpjpe_relative(estimate, truth, root: int) -> float:
+    """Root-aligned MPJPE (Protocol #1): both poses translated to put ``root`` at the origin."""
+    return float(per_frame_mpjpe(estimate, truth, root=root).mean())
+
+
+def _lengths(skeleton, joints) -> np.ndarray:
+    X = as_float_array(joints, "estimate")
+    return skeleton.bone_lengths(X if X.ndim == 3 else X[None])
+
+
+def mpble(skeleton, estimate, true_lengths) -> float:
+    """Mean per-bone length error: mean over frames and bones of ``| |b_j| - L_j |``.
+
+    ``true_lengths`` has shape (J-1,) or (F, J-1).
+    """
+    est = _lengths(skeleton, estimate)
+    L = np.broadcast_to(as_float_array(true_lengths, "true_lengths"), est.shape)
+    return float(np.abs(est - L).mean())
+
+
+def mbls(skeleton, estimate, true_lengths=None) -> float:
+    """Mean bone-length stability: the square root of the mean over bones of each bone's length
+    variance across frames.
+
+    With ``true_lengths`` of shape (F, J-1) (a subject whose true lengths vary by frame, such
+    as mirrored virtual poses), the variance is that of the length *error*; for constant true
+    lengths the two definitions agree.
+    """
+    est = _lengths(skeleton, estimate)
+    if true_lengths is not None:
+        est = est - np.broadcast_to(as_float_array(true_lengths, "true_lengths"), est.shape)
+    return float(np.sqrt(est.var(axis=0).mean()))
+
+
+def pib(skeleton, estimate, true_lengths, low: float = 0.8, high: float = 1.2) -> float:
+    """Percentage of inlier bones: share of (frame, bone) whose length is within [low, high] x the truth."""
+    est = _lengths(skeleton, estimate)
+    L = np.broadcast_to(as_float_array(true_lengths, "true_lengths"), est.shape)
+    ratio = est / L
+    return float(np.mean((ratio >= low) & (ratio <= high)))

@@ -1,0 +1,253 @@
+"""One result type for every solver, and the shared status vocabulary."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+from enum import Enum
+from typing import Any
+
+import numpy as np
+
+__all__ = ["Status", "KKT", "Result", "SolverOutput"]
+
+
+class Status(str, Enum):
+    """What happened to a frame. Every backend's native codes map onto these."""
+
+    #: The method finished as designed: a closed form was evaluated, or a local solver converged.
+    SOLVED = "solved"
+    #: Certified globally optimal (a dual bound meets the objective within tolerance).
+    OPTIMAL = "optimal"
+    #: Converged to a KKT point whose global optimality could not be certified (the "hard case").
+    UNCERTIFIED = "uncertified"
+    #: The iteration limit was reached before convergence; the last iterate is returned.
+    MAX_ITERATIONS = "max_iterations"
+    #: The solver found the constraints infeasible.
+    INFEASIBLE = "infeasible"
+    #: Non-finite values or a failed factorisation.
+    NUMERICAL_ERROR = "numerical_error"
+    #: The data do not determine the frame (too few views, singular geometry).
+    DEGENERATE = "degenerate"
+    #: Any other failure.
+    FAILED = "failed"
+
+    def __str__(self) -> str:  # print as the plain word
+        return self.value
+
+    @property
+    def ok(self) -> bool:
+        """Whether a frame with this status holds a usable solution."""
+        return self in _OK
+
+
+_OK = {Status.SOLVED, Status.OPTIMAL, Status.UNCERTIFIED}
+
+
+class KKT:
+    """First- and second-order optimality measures of a point, per frame.
+
+    Attributes
+    ----------
+    feasibility : ndarray (F,)
+        Max over bones of ``| |b_j| - L_j |``, in length units (0 without bone constraints).
+    stationarity : ndarray (F,)
+        ``||grad f + 2 B(b) lambda||_inf / ||grad f||_inf`` (NaN where not defined).
+    min_eig : ndarray (F,)
+        Smallest eigenvalue of ``A + 2 Lambda``: positive at a strict local minimum, and
+        at a KKT point it proves global optimality.
+    multipliers : ndarray (F, m) or None
+        The multipliers the measures were computed with.
+    multiplier_source : str
+        ``"solver"``, ``"least_squares"`` or ``"none"``.
+
+    Notes
+    -----
+    Every measure except ``feasibility`` is computed on first access and then kept,
+    so that a large batch pays only for what is read.
+    """
+
+    _LAZY = ("stationarity", "min_eig", "multipliers")
+
+    def __init__(self, feasibility, compute=None, multiplier_source="none", **values):
+        self.feasibility = feasibility
+        self.multiplier_source = multiplier_source
+        self._compute = compute or {}
+        self._values = dict(values)
+        self._n_frames = len(feasibility)
+        self._squeeze = False
+
+    def _get(self, name):
+        if name not in self._values:
+            fn = self._compute.get(name)
+            self._values[name] = fn() if fn is not None else (
+                None if name == "multipliers" else np.full(self._n_frames, np.nan))
+        v = self._values[name]
+        return _one(v) if self._squeeze else v
+
+    stationarity = property(lambda self: self._get("stationarity"))
+    min_eig = property(lambda self: self._get("min_eig"))
+    multipliers = property(lambda self: self._get("multipliers"))
+
+    def squeezed(self) -> "KKT":
+        out = KKT(self.feasibility, self._compute, self.multiplier_source)
+        out._values = self._values          # share the cache with the batched record
+        out.feasibility = _one(self.feasibility)
+        out._squeeze = True
+        return out
+
+    @staticmethod
+    def concatenate(parts: list["KKT"]) -> "KKT":
+        """Join per-block records along the frame axis (the lazy measures stay lazy)."""
+        def joined(name):
+            def fn():
+                vals = [p._get(name) for p in parts]
+                return None if vals[0] is None else np.concatenate(vals)
+            return fn
+        return KKT(np.concatenate([p.feasibility for p in parts]), {k: joined(k) for k in KKT._LAZY},
+                   parts[0].multiplier_source)
+
+    def as_dict(self) -> dict:
+        return {"feasibility": self.feasibility, "stationarity": self.stationarity, "min_eig": self.min_eig,
+                "multipliers": self.multipliers, "multiplier_source": self.multiplier_source}
+
+    def __repr__(self) -> str:
+        return (f"KKT(feasibility={self.feasibility!r}, stationarity={self.stationarity!r}, "
+                f"multiplier_source={self.multiplier_source!r})")
+
+
+def _one(v):
+    """Drop a length-1 frame axis (scalars become Python numbers)."""
+    if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == 1:
+        v = v[0]
+        if isinstance(v, np.ndarray) and v.ndim == 0:
+            v = v.item()
+        elif isinstance(v, np.generic):
+            v = v.item()
+    return v
+
+
+@dataclass
+class SolverOutput:
+    """What a solver hands back to :func:`st_opt.solve`: the raw answer, all batched.
+
+    Diagnostics (objective, errors, KKT) are not a solver's business; ``solve``
+    computes them from the problem and this output.
+    """
+
+    joints: np.ndarray                      # (F, J, 3)
+    status: np.ndarray                      # (F,) of Status
+    iterations: np.ndarray                  # (F,) int
+    multipliers: np.ndarray | None = None   # (F, m)
+    #: False when the reported multipliers are not estimates of the KKT multipliers
+    #: (for ``st``, one step's lambda); the diagnostics then use least-squares ones.
+    kkt_multipliers: bool = True
+    lower_bound: np.ndarray | None = None   # (F,)
+    certified: np.ndarray | None = None     # (F,) bool
+    message: str = ""
+    extras: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class Result:
+    """The answer of :func:`st_opt.solve`, the same for every method.
+
+    Arrays carry a leading frame axis F when the problem is batched; for a
+    single-frame problem that axis is removed (scalars become Python floats,
+    per-frame statuses a single :class:`Status`).
+
+    Attributes
+    ----------
+    joints : ndarray (F, J, 3)
+        Joint positions, in calibration units. NaN for frames that could not be solved.
+    objective : ndarray (F,)
+        Value of the algebraic objective, Eq. (4).
+    reprojection_error : ndarray (F,)
+        Mean pixel distance between the observed keypoints (confidence > 0) and the projections.
+    status : ndarray (F,) of Status
+    solver : str
+    iterations : ndarray (F,) of int
+    solve_time : float
+        Wall-clock seconds of the whole call (all frames).
+    multipliers : ndarray (F, m) or None
+        The solver's constraint multipliers (for ``st``, the lambda of its last step).
+    kkt : KKT
+    lower_bound : ndarray (F,)
+        A proven lower bound on the global optimum of the problem (NaN where the method gives none).
+    certified : ndarray (F,) of bool
+        True where the solution is proven globally optimal.
+    message : str
+    extras : dict
+        Method-specific outputs.
+    """
+
+    joints: np.ndarray
+    objective: Any
+    reprojection_error: Any
+    status: Any
+    solver: str
+    iterations: Any
+    solve_time: float
+    multipliers: Any
+    kkt: KKT
+    lower_bound: Any
+    certified: Any
+    message: str = ""
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def frame_ok(self) -> np.ndarray:
+        """Per frame: whether the status is a usable solution."""
+        st = np.atleast_1d(np.asarray(self.status, dtype=object))
+        return np.array([Status(s).ok for s in st], dtype=bool)
+
+    @property
+    def success(self) -> bool:
+        """True when every frame holds a usable solution."""
+        return bool(self.frame_ok.all())
+
+    def status_counts(self) -> dict[str, int]:
+        """How many frames have each status."""
+        st = np.atleast_1d(np.asarray(self.status, dtype=object))
+        values, counts = np.unique([str(s) for s in st], return_counts=True)
+        return {str(v): int(c) for v, c in zip(values, counts)}
+
+    @staticmethod
+    def concatenate(parts: list["Result"]) -> "Result":
+        """Join batched results of consecutive blocks of frames of one problem.
+
+        Per-frame extras (arrays whose first axis is the block's frame count) are
+        joined; other extras are taken from the first block.
+        """
+        first = parts[0]
+        sizes = [len(p.joints) for p in parts]
+
+        def cat(values):
+            return None if values[0] is None else np.concatenate(values)
+        extras = {}
+        for key, value in first.extras.items():
+            vals = [p.extras.get(key) for p in parts]
+            if all(isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == n for v, n in zip(vals, sizes)):
+                extras[key] = np.concatenate(vals)
+            else:
+                extras[key] = value
+        messages = list(dict.fromkeys(p.message for p in parts if p.message))
+        return Result(
+            joints=cat([p.joints for p in parts]), objective=cat([p.objective for p in parts]),
+            reprojection_error=cat([p.reprojection_error for p in parts]), status=cat([p.status for p in parts]),
+            solver=first.solver, iterations=cat([p.iterations for p in parts]),
+            solve_time=sum(p.solve_time for p in parts), multipliers=cat([p.multipliers for p in parts]),
+            kkt=KKT.concatenate([p.kkt for p in parts]), lower_bound=cat([p.lower_bound for p in parts]),
+            certified=cat([p.certified for p in parts]), message="; ".join(messages), extras=extras)
+
+    def squeezed(self) -> "Result":
+        """The single-frame form of a one-frame result."""
+        changes = {name: _one(getattr(self, name)) for name in
+                   ("joints", "objective", "reprojection_error", "status", "iterations",
+                    "multipliers", "lower_bound", "certified")}
+        changes["status"] = Status(changes["status"])
+        return replace(self, kkt=self.kkt.squeezed(), **changes)
+
+    def __repr__(self) -> str:
+        counts = ", ".join(f"{k}: {v}" for k, v in self.status_counts().items())
+        shape = np.shape(self.joints)
+        return f"Result(solver={self.solver!r}, joints {shape}, status {{{counts}}}, {self.solve_time:.3g} s)"

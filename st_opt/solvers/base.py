@@ -1,0 +1,161 @@
+"""The solver interface and the registry that ``st_opt.solve`` dispatches through."""
+
+from __future__ import annotations
+
+import time
+import warnings
+from typing import Any, ClassVar
+
+import numpy as np
+
+from .. import diagnostics
+from .._parallel import check_threads, frame_blocks, thread_map
+from ..exceptions import SolverNotFound, UnsupportedError
+from ..formulations.constraints import BoneLengths
+from ..result import Result, SolverOutput, Status
+
+__all__ = ["Solver", "register", "get_solver", "available_solvers", "solve", "solvers_supporting"]
+
+_REGISTRY: dict[str, type["Solver"]] = {}
+
+
+class Solver:
+    """Base class of every solver.
+
+    A subclass sets its ``name``, the constraint classes it supports, whether
+    it needs fixed bone lengths, and its options with their defaults; it
+    implements :meth:`run`, which returns a :class:`~st_opt.result.SolverOutput`
+    for a batched problem. Capabilities are checked before any work starts.
+    """
+
+    name: ClassVar[str] = ""
+    #: Constraint classes this solver can enforce.
+    supported_constraints: ClassVar[tuple[type, ...]] = ()
+    #: True for the unconstrained baselines, which ignore every constraint by design.
+    ignores_constraints: ClassVar[bool] = False
+    #: Whether the solver needs ``bone_lengths``.
+    requires_bone_lengths: ClassVar[bool] = False
+    #: Whether blocks of frames may be solved independently on several threads.
+    parallel_frames: ClassVar[bool] = False
+    #: Options and their defaults.
+    defaults: ClassVar[dict[str, Any]] = {}
+
+    def check(self, problem) -> None:
+        """Refuse a problem this solver cannot handle, naming the solvers that can."""
+        if self.requires_bone_lengths and problem.bone_lengths is None:
+            raise UnsupportedError(
+                f"method {self.name!r}: needs fixed bone lengths (pass bone_lengths=); "
+                f"without them use one of {solvers_supporting(())}")
+        for c in problem.constraints:
+            if not self.ignores_constraints and not isinstance(c, self.supported_constraints):
+                kinds = tuple({type(k) for k in problem.constraints})
+                raise UnsupportedError(
+                    f"method {self.name!r}: does not support the constraint {type(c).__name__}; "
+                    f"use one of {solvers_supporting(kinds)}")
+
+    def options(self, given: dict[str, Any]) -> dict[str, Any]:
+        """Merge the given options with the defaults, refusing unknown names."""
+        unknown = sorted(set(given) - set(self.defaults))
+        if unknown:
+            raise UnsupportedError(
+                f"method {self.name!r}: unknown option(s) {unknown}; expected some of {sorted(self.defaults)}")
+        opts = dict(self.defaults)
+        opts.update(given)
+        return opts
+
+    def run(self, problem, **options) -> SolverOutput:  # pragma: no cover - interface
+        raise NotImplementedError
+
+
+def register(cls: type[Solver]) -> type[Solver]:
+    """Class decorator adding a solver to the registry under ``cls.name``."""
+    _REGISTRY[cls.name] = cls
+    return cls
+
+
+def available_solvers() -> list[str]:
+    """Names of the registered methods."""
+    return sorted(_REGISTRY)
+
+
+def get_solver(method: str) -> Solver:
+    """An instance of the solver registered as ``method`` (case-insensitive)."""
+    key = str(method).lower()
+    if key not in _REGISTRY:
+        raise SolverNotFound(f"method: unknown method {method!r}; expected one of {available_solvers()}")
+    return _REGISTRY[key]()
+
+
+def solvers_supporting(kinds: tuple[type, ...], with_lengths: bool = False) -> list[str]:
+    """Methods able to handle every constraint class in ``kinds``."""
+    out = []
+    for name, cls in sorted(_REGISTRY.items()):
+        if cls.ignores_constraints and kinds:
+            continue
+        if all(issubclass(k, cls.supported_constraints) for k in kinds) and (with_lengths or not cls.requires_bone_lengths):
+            out.append(name)
+    return out
+
+
+def solve(problem, method: str = "st", threads: int | None = None, **options) -> Result:
+    """Solve ``problem`` with ``method``.
+
+    Parameters
+    ----------
+    problem : Problem
+    method : str
+        One of :func:`available_solvers` (``"dlt"``, ``"ls"``, ``"st"``, ...).
+    threads : int, optional
+        Threads for blocks of frames (vectorised methods only); default: the
+        core count, or ``ST_OPT_THREADS``. Results do not depend on it.
+    **options
+        Method options; an unknown option raises :class:`~st_opt.UnsupportedError`.
+
+    Returns
+    -------
+    Result
+        With the frame axis when the problem is batched.
+    """
+    from ..formulations.problem import Problem
+    from ..exceptions import ProblemError
+    if not isinstance(problem, Problem):
+        raise ProblemError(f"problem: expected a st_opt.Problem, got {type(problem).__name__}")
+    solver = get_solver(method)
+    solver.check(problem)
+    opts = solver.options(options)
+    n_threads = check_threads(threads)
+    blocks = frame_blocks(problem.n_frames, n_threads) if solver.parallel_frames else [slice(0, problem.n_frames)]
+    parts = [problem] if len(blocks) == 1 else [problem.subset(b) for b in blocks]
+    start = time.perf_counter()
+    outs = thread_map(lambda p: solver.run(p, **opts), parts, n_threads)
+    elapsed = time.perf_counter() - start
+    results = thread_map(lambda po: diagnose(po[0], solver.name, po[1]), list(zip(parts, outs)), n_threads)
+    res = results[0] if len(results) == 1 else Result.concatenate(results)
+    res.solve_time = elapsed
+    return res if problem.batched else res.squeezed()
+
+
+def diagnose(problem, name: str, out: SolverOutput) -> Result:
+    """Wrap a solver's raw output with the shared diagnostics (batched form)."""
+    F = problem.n_frames
+    joints = np.asarray(out.joints, dtype=float)
+    status = np.asarray([Status(s) for s in np.atleast_1d(out.status)], dtype=object)
+    if status.shape != (F,):
+        status = np.full(F, status[0], dtype=object)
+    bad = ~np.all(np.isfinite(joints), axis=(1, 2))
+    for f in np.flatnonzero(bad & np.array([s.ok for s in status])):
+        status[f] = Status.NUMERICAL_ERROR
+    joints[bad] = np.nan
+    if bad.any():
+        warnings.warn(f"method {name!r}: {int(bad.sum())} frame(s) have no finite solution; "
+                      f"they are NaN and flagged in Result.status", RuntimeWarning, stacklevel=3)
+    with np.errstate(invalid="ignore"):
+        objective = diagnostics.objective_value(problem, joints)
+        reproj = diagnostics.reprojection_error(problem, joints)
+        kkt = diagnostics.kkt(problem, joints, out.multipliers if out.kkt_multipliers else None)
+    lower = np.full(F, np.nan) if out.lower_bound is None else np.asarray(out.lower_bound, dtype=float)
+    cert = np.zeros(F, dtype=bool) if out.certified is None else np.asarray(out.certified, dtype=bool)
+    return Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
+                  iterations=np.broadcast_to(np.asarray(out.iterations, dtype=int), (F,)).copy(),
+                  solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
+                  certified=cert, message=out.message, extras=dict(out.extras))

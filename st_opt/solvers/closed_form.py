@@ -1,0 +1,182 @@
+r"""Structural Triangulation (ST) with the Step Constraint Algorithm (SCA).
+
+Eq. (14)-(15): linearising :math:`(A + 2\Lambda)^{-1} \approx T - 2 T \Lambda T`
+around the current inverse approximation T and the current bone vectors
+:math:`b = T\beta`, the squared lengths change to first order by
+:math:`-4\,(D_b^T T D_b)\,\lambda`, where :math:`D_b` places each :math:`b_j`
+in its bone's column. ST solves the 16x16 (J-1 square) system
+
+.. math::
+
+    (D_b^T T D_b)\,\lambda = \tfrac14 (\|b\|^2 - \ell^2)          \qquad (14)
+
+for the target lengths :math:`\ell`, then updates
+:math:`T \leftarrow T - 2 T \Lambda T` and :math:`b \leftarrow T \beta
+= b - 2 T \Lambda b` (Eq. 15).
+
+SCA (Algorithm 1) reaches the target lengths in ``n_steps`` steps. Step i
+(0-based) aims at
+
+* ``interpolation="length"`` (the official code):
+  :math:`\ell = (\|b\| (N-i-1) + L) / (N-i)`;
+* ``interpolation="squared"`` (Eq. 16 as printed):
+  :math:`\ell^2 = (\|b\|^2 (N-i-1) + L^2) / (N-i)`.
+
+As in the official code, each step's multipliers use the current
+approximation :math:`T^{(i-1)}` (not :math:`T^{(0)} = A^{-1}`). The first T is
+:math:`A^{-1}` from its tree-sparse closed form; later ones are dense per frame.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..exceptions import ProblemError
+from ..formulations.constraints import BoneLengths
+from ..result import SolverOutput, Status
+from .base import Solver, register
+
+__all__ = ["StructuralTriangulation"]
+
+_CHUNK = 256   # frames per dense block: small enough to stay in cache (256 * 48 * 48 * 8 B = 4.7 MB)
+
+
+def solve_small_systems(M: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """Solve ``M x = r`` for a stack of small systems; frames whose M is singular get NaN."""
+    try:
+        return np.linalg.solve(M, r[..., None])[..., 0]
+    except np.linalg.LinAlgError:
+        out = np.full(r.shape, np.nan)
+        for f in range(M.shape[0]):          # only reached when some frame is singular
+            try:
+                out[f] = np.linalg.solve(M[f], r[f])
+            except np.linalg.LinAlgError:
+                pass
+        return out
+
+
+@register
+class StructuralTriangulation(Solver):
+    """``st``: Structural Triangulation, with SCA when ``n_steps > 1``.
+
+    Options
+    -------
+    n_steps : int, default 3
+        Number of SCA steps; 1 is plain ST (Eq. 14-15).
+    interpolation : {"length", "squared"}, default "length"
+        How the intermediate target lengths are interpolated (see the module docs).
+    """
+
+    name = "st"
+    supported_constraints = (BoneLengths,)
+    requires_bone_lengths = True
+    parallel_frames = True
+    defaults = {"n_steps": 3, "interpolation": "length"}
+
+    def run(self, problem, n_steps=3, interpolation="length") -> SolverOutput:
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
+            raise ProblemError(f"n_steps: expected an integer >= 1, got {n_steps!r}")
+        if interpolation not in ("length", "squared"):
+            raise ProblemError(f"interpolation: expected 'length' or 'squared', got {interpolation!r}")
+        red = problem.reduced
+        L = problem.bone_lengths
+        F = problem.n_frames
+        bones = np.empty_like(red.b0)
+        lam = np.empty((int(n_steps), F, red.n_bones))
+        for start in range(0, F, _CHUNK):
+            sl = slice(start, min(F, start + _CHUNK))
+            bones[sl], lam[:, sl] = _sca(red, sl, L[sl], int(n_steps), interpolation)
+        joints = red.joints(bones)
+        ok = np.all(np.isfinite(joints), axis=(1, 2))
+        status = np.where(ok, Status.SOLVED, Status.NUMERICAL_ERROR).astype(object)
+        return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
+                            multipliers=lam[-1], kkt_multipliers=False, extras={"step_multipliers": lam.transpose(1, 0, 2), "n_steps": int(n_steps),
+                                                         "interpolation": interpolation})
+
+
+def _sca(red, sl: slice, L: np.ndarray, N: int, interpolation: str):
+    """Run N steps of Algorithm 1 on the frames ``sl`` of a reduced quadratic."""
+    b = red.b0[sl]                                     # (F, nb, 3)
+    F, nb, _ = b.shape
+    n = 3 * nb
+    lam_steps = np.empty((N, F, nb))
+    T = _InverseApproximation(red, sl)
+    diag = np.arange(nb)
+    for i in range(N):
+        s2 = np.einsum("fja,fja->fj", b, b)
+        if interpolation == "length":
+            target2 = ((np.sqrt(s2) * (N - i - 1) + L) / (N - i)) ** 2
+        else:
+            target2 = (s2 * (N - i - 1) + L**2) / (N - i)
+        Db = np.zeros((F, nb, 3, nb))                  # D_b: b_k placed in bone k's rows
+        Db[:, diag, :, diag] = b.transpose(1, 0, 2)
+        M, step = T.quadratic_form(Db.reshape(F, n, nb), b)             # D_b^T T D_b
+        lam = solve_small_systems(M, (s2 - target2) / 4.0)               # Eq. (14)
+        lam_steps[i] = lam
+        b = b - 2.0 * step(lam).reshape(F, nb, 3)                         # b - 2 T Lambda b  (Eq. 15)
+        T.update(lam)                                                    # T - 2 T Lambda T  (Eq. 15)
+    return b, lam_steps
+
+
+class _InverseApproximation:
+    """The SCA approximation T of :math:`(A + 2\\Lambda)^{-1}` for a block of frames.
+
+    T starts as :math:`T_0 = A^{-1}`, applied through its tree-sparse closed form.
+    Updates :math:`T_p = T_{p-1} - 2 T_{p-1} \\Lambda_p T_{p-1}` are kept pending
+    and applied to vectors recursively, which costs :math:`2^p` sparse products.
+    Because T is symmetric, the quadratic form a step needs,
+    :math:`X^T T_p X = X^T Y - 2 Y^T \\Lambda_p Y` with :math:`Y = T_{p-1} X`, and
+    its update direction :math:`T_p X \\lambda = Y\\lambda - 2 T_{p-1} \\Lambda_p Y \\lambda`,
+    only need :math:`T_{p-1}`. Beyond ``max_pending`` pending updates they are
+    folded into a dense T (one 3(J-1)-cubed product per update and frame).
+    """
+
+    max_pending = 2
+
+    def __init__(self, red, sl: slice):
+        self.red, self.sl = red, sl
+        self.T = None
+        self.pending: list[np.ndarray] = []
+
+    def _base(self, X):
+        if self.T is None:
+            F, n, k = X.shape
+            return self.red.A_inv_apply(X.reshape(F, n // 3, 3, k), self.sl).reshape(F, n, k)
+        return np.matmul(self.T, X)
+
+    def _apply(self, X, depth):
+        """:math:`T_{depth} X` for X of shape (F, n, k)."""
+        if depth == 0:
+            return self._base(X)
+        TX = self._apply(X, depth - 1)
+        lam3 = np.repeat(-2.0 * self.pending[depth - 1], 3, axis=1)
+        return TX + self._apply(lam3[..., None] * TX, depth - 1)
+
+    def quadratic_form(self, X: np.ndarray, b: np.ndarray):
+        """``(X^T T X, step)`` for the block-diagonal X = D_b; ``step(lam)`` is ``T X lam``."""
+        if len(self.pending) > self.max_pending:
+            self._fold()
+        F, n, nb = X.shape
+        p = len(self.pending)
+        Y = self._apply(X, max(p - 1, 0))                                # T_{p-1} X (T_0 X when p = 0)
+        M = np.einsum("fja,fjak->fjk", b, Y.reshape(F, nb, 3, nb))      # X^T Y, with X = D_b
+        if p == 0:
+            return M, lambda lam: np.matmul(Y, lam[..., None])[..., 0]
+        lam3 = np.repeat(-2.0 * self.pending[-1], 3, axis=1)             # diagonal of -2 Lambda_p
+        M = M + np.matmul(Y.transpose(0, 2, 1), lam3[..., None] * Y)
+
+        def step(lam):
+            Yl = np.matmul(Y, lam[..., None])                             # (F, n, 1)
+            return (Yl + self._apply(lam3[..., None] * Yl, p - 1))[..., 0]
+        return M, step
+
+    def _fold(self):
+        if self.T is None:
+            self.T = self.red.dense_A_inv(self.sl)
+        for lam in self.pending:
+            lam3 = np.repeat(-2.0 * lam, 3, axis=1)
+            self.T += np.matmul(self.T * lam3[:, None, :], self.T)
+        self.pending = []
+
+    def update(self, lam: np.ndarray) -> None:
+        self.pending.append(lam)

@@ -1,0 +1,182 @@
+"""dlt, ls and st: exact recovery, invariances, batching and the Result contract.
+
+Tolerances (all in mm or relative, float64):
+- noise-free recovery: 1e-6 mm. Exact data make the true pose the exact minimiser of every
+  method; what is left is rounding in 3x3/16x16 solves with condition numbers below 1e6,
+  about 1e-9 mm.
+- invariances: 1e-8 relative. Permuting cameras reorders sums; a rigid motion changes the
+  rounding of the projection matrices; both perturb at ~1e-13 relative.
+- batch vs frame: 1e-12 relative; the same arithmetic runs, only grouped differently.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as hst
+from scipy.spatial.transform import Rotation
+
+import st_opt
+from st_opt import Status
+from conftest import relative_error
+
+METHODS = [("dlt", {}), ("ls", {}), ("st", {"n_steps": 1}), ("st", {"n_steps": 3}), ("st", {"n_steps": 9}),
+           ("st", {"n_steps": 3, "interpolation": "squared"})]
+IDS = ["dlt", "ls", "st1", "st3", "st9", "st3-squared"]
+
+
+@pytest.mark.parametrize("method,opts", METHODS, ids=IDS)
+def test_noise_free_recovery(clean_scene, method, opts):
+    res = st_opt.solve(clean_scene.problem(), method, **opts)
+    err = np.abs(res.joints - clean_scene.joints).max()
+    assert err < 1e-6, err
+    assert np.all(res.status == Status.SOLVED)
+
+
+@pytest.mark.parametrize("method,opts", METHODS, ids=IDS)
+def test_batch_equals_frame_by_frame(noisy_scene, method, opts):
+    problem = noisy_scene.problem()
+    batch = st_opt.solve(problem, method, **opts)
+    for f in (0, 7, 29):
+        single = st_opt.solve(problem.frame(f), method, **opts)
+        assert relative_error(single.joints, batch.joints[f]) < 1e-12
+        assert single.objective == pytest.approx(batch.objective[f], rel=1e-12)
+
+
+def test_threads_and_blocks_do_not_change_results():
+    scene = st_opt.synthetic.scene(n_cameras=3, layout="round", sigma=5.0, n_frames=1300, seed=11)
+    problem = scene.problem()
+    one = st_opt.solve(problem, "st", threads=1)
+    many = st_opt.solve(problem, "st", threads=3)          # several blocks of frames
+    assert np.array_equal(one.joints, many.joints)
+    assert np.array_equal(one.extras["step_multipliers"], many.extras["step_multipliers"])
+    assert np.array_equal(one.kkt.stationarity, many.kkt.stationarity)
+
+
+def _perturbed(scene, frames=5):
+    return scene.projections, scene.keypoints[:frames], scene.bone_lengths[:frames]
+
+
+@settings(max_examples=15, deadline=None)
+@given(perm_seed=hst.integers(0, 2**32 - 1))
+def test_camera_permutation_invariance(noisy_scene, perm_seed):
+    P, x, L = _perturbed(noisy_scene)
+    w = np.random.default_rng(perm_seed).uniform(0.2, 1.0, size=x.shape[:-1])
+    perm = np.random.default_rng(perm_seed).permutation(P.shape[0])
+    skel = noisy_scene.skeleton
+    for method, opts in METHODS:
+        a = st_opt.solve(st_opt.Problem(skel, P, x, w, L), method, **opts)
+        b = st_opt.solve(st_opt.Problem(skel, P[perm], x[:, perm], w[:, perm], L), method, **opts)
+        assert relative_error(b.joints, a.joints) < 1e-8, method
+
+
+@settings(max_examples=15, deadline=None)
+@given(rotvec=hst.lists(hst.floats(-3, 3), min_size=3, max_size=3),
+       shift=hst.lists(hst.floats(-3000, 3000), min_size=3, max_size=3))
+def test_rigid_transform_equivariance(noisy_scene, rotvec, shift):
+    P, x, L = _perturbed(noisy_scene)
+    R = Rotation.from_rotvec(rotvec).as_matrix()
+    t = np.asarray(shift)
+    # World X' = R X + t: the same images come from P' = P [R^T, -R^T t; 0, 1].
+    back = np.eye(4)
+    back[:3, :3], back[:3, 3] = R.T, -R.T @ t
+    P2 = P @ back
+    skel = noisy_scene.skeleton
+    for method, opts in METHODS + [("dlt", {"normalize": False})]:
+        if opts.get("normalize") is False:
+            continue        # the raw homogeneous DLT is not invariant to moving the origin (known bias)
+        a = st_opt.solve(st_opt.Problem(skel, P, x, bone_lengths=L), method, **opts)
+        b = st_opt.solve(st_opt.Problem(skel, P2, x, bone_lengths=L), method, **opts)
+        expected = a.joints @ R.T + t
+        assert relative_error(b.joints - t, expected - t) < 1e-8, method
+
+
+def test_raw_dlt_is_rotation_equivariant_only(noisy_scene):
+    P, x, L = _perturbed(noisy_scene)
+    R = Rotation.from_rotvec([0.3, -1.0, 2.0]).as_matrix()
+    back = np.eye(4)
+    back[:3, :3] = R.T
+    a = st_opt.solve(st_opt.Problem(noisy_scene.skeleton, P, x), "dlt", normalize=False)
+    b = st_opt.solve(st_opt.Problem(noisy_scene.skeleton, P @ back, x), "dlt", normalize=False)
+    assert relative_error(b.joints, a.joints @ R.T) < 1e-8
+    back[:3, 3] = [-500.0, 200.0, 300.0]
+    c = st_opt.solve(st_opt.Problem(noisy_scene.skeleton, P @ back, x), "dlt", normalize=False)
+    assert relative_error(c.joints - [500.0, -200.0, -300.0], a.joints @ R.T) > 1e-6
+
+
+def test_normalized_dlt_fixes_the_joint_at_the_origin():
+    """The study frame puts the pelvis at the world origin, where raw DLT breaks down."""
+    scene = st_opt.synthetic.scene(4, "round", 8.0, 300, seed=1)
+    root = scene.skeleton.root
+    err = {}
+    for normalize in (True, False):
+        res = st_opt.solve(scene.problem(), "dlt", normalize=normalize)
+        err[normalize] = np.linalg.norm(res.joints[:, root] - scene.joints[:, root], axis=-1)
+    ls = st_opt.solve(scene.problem(), "ls").joints[:, root]
+    ls_err = np.linalg.norm(ls - scene.joints[:, root], axis=-1)
+    assert np.percentile(err[False], 99) > 10 * np.percentile(ls_err, 99)
+    assert np.percentile(err[True], 99) < 1.5 * np.percentile(ls_err, 99)
+
+
+def test_weight_scale_invariance(noisy_scene):
+    P, x, L = _perturbed(noisy_scene)
+    w = np.random.default_rng(1).uniform(0.1, 1.0, size=x.shape[:-1])
+    for method, opts in METHODS:
+        a = st_opt.solve(st_opt.Problem(noisy_scene.skeleton, P, x, w, L), method, **opts)
+        b = st_opt.solve(st_opt.Problem(noisy_scene.skeleton, P, x, 37.0 * w, L), method, **opts)
+        assert relative_error(b.joints, a.joints) < 1e-8, method
+
+
+def test_st_beats_ls_on_bone_lengths(noisy_scene):
+    problem = noisy_scene.problem()
+    st = st_opt.solve(problem, "st", n_steps=3)
+    ls = st_opt.solve(problem, "ls")
+    assert np.all(st.kkt.feasibility < ls.kkt.feasibility)
+    assert np.all(st.objective >= ls.objective)       # ls is the unconstrained minimum
+
+
+def test_feasibility_is_the_bone_length_error(noisy_scene):
+    problem = noisy_scene.problem()
+    for method, opts in METHODS:
+        res = st_opt.solve(problem, method, **opts)
+        lengths = np.linalg.norm(res.joints[:, problem.skeleton.bones] - res.joints[:, problem.skeleton.bone_parents], axis=-1)
+        assert np.allclose(res.kkt.feasibility, np.abs(lengths - noisy_scene.bone_lengths).max(axis=1), rtol=0, atol=1e-12)
+
+
+def test_sca_converges_towards_the_lengths(noisy_scene):
+    problem = noisy_scene.problem()
+    feas = [np.median(st_opt.solve(problem, "st", n_steps=n).kkt.feasibility) for n in (1, 3, 9)]
+    assert feas[0] > feas[1] > feas[2]
+
+
+@pytest.mark.parametrize("method,opts", METHODS, ids=IDS)
+def test_result_contract(noisy_scene, method, opts):
+    problem = noisy_scene.problem()
+    F, J = problem.n_frames, problem.n_joints
+    res = st_opt.solve(problem, method, **opts)
+    assert res.solver == method
+    assert res.joints.shape == (F, J, 3)
+    for name in ("objective", "reprojection_error", "lower_bound", "iterations", "certified", "status"):
+        assert np.shape(getattr(res, name)) == (F,), name
+    assert np.all(np.isfinite(res.objective)) and np.all(res.objective >= 0)
+    assert np.all(res.reprojection_error < 50)
+    assert all(isinstance(s, Status) for s in res.status)
+    assert res.solve_time > 0 and res.success
+    for name in ("feasibility", "stationarity", "min_eig"):
+        assert np.shape(getattr(res.kkt, name)) == (F,), name
+    assert res.kkt.multipliers.shape == (F, J - 1)
+    if method == "st":
+        assert res.multipliers.shape == (F, J - 1)
+        assert res.extras["step_multipliers"].shape == (F, opts["n_steps"], J - 1)
+        assert np.array_equal(res.multipliers, res.extras["step_multipliers"][:, -1])
+    single = st_opt.solve(problem.frame(0), method, **opts)
+    assert single.joints.shape == (J, 3)
+    assert isinstance(single.objective, float) and isinstance(single.status, Status)
+    assert isinstance(single.kkt.feasibility, float)
+
+
+def test_reprojection_error_of_the_truth_is_the_noise(noisy_scene):
+    from st_opt.diagnostics import reprojection_error
+    err = reprojection_error(noisy_scene.problem(), noisy_scene.joints)
+    # For 2D Gaussian noise the mean distance is sigma * sqrt(pi / 2).
+    assert np.mean(err) == pytest.approx(6.0 * np.sqrt(np.pi / 2), rel=0.05)
