@@ -45,6 +45,3 @@ def main(argv=None) -> int:
         print("st-opt: interrupted", file=sys.stderr)
         return 130
 
-
-if __name__ == "__main__":
-    sys.exit(main())
