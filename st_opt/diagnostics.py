@@ -22,15 +22,29 @@ from .result import KKT
 __all__ = ["objective_value", "reprojection_error", "kkt", "least_squares_multipliers"]
 
 
+def _located(joints: np.ndarray):
+    """Joints with NaN replaced by 0, and the (F, J) mask of the finite ones."""
+    finite = np.all(np.isfinite(joints), axis=-1)
+    return np.where(finite[..., None], joints, 0.0), finite
+
+
 def objective_value(problem, joints: np.ndarray) -> np.ndarray:
-    """The algebraic objective of Eq. (4) per frame, shape (F,)."""
-    return problem.objective.value(joints)
+    """The algebraic objective of Eq. (4) per frame, shape (F,).
+
+    Joints that are NaN (not determined, see ``Result.joint_status``) contribute
+    nothing; a frame with no finite joint gives NaN.
+    """
+    X, finite = _located(joints)
+    r = problem.objective.residuals(X)
+    terms = problem.confidences * np.einsum("fcjr,fcjr->fcj", r, r) * finite[:, None, :]
+    return np.where(finite.any(axis=1), terms.sum(axis=(1, 2)), np.nan)
 
 
 def reprojection_error(problem, joints: np.ndarray) -> np.ndarray:
-    """Mean pixel distance over observed keypoints (confidence > 0), per frame, shape (F,)."""
-    d = pixel_residuals(problem.projections, problem.keypoints, joints)
-    seen = problem.confidences > 0
+    """Mean pixel distance over observed keypoints (confidence > 0) of finite joints, per frame, shape (F,)."""
+    X, finite = _located(joints)
+    d = pixel_residuals(problem.projections, problem.keypoints, X)
+    seen = (problem.confidences > 0) & finite[:, None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(seen, d, 0.0).sum(axis=(1, 2)) / seen.sum(axis=(1, 2))
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["Status", "KKT", "Result", "SolverOutput"]
+__all__ = ["Status", "JointStatus", "KKT", "Result", "SolverOutput"]
 
 
 class Status(str, Enum):
@@ -20,6 +20,8 @@ class Status(str, Enum):
     OPTIMAL = "optimal"
     #: Converged to a KKT point whose global optimality could not be certified (the "hard case").
     UNCERTIFIED = "uncertified"
+    #: Solved, but some joints are seen by fewer than two views: see ``Result.joint_status``.
+    PARTIAL = "partial"
     #: The iteration limit was reached before convergence; the last iterate is returned.
     MAX_ITERATIONS = "max_iterations"
     #: The solver found the constraints infeasible.
@@ -40,7 +42,21 @@ class Status(str, Enum):
         return self in _OK
 
 
-_OK = {Status.SOLVED, Status.OPTIMAL, Status.UNCERTIFIED}
+_OK = {Status.SOLVED, Status.OPTIMAL, Status.UNCERTIFIED, Status.PARTIAL}
+
+
+class JointStatus(str, Enum):
+    """How a joint's position was determined."""
+
+    #: At least two views: the data determine it.
+    OBSERVED = "observed"
+    #: One view: constrained solvers place it on its ray at its bone length; baselines give NaN.
+    ONE_VIEW = "one_view"
+    #: No view: constrained solvers place it by its bones and a weak prior only; baselines give NaN.
+    UNSEEN = "unseen"
+
+    def __str__(self) -> str:
+        return self.value
 
 
 class KKT:
@@ -175,6 +191,8 @@ class Result:
         A proven lower bound on the global optimum of the problem (NaN where the method gives none).
     certified : ndarray (F,) of bool
         True where the solution is proven globally optimal.
+    joint_status : ndarray (F, J) of str
+        Per joint, a :class:`JointStatus` value: ``"observed"``, ``"one_view"`` or ``"unseen"``.
     message : str
     extras : dict
         Method-specific outputs.
@@ -191,6 +209,7 @@ class Result:
     kkt: KKT
     lower_bound: Any
     certified: Any
+    joint_status: Any = None
     message: str = ""
     extras: dict[str, Any] = field(default_factory=dict)
 
@@ -237,13 +256,14 @@ class Result:
             solver=first.solver, iterations=cat([p.iterations for p in parts]),
             solve_time=sum(p.solve_time for p in parts), multipliers=cat([p.multipliers for p in parts]),
             kkt=KKT.concatenate([p.kkt for p in parts]), lower_bound=cat([p.lower_bound for p in parts]),
-            certified=cat([p.certified for p in parts]), message="; ".join(messages), extras=extras)
+            certified=cat([p.certified for p in parts]), joint_status=cat([p.joint_status for p in parts]),
+            message="; ".join(messages), extras=extras)
 
     def squeezed(self) -> "Result":
         """The single-frame form of a one-frame result."""
         changes = {name: _one(getattr(self, name)) for name in
                    ("joints", "objective", "reprojection_error", "status", "iterations",
-                    "multipliers", "lower_bound", "certified")}
+                    "multipliers", "lower_bound", "certified", "joint_status")}
         changes["status"] = Status(changes["status"])
         return replace(self, kkt=self.kkt.squeezed(), **changes)
 

@@ -60,9 +60,17 @@ def test_bad_problem(data, changes, exc, fragments):
         assert fragment in str(err.value), (fragment, str(err.value))
 
 
-def test_nan_keypoint_names_its_index(data):
-    with pytest.raises(ProblemError, match=r"keypoints: expected finite values, got nan at index \(2, 5, 1\)"):
-        _make(data, keypoints=_nan_at(data["keypoints"], (2, 5, 1)))
+def test_infinite_keypoint_names_its_index(data):
+    x = np.array(data["keypoints"])
+    x[2, 5, 1] = np.inf
+    with pytest.raises(ProblemError, match=r"keypoints: expected finite values, got inf at index \(2, 5, 1\)"):
+        _make(data, keypoints=x)
+
+
+def test_nan_keypoint_is_a_missing_observation(data):
+    problem = _make(data, keypoints=_nan_at(data["keypoints"], (2, 5, 1)))
+    assert problem.confidences[0, 2, 5] == 0.0 and problem.confidences[0, 2, 4] == 1.0
+    assert problem.view_counts()[0, 5] == 3
 
 
 def test_missing_bone_lengths_for_st(data):
@@ -73,13 +81,15 @@ def test_missing_bone_lengths_for_st(data):
     assert st_opt.solve(problem, "ls").status == "solved"       # the baselines need no lengths
 
 
-def test_joint_seen_by_one_view_is_named(data):
+def test_joint_seen_by_one_view_is_named_and_flagged(data):
     w = np.ones((4, 17))
-    w[1:, 11] = 0.0                       # RElbow only in camera 0
+    w[1:, 10] = 0.0                       # RWrist only in camera 0
     problem = _make(data, confidences=w)
     for method in ("st", "ls", "dlt"):
-        with pytest.raises(DegenerateError, match=r"joint 'RElbow' \(index 11\) is observed by 1 view"):
-            st_opt.solve(problem, method)
+        with pytest.warns(RuntimeWarning, match=r"fewer than two views \(first: joint 'RWrist', frame 0\)"):
+            res = st_opt.solve(problem, method)
+        assert res.status == "partial" and res.joint_status[10] == "one_view"
+        assert list(res.joint_status).count("observed") == 16
 
 
 def test_unknown_method_lists_available(data):

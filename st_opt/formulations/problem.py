@@ -8,7 +8,7 @@ from typing import Iterable
 import numpy as np
 
 from .._validation import as_float_array, check_finite, check_shape
-from ..exceptions import DegenerateError, ProblemError
+from ..exceptions import ProblemError
 from ..skeleton import Skeleton
 from .constraints import BoneLengths, Constraint
 from .objectives import AlgebraicObjective
@@ -33,7 +33,7 @@ class Problem:
         2D keypoints, in pixels.
     confidences : array_like, shape (C, J) or (F, C, J), optional
         Non-negative weights; None means uniform (all ones). A weight of 0 marks
-        an observation as missing.
+        an observation as missing; so does a NaN keypoint.
     bone_lengths : array_like, shape (J-1,) or (F, J-1), optional
         Bone lengths in calibration units, bones ordered by distal joint.
     constraints : iterable of Constraint
@@ -44,6 +44,12 @@ class Problem:
     Arrays without the frame axis are shared by all frames. The problem is
     *batched* when any argument has the frame axis; results then keep it.
     Internally every array has the frame axis (shared ones are broadcast views).
+
+    A joint that fewer than two views observe is not determined by the data
+    (Property 1 of the paper: A is singular). Such joints are kept: the
+    constrained solvers place them through their bones and a weak prior (see
+    :mod:`st_opt.formulations.reduced`), the linear baselines return NaN for
+    them, and ``Result.joint_status`` flags them.
     """
 
     def __init__(self, skeleton: Skeleton, projections, keypoints, confidences=None,
@@ -80,8 +86,9 @@ class Problem:
             raise ProblemError(f"projections: expected at least 2 cameras, got {C}")
 
         check_finite(P, "projections")
-        check_finite(x, "keypoints")
         check_finite(w, "confidences")
+        missing = np.isnan(x).any(axis=-1)
+        check_finite(np.where(missing[..., None], 0.0, x), "keypoints")
         if np.any(w < 0):
             idx = tuple(int(i) for i in np.argwhere(w < 0)[0])
             raise ProblemError(f"confidences: expected non-negative weights, got {w[idx]} at index {idx}")
@@ -89,6 +96,10 @@ class Problem:
         self.projections = P if P_batched else np.broadcast_to(P, (F,) + P.shape)
         self.keypoints = x if x_batched else np.broadcast_to(x, (F,) + x.shape)
         self.confidences = w if w_batched else np.broadcast_to(w, (F,) + w.shape)
+        if missing.any():       # NaN keypoints: missing observations (weight 0, placeholder coordinates)
+            missing = np.broadcast_to(missing, self.keypoints.shape[:-1])
+            self.keypoints = np.where(missing[..., None], 0.0, self.keypoints)
+            self.confidences = np.where(missing, 0.0, self.confidences)
         for arr in (self.projections, self.keypoints, self.confidences):
             arr.setflags(write=False)
 
@@ -139,24 +150,15 @@ class Problem:
     def reduced(self):
         """The reduced quadratic in bone vectors (Eq. 7-8); see :mod:`st_opt.formulations.reduced`."""
         from .reduced import ReducedQuadratic
-        self.require_observed()
-        return ReducedQuadratic(self.skeleton, self.objective)
+        return ReducedQuadratic(self.skeleton, self.objective, self.determined_joints())
 
     def view_counts(self) -> np.ndarray:
         """Number of views that observe each joint (confidence > 0), shape (F, J)."""
         return np.count_nonzero(self.confidences > 0, axis=1)
 
-    def require_observed(self) -> None:
-        """Refuse a joint that fewer than two views observe (A is then singular, Property 1)."""
-        counts = self.view_counts()
-        bad = np.argwhere(counts < 2)
-        if bad.size:
-            f, j = (int(v) for v in bad[0])
-            where = f" in frame {f}" if self.batched else ""
-            raise DegenerateError(
-                f"confidences: joint {self.skeleton.names[j]!r} (index {j}) is observed by {counts[f, j]} "
-                f"view(s){where}; expected at least 2 views with confidence > 0 for every joint "
-                f"({len(bad)} such joint-frames in all)")
+    def determined_joints(self) -> np.ndarray:
+        """Joints that at least two views observe, shape (F, J) bool (Property 1)."""
+        return self.view_counts() >= 2
 
     # -- frame selection -------------------------------------------------------------
     def subset(self, frames) -> "Problem":

@@ -22,6 +22,18 @@ The tree structure makes everything cheap. In joint coordinates
 
 Bone-vector arrays have shape (F, J-1, 3); the flattened (dense) order is
 bone-major, ``3*k + axis``, as in the official implementation.
+
+Joints seen by fewer than two views
+-----------------------------------
+Such a joint's :math:`H_i` is singular (rank 2 with one view, 0 with none), and
+so is A (Property 1). We regularise it: :math:`H_i + \mu I` and
+:math:`g_i - \mu c`, a prior :math:`\mu \|X_i - c\|^2` towards the centroid c of
+the frame's well-observed joints, with :math:`\mu = 10^{-6}` times their mean
+:math:`\mathrm{tr}(H)/3`. The prior is far too weak to move a joint its data
+determine; along an unobserved direction it only breaks the tie, and the bone
+constraints do the placing: a one-view joint lands where its ray meets the
+sphere of its bone length, a joint seen by no view at its bone length from its
+parent, towards c. Well-observed joints are untouched.
 """
 
 from __future__ import annotations
@@ -53,14 +65,20 @@ class ReducedQuadratic:
         The per-joint least-squares points :math:`\\hat X_i`.
     """
 
-    def __init__(self, skeleton: Skeleton, objective: AlgebraicObjective):
+    #: Strength of the prior on under-observed joints, relative to the observed ones' mean curvature.
+    PRIOR_WEIGHT = 1e-6
+
+    def __init__(self, skeleton: Skeleton, objective: AlgebraicObjective, determined: np.ndarray | None = None):
         self.skeleton = skeleton
         self.objective = objective
-        H = objective.hessian_blocks
+        H, g = objective.hessian_blocks, objective.linear_terms
+        self._prior = None          # (mu (F, 1), centre (F, 3), mask (F, J)) of the weak prior
+        if determined is not None and not determined.all():
+            H, g, self._prior = _regularise(H, g, determined, self.PRIOR_WEIGHT)
         self.H = H
         self.H_inv = inv3(H)
         self._half_H_inv = 0.5 * self.H_inv
-        self.joint_minimisers = -np.einsum("fjab,fjb->fja", self.H_inv, objective.linear_terms)
+        self.joint_minimisers = -np.einsum("fjab,fjb->fja", self.H_inv, g)
         self._S = skeleton.incidence()            # (J-1, J)
         self._R = skeleton.paths()                # (J, J-1)
         self.root_hessian = H.sum(axis=1)         # (F, 3, 3), sum_i H_i
@@ -69,8 +87,17 @@ class ReducedQuadratic:
 
     @cached_property
     def minimum(self) -> np.ndarray:
-        """:math:`f(b_0)`, the unconstrained minimum of Eq. (4), shape (F,)."""
-        return self.objective.value(self.joint_minimisers)
+        """:math:`f(b_0)`, the unconstrained minimum of Eq. (4) (with the prior of
+        under-observed joints, see the module notes), shape (F,)."""
+        e = self.joint_minimisers
+        return self.objective.value(e) + self._prior_value(e)
+
+    def _prior_value(self, X):
+        if self._prior is None:
+            return 0.0
+        mu, c, mask = self._prior
+        d = X - c[:, None, :]
+        return mu * np.einsum("fj,fja,fja->f", mask, d, d)
 
     @property
     def n_frames(self) -> int:
@@ -169,3 +196,30 @@ class ReducedQuadratic:
     def gradient(self, b: np.ndarray) -> np.ndarray:
         """:math:`A b - \\beta`, shape (F, J-1, 3)."""
         return self.A_apply((b - self.b0)[..., None])[..., 0]
+
+
+def _regularise(H, g, determined, weight):
+    """Add the weak prior of the module notes to joints not ``determined`` (F, J) by the data.
+
+    Returns the regularised H and g and the prior's (mu, centre, mask) for evaluating it.
+    """
+    F, J = determined.shape
+    H = np.array(H)
+    g = np.array(g)
+    det = determined.astype(float)
+    n_det = det.sum(axis=1)
+    trace = np.einsum("fjaa->fj", H) / 3.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(n_det > 0, (trace * det).sum(axis=1) / n_det, trace.mean(axis=1))
+    scale = np.where(scale > 0, scale, 1.0)
+    mu = weight * scale                                                   # (F,)
+    X = np.zeros((F, J, 3))
+    ok = determined
+    X[ok] = -np.linalg.solve(H[ok], g[ok][..., None])[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(n_det[:, None] > 0, np.einsum("fj,fja->fa", det, X) / n_det[:, None], 0.0)
+    under = ~determined
+    m = mu[:, None] * under                                               # (F, J)
+    H[..., [0, 1, 2], [0, 1, 2]] += m[..., None]
+    g -= m[..., None] * c[:, None, :]
+    return H, g, (mu[:, None], c, under.astype(float))

@@ -12,7 +12,7 @@ from .. import diagnostics
 from .._parallel import check_threads, frame_blocks, thread_map
 from ..exceptions import SolverNotFound, UnsupportedError
 from ..formulations.constraints import BoneLengths
-from ..result import Result, SolverOutput, Status
+from ..result import JointStatus, Result, SolverOutput, Status
 
 __all__ = ["Solver", "register", "get_solver", "available_solvers", "solve", "solvers_supporting"]
 
@@ -136,19 +136,39 @@ def solve(problem, method: str = "st", threads: int | None = None, **options) ->
 
 
 def diagnose(problem, name: str, out: SolverOutput) -> Result:
-    """Wrap a solver's raw output with the shared diagnostics (batched form)."""
+    """Wrap a solver's raw output with the shared diagnostics (batched form).
+
+    Frames are flagged here, the same way for every solver: a frame with no joint
+    that two views observe is ``DEGENERATE``; a frame whose well-observed joints are
+    not all finite is ``NUMERICAL_ERROR``; both become NaN. A usable frame with
+    under-observed joints becomes ``PARTIAL`` (see ``Result.joint_status``).
+    """
     F = problem.n_frames
-    joints = np.asarray(out.joints, dtype=float)
+    joints = np.array(out.joints, dtype=float)
     status = np.asarray([Status(s) for s in np.atleast_1d(out.status)], dtype=object)
     if status.shape != (F,):
         status = np.full(F, status[0], dtype=object)
-    bad = ~np.all(np.isfinite(joints), axis=(1, 2))
-    for f in np.flatnonzero(bad & np.array([s.ok for s in status])):
-        status[f] = Status.NUMERICAL_ERROR
-    joints[bad] = np.nan
-    if bad.any():
-        warnings.warn(f"method {name!r}: {int(bad.sum())} frame(s) have no finite solution; "
-                      f"they are NaN and flagged in Result.status", RuntimeWarning, stacklevel=3)
+    counts = problem.view_counts()
+    determined = counts >= 2
+    joint_status = np.where(determined, JointStatus.OBSERVED.value,
+                            np.where(counts == 1, JointStatus.ONE_VIEW.value, JointStatus.UNSEEN.value))
+    ok = np.array([s.ok for s in status], dtype=bool)
+    degenerate = ~determined.any(axis=1)
+    broken = ~np.all(np.isfinite(joints) | ~determined[..., None], axis=(1, 2)) & ~degenerate
+    status[degenerate] = Status.DEGENERATE
+    status[broken & ok] = Status.NUMERICAL_ERROR
+    joints[degenerate | broken] = np.nan
+    partial = ~determined.all(axis=1) & ~degenerate & ~broken & ok
+    status[partial] = Status.PARTIAL
+    if (broken | degenerate).any():
+        warnings.warn(f"method {name!r}: {int((broken | degenerate).sum())} frame(s) have no usable solution "
+                      f"({int(degenerate.sum())} with no joint seen by two views); they are NaN and flagged "
+                      f"in Result.status", RuntimeWarning, stacklevel=3)
+    if partial.any():
+        f, j = (int(v) for v in np.argwhere(~determined & partial[:, None])[0])
+        warnings.warn(f"method {name!r}: {int((~determined[partial]).sum())} joint(s) in {int(partial.sum())} "
+                      f"frame(s) are seen by fewer than two views (first: joint {problem.skeleton.names[j]!r}, "
+                      f"frame {f}); see Result.joint_status", RuntimeWarning, stacklevel=3)
     with np.errstate(invalid="ignore"):
         objective = diagnostics.objective_value(problem, joints)
         reproj = diagnostics.reprojection_error(problem, joints)
@@ -158,4 +178,4 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
     return Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
                   iterations=np.broadcast_to(np.asarray(out.iterations, dtype=int), (F,)).copy(),
                   solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
-                  certified=cert, message=out.message, extras=dict(out.extras))
+                  certified=cert, joint_status=joint_status, message=out.message, extras=dict(out.extras))

@@ -11,11 +11,12 @@ from .base import Solver, register
 __all__ = ["DLT", "LeastSquares"]
 
 
-def _output(joints: np.ndarray, status=Status.SOLVED) -> SolverOutput:
+def _output(problem, joints: np.ndarray) -> SolverOutput:
+    """Joints a baseline cannot determine (fewer than two views) are NaN; ``solve`` flags them."""
     F = joints.shape[0]
-    ok = np.all(np.isfinite(joints), axis=(1, 2))
-    st = np.where(ok, status, Status.NUMERICAL_ERROR).astype(object)
-    return SolverOutput(joints=joints, status=st, iterations=np.zeros(F, dtype=int))
+    joints[~problem.determined_joints()] = np.nan
+    return SolverOutput(joints=joints, status=np.full(F, Status.SOLVED, dtype=object),
+                        iterations=np.zeros(F, dtype=int))
 
 
 @register
@@ -26,7 +27,8 @@ class DLT(Solver):
     stacked into :math:`M_i` (2C x 4) and :math:`\tilde X_i` is the right
     singular vector of its smallest singular value. The rows are scaled by the
     confidence itself, as in learnable-triangulation and the official ST code.
-    Constraints are ignored: this is the unconstrained baseline.
+    Constraints are ignored: this is the unconstrained baseline. A joint seen by
+    fewer than two views is NaN.
 
     Options
     -------
@@ -46,7 +48,6 @@ class DLT(Solver):
     defaults = {"normalize": True}
 
     def run(self, problem, normalize=True) -> SolverOutput:
-        problem.require_observed()
         P = problem.projections
         if normalize:
             N = _normalising_transform(P)                                          # (F, 4, 4)
@@ -61,7 +62,7 @@ class DLT(Solver):
             h = np.einsum("fab,fjb->fja", N, h)
         with np.errstate(divide="ignore", invalid="ignore"):
             X = h[..., :3] / h[..., 3:4]
-        return _output(X)
+        return _output(problem, X)
 
 
 def _normalising_transform(projections: np.ndarray) -> np.ndarray:
@@ -89,7 +90,8 @@ class LeastSquares(Solver):
     r"""The unconstrained minimiser of Eq. (4), the official "LS".
 
     The objective separates over joints, so each joint is
-    :math:`X_i = -H_i^{-1} g_i`, the weighted linear least-squares point.
+    :math:`X_i = -H_i^{-1} g_i`, the weighted linear least-squares point. A joint
+    seen by fewer than two views is NaN.
     """
 
     name = "ls"
@@ -97,4 +99,4 @@ class LeastSquares(Solver):
     parallel_frames = True
 
     def run(self, problem) -> SolverOutput:
-        return _output(problem.reduced.joint_minimisers.copy())
+        return _output(problem, problem.reduced.joint_minimisers.copy())
