@@ -7,12 +7,13 @@ import numpy as np
 __all__ = ["inv3"]
 
 
-def inv3(M: np.ndarray) -> np.ndarray:
+def inv3(M: np.ndarray, with_det: bool = False):
     """Inverses of a stack of 3x3 matrices by the adjugate, shape (..., 3, 3).
 
     About 20x faster than ``np.linalg.inv`` on (N, 3, 3) stacks. Singular
     matrices (zero determinant) give inf/NaN entries rather than an exception,
-    so that one bad block does not stop a batch.
+    so that one bad block does not stop a batch. With ``with_det``, also returns
+    the determinants, shape (...).
     """
     a, b, c = M[..., 0, 0], M[..., 0, 1], M[..., 0, 2]
     d, e, f = M[..., 1, 0], M[..., 1, 1], M[..., 1, 2]
@@ -25,4 +26,5 @@ def inv3(M: np.ndarray) -> np.ndarray:
                     np.stack([C, b * g - a * h, a * e - b * d], -1)], -2)
     det = a * A + b * B + c * C
     with np.errstate(divide="ignore", invalid="ignore"):
-        return adj / det[..., None, None]
+        inv = adj / det[..., None, None]
+    return (inv, det) if with_det else inv

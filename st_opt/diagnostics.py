@@ -95,8 +95,7 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None) -> K
     def stationarity():
         b, grad = gradient()
         r = grad + 2.0 * lam()[..., None] * b
-        scale = np.maximum(np.max(np.abs(grad), axis=(1, 2)), np.finfo(float).tiny)
-        return np.max(np.abs(r), axis=(1, 2)) / scale
+        return np.max(np.abs(r), axis=(1, 2)) / _gradient_scale(problem, grad)
 
     compute = {"stationarity": stationarity, "multipliers": lam,
                "min_eig": lambda: min_eigenvalue(problem.reduced.A, lam())}
@@ -108,6 +107,13 @@ def _unconstrained_stationarity(problem, joints):
     grad = red.gradient(problem.skeleton.bone_vectors(joints))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.max(np.abs(grad), axis=(1, 2)) / np.max(np.abs(red.beta), axis=(1, 2))
+
+
+def _gradient_scale(problem, grad):
+    """``||grad f||_inf``, floored at 1e-6 of ``||beta||_inf`` (the gradient at zero-length bones) so
+    that noise-free data, whose optimum has a vanishing gradient, do not divide rounding by rounding."""
+    floor = 1e-6 * np.max(np.abs(problem.reduced.beta), axis=(1, 2))
+    return np.maximum(np.max(np.abs(grad), axis=(1, 2)), np.maximum(floor, np.finfo(float).tiny))
 
 
 def min_eigenvalue(A: np.ndarray, multipliers: np.ndarray) -> np.ndarray:

@@ -41,6 +41,20 @@ class Constraint:
         """What the constraint's structure is, for caching compiled solvers (no data values)."""
         return (type(self).__name__,)
 
+    # -- CasADi form (used by the ipopt solver) ------------------------------------
+    def casadi_parameter_count(self) -> int:
+        """Number of per-frame data values the CasADi expression takes as parameters."""
+        return 0
+
+    def casadi_parameters(self, frames: np.ndarray) -> np.ndarray:
+        """The parameter values of ``frames``, shape (len(frames), casadi_parameter_count())."""
+        return np.zeros((len(frames), 0))
+
+    def casadi_expression(self, joints, params):
+        """``(g, lower, upper)``: a CasADi column of constraint functions of the (J, 3) symbolic
+        joints and parameters, with numeric bounds (equal for equalities). Scaled to O(1)."""
+        raise NotImplementedError
+
 
 class BoneLengths(Constraint):
     r"""Fixed bone lengths, the equalities of Eq. (2).
@@ -83,8 +97,31 @@ class BoneLengths(Constraint):
         return bound
 
     def residual(self, joints: np.ndarray) -> np.ndarray:
+        """:math:`\\|b_j\\|^2 - L_j^2`, shape (F, J-1)."""
         b = self.skeleton.bone_vectors(joints)
         return np.sum(b * b, axis=-1) - self.lengths**2
+
+    def subset(self, frames: np.ndarray) -> "BoneLengths":
+        return BoneLengths(self.lengths[frames])
+
+    def casadi_parameter_count(self) -> int:
+        return self.skeleton.n_bones
+
+    def casadi_parameters(self, frames: np.ndarray) -> np.ndarray:
+        return self.lengths[frames]
+
+    def casadi_expression(self, joints, params):
+        """:math:`\\|b_j\\|^2 / L_j^2 - 1 = 0`: the constraint scaled by the squared length."""
+        import casadi as ca
+        skel = self.skeleton
+        b = joints[skel.bones.tolist(), :] - joints[skel.bone_parents.tolist(), :]
+        g = ca.sum2(b * b) / (params * params) - 1.0
+        zeros = np.zeros(skel.n_bones)
+        return g, zeros, zeros
+
+    def multipliers_from_scaled(self, scaled: np.ndarray, objective_scale: float, frames: np.ndarray) -> np.ndarray:
+        """Multipliers of :math:`\\|b_j\\|^2 - L_j^2` for an objective scaled by ``1/objective_scale``."""
+        return scaled * objective_scale / self.lengths[frames] ** 2
 
     def violation(self, joints: np.ndarray) -> np.ndarray:
         """Max over bones of ``| |b_j| - L_j |`` per frame, in length units."""

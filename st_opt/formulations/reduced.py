@@ -223,3 +223,107 @@ def _regularise(H, g, determined, weight):
     H[..., [0, 1, 2], [0, 1, 2]] += m[..., None]
     g -= m[..., None] * c[:, None, :]
     return H, g, (mu[:, None], c, under.astype(float))
+
+
+class TreeFactorization:
+    r"""The Hessian of the Lagrangian in joint coordinates, factorised along the tree.
+
+    For multipliers :math:`\lambda` of the bone constraints, the Lagrangian
+    :math:`f + \sum_j \lambda_j (\|b_j\|^2 - L_j^2)` has, in joint coordinates,
+    the Hessian :math:`2M` with
+
+    .. math::
+
+        M = \mathrm{blockdiag}(H_i) + (S^T \Lambda S) \otimes I_3,
+
+    block-diagonal plus :math:`\lambda` times a tree Laplacian. Eliminating joints
+    from the leaves to the root creates no fill-in: each step is a 3x3 Schur
+    complement :math:`D_p \leftarrow D_p - \lambda_i^2 D_i^{-1}`. M is positive
+    definite exactly when every pivot :math:`D_i` is, which is also when
+    :math:`A + 2\Lambda` is (the root block :math:`\sum_i H_i` is unaffected by
+    :math:`\lambda`). In bone coordinates
+    :math:`(A + 2\Lambda)^{-1} = \tfrac12 S M^{-1} S^T`.
+
+    Parameters
+    ----------
+    red : ReducedQuadratic
+    lam : ndarray, shape (F', J-1)
+        Multipliers, in bone order.
+    frames : slice or index array
+        The frames of ``red`` that ``lam`` belongs to.
+    """
+
+    def __init__(self, red: "ReducedQuadratic", lam: np.ndarray, frames=slice(None)):
+        skel = self.skeleton = red.skeleton
+        F = lam.shape[0]
+        self.lam_joint = np.zeros((skel.n_joints, F))           # multiplier of the bone ending at each joint
+        self.lam_joint[skel.bones] = lam.T
+        shift = np.zeros((skel.n_joints, F))                    # each bone adds lambda at both of its joints
+        shift[skel.bones] += lam.T
+        np.add.at(shift, skel.bone_parents, lam.T)
+        D = np.ascontiguousarray(np.swapaxes(red.H[frames], 0, 1))  # (J, F, 3, 3): joint-major, contiguous
+        D[..., [0, 1, 2], [0, 1, 2]] += shift[..., None]
+        self.Dinv = np.empty_like(D)
+        self._minors_ok = np.ones(F, dtype=bool)
+        parents = skel.parents
+        for i in skel.order[::-1]:                               # leaves first
+            Di = D[i]
+            self.Dinv[i], det = inv3(Di, with_det=True)
+            self._minors_ok &= (Di[:, 0, 0] > 0) & (Di[:, 0, 0] * Di[:, 1, 1] - Di[:, 0, 1] * Di[:, 1, 0] > 0) & (det > 0)
+            if i != skel.root:
+                li = self.lam_joint[i][:, None, None]
+                D[parents[i]] -= (li * li) * self.Dinv[i]
+        self.pivots = D
+
+    def subset(self, index) -> "TreeFactorization":
+        """The factorisation of some of its frames (a copy)."""
+        out = object.__new__(TreeFactorization)
+        out.skeleton = self.skeleton
+        out.lam_joint = self.lam_joint[:, index]
+        out.Dinv = self.Dinv[:, index]
+        out.pivots = self.pivots[:, index]
+        out._minors_ok = self._minors_ok[index]
+        return out
+
+    def assign(self, index, other: "TreeFactorization") -> None:
+        """Replace the factorisation of frames ``index`` by ``other``'s."""
+        self.lam_joint[:, index] = other.lam_joint
+        self.Dinv[:, index] = other.Dinv
+        self.pivots[:, index] = other.pivots
+        self._minors_ok[index] = other._minors_ok
+
+    def positive_definite(self) -> np.ndarray:
+        """Per frame, whether M (equivalently :math:`A + 2\\Lambda`) is positive definite
+        (Sylvester's criterion on every 3x3 pivot)."""
+        return self._minors_ok.copy()
+
+    def _forward(self, R):
+        """:math:`L^{-1} R` of the factorisation :math:`M = L D L^T`, joint-major (J, F, 3, k)."""
+        parents = self.skeleton.parents
+        r = np.ascontiguousarray(np.swapaxes(R, 0, 1))         # (J, F, 3, k), a copy
+        for i in self.skeleton.order[::-1][:-1]:                 # fold children into parents
+            r[parents[i]] += self.lam_joint[i][:, None, None] * np.matmul(self.Dinv[i], r[i])
+        return r
+
+    def solve(self, R: np.ndarray) -> np.ndarray:
+        """Solve :math:`M X = R` for R of shape (F, J, 3, k); returns X of the same shape."""
+        skel = self.skeleton
+        parents = skel.parents
+        r = self._forward(R)
+        X = np.empty_like(r)
+        X[skel.root] = np.matmul(self.Dinv[skel.root], r[skel.root])
+        for i in skel.order[1:]:                                 # back substitution, root first
+            X[i] = np.matmul(self.Dinv[i], r[i] + self.lam_joint[i][:, None, None] * X[parents[i]])
+        return np.swapaxes(X, 0, 1)
+
+    def quadratic_form(self, R: np.ndarray) -> np.ndarray:
+        """:math:`R^T M^{-1} R` for R of shape (F, J, 3, k), shape (F, k, k).
+
+        With :math:`M = L D L^T` this is :math:`(L^{-1}R)^T D^{-1} (L^{-1}R)`: the forward pass only.
+        """
+        Z = self._forward(R)                                     # (J, F, 3, k)
+        W = np.matmul(self.Dinv, Z)
+        J, F, _, k = Z.shape
+        Zf = Z.transpose(1, 0, 2, 3).reshape(F, 3 * J, k)
+        Wf = W.transpose(1, 0, 2, 3).reshape(F, 3 * J, k)
+        return np.matmul(Zf.transpose(0, 2, 1), Wf)
