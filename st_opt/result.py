@@ -20,6 +20,10 @@ class Status(str, Enum):
     OPTIMAL = "optimal"
     #: Converged to a KKT point whose global optimality could not be certified (the "hard case").
     UNCERTIFIED = "uncertified"
+    #: The Lagrangian dual's optimum lies on the boundary of the positive-definite set: no
+    #: certificate, and the point returned (the last dual iterate's, scaled to the lengths) is
+    #: not a KKT point. ``newton`` with ``fallback="ipopt"`` finishes such frames instead.
+    HARD_CASE = "hard_case"
     #: Solved, but some joints are seen by fewer than two views: see ``Result.joint_status``.
     PARTIAL = "partial"
     #: The iteration limit was reached before convergence; the last iterate is returned.

@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 import st_opt
 from st_opt import Status
 from conftest import relative_error
+from solver_table import SOLVERS
 
 METHODS = [("dlt", {}), ("ls", {}), ("st", {"n_steps": 1}), ("st", {"n_steps": 3}), ("st", {"n_steps": 9}),
            ("st", {"n_steps": 3, "interpolation": "squared"})]
@@ -149,30 +150,51 @@ def test_sca_converges_towards_the_lengths(noisy_scene):
     assert feas[0] > feas[1] > feas[2]
 
 
-@pytest.mark.parametrize("method,opts", METHODS, ids=IDS)
-def test_result_contract(noisy_scene, method, opts):
-    problem = noisy_scene.problem()
+def test_every_registered_solver_is_in_the_table():
+    assert sorted(SOLVERS) == st_opt.available_solvers()
+
+
+@pytest.mark.parametrize("method", sorted(SOLVERS))
+def test_result_contract(noisy_scene, method):
+    """Every solver fills every Result field, batched and single-frame."""
+    spec = SOLVERS[method]
+    problem = noisy_scene.problem().subset(slice(0, spec["frames"]))
     F, J = problem.n_frames, problem.n_joints
-    res = st_opt.solve(problem, method, **opts)
+    res = st_opt.solve(problem, method, **spec["options"])
     assert res.solver == method
-    assert res.joints.shape == (F, J, 3)
+    assert res.joints.shape == (F, J, 3) and np.all(np.isfinite(res.joints))
     for name in ("objective", "reprojection_error", "lower_bound", "iterations", "certified", "status"):
         assert np.shape(getattr(res, name)) == (F,), name
+    assert res.joint_status.shape == (F, J) and np.all(res.joint_status == "observed")
     assert np.all(np.isfinite(res.objective)) and np.all(res.objective >= 0)
     assert np.all(res.reprojection_error < 50)
     assert all(isinstance(s, Status) for s in res.status)
     assert res.solve_time > 0 and res.success
+    assert res.certified.dtype == bool
     for name in ("feasibility", "stationarity", "min_eig"):
         assert np.shape(getattr(res.kkt, name)) == (F,), name
+        assert np.all(np.isfinite(getattr(res.kkt, name))), name
     assert res.kkt.multipliers.shape == (F, J - 1)
-    if method == "st":
+    assert res.kkt.multiplier_source in ("solver", "least_squares")
+    if res.multipliers is not None:
         assert res.multipliers.shape == (F, J - 1)
-        assert res.extras["step_multipliers"].shape == (F, opts["n_steps"], J - 1)
-        assert np.array_equal(res.multipliers, res.extras["step_multipliers"][:, -1])
-    single = st_opt.solve(problem.frame(0), method, **opts)
+    if spec["exact"]:
+        assert np.all(res.kkt.stationarity <= spec["exact"]["stationarity"])
+        assert np.all(res.kkt.feasibility <= spec["exact"]["feasibility_mm"])
+        assert np.all(res.kkt.min_eig[res.certified] > 0)      # a certificate needs A + 2 Lambda > 0
+    single = st_opt.solve(problem.frame(0), method, **spec["options"])
     assert single.joints.shape == (J, 3)
     assert isinstance(single.objective, float) and isinstance(single.status, Status)
-    assert isinstance(single.kkt.feasibility, float)
+    assert isinstance(single.kkt.feasibility, float) and isinstance(single.kkt.min_eig, float)
+    assert single.joint_status.shape == (J,)
+
+
+@pytest.mark.parametrize("method", sorted(SOLVERS))
+def test_every_solver_recovers_noise_free_data(clean_scene, method):
+    spec = SOLVERS[method]
+    problem = clean_scene.problem().subset(slice(0, spec["frames"]))
+    res = st_opt.solve(problem, method, **spec["options"])
+    assert np.abs(res.joints - clean_scene.joints[:spec["frames"]]).max() < spec["recovery_mm"]
 
 
 def test_reprojection_error_of_the_truth_is_the_noise(noisy_scene):

@@ -25,10 +25,12 @@ tree factorisation of :class:`~st_opt.formulations.reduced.TreeFactorization`
 cancellation of the closed form.
 
 If the dual optimum lies on the boundary of the positive-definite set (the
-"hard case"), Newton cannot reach a feasible :math:`b(\lambda)`: those frames are
-``UNCERTIFIED`` and, with ``fallback="ipopt"`` (the default), finished by IPOPT
-from the ST solution. Their ``lower_bound`` stays the valid bound
-:math:`\varphi(\lambda)` of the last iterate.
+"hard case", where the relaxation has a duality gap), Newton cannot reach a
+feasible :math:`b(\lambda)`: those frames are ``HARD_CASE`` (or
+``MAX_ITERATIONS``) and not usable, unless ``fallback="ipopt"`` (the default)
+finishes them with IPOPT from the ST solution, which makes them
+``UNCERTIFIED``: a KKT point without a global certificate. Their ``lower_bound``
+stays the valid bound :math:`\varphi(\lambda)` of the last iterate.
 
 Frames with joints seen by fewer than two views are solved with the weak prior of
 :mod:`st_opt.formulations.reduced`; the bound then holds for the regularised
@@ -82,8 +84,7 @@ class DualNewton(Solver):
             raise ProblemError(f"max_iterations: expected a positive integer, got {max_iterations!r}")
         red = problem.reduced
         L2 = problem.bone_lengths ** 2
-        state = _maximise_dual(red, L2, tol, int(max_iterations))
-        lam, b, phi, converged, iterations = state
+        lam, b, phi, converged, stuck, iterations = _maximise_dual(red, L2, tol, int(max_iterations))
         F = problem.n_frames
 
         # A feasible point: each bone scaled to its exact length (the change is O(tol)).
@@ -93,24 +94,25 @@ class DualNewton(Solver):
         determined = problem.determined_joints().all(axis=1)
         certified = converged & (f_feasible - phi <= gap_tol * scale) & determined
         joints = red.joints(b_feasible)
-        status = np.where(certified, Status.OPTIMAL, np.where(converged, Status.SOLVED, Status.UNCERTIFIED))
-        status = status.astype(object)
+        status = np.where(certified, Status.OPTIMAL, np.where(
+            converged, Status.SOLVED, np.where(stuck, Status.HARD_CASE, Status.MAX_ITERATIONS))).astype(object)
         lower = np.where(determined, phi, np.nan)
         extras = {"dual_value": phi, "duality_gap": f_feasible - phi, "fallback": np.zeros(F, dtype=bool)}
 
         hard = ~converged
         if hard.any():
-            message = f"newton: {int(hard.sum())} frame(s) in the hard case (no certificate)"
+            message = (f"newton: {int(stuck.sum())} frame(s) in the hard case and "
+                       f"{int((hard & ~stuck).sum())} at the iteration limit: no certificate")
             if fallback == "ipopt":
                 from .ipopt import IpoptSolver
                 idx = np.flatnonzero(hard)
-                sub = problem.subset(idx)
-                out = IpoptSolver().run(sub, **IpoptSolver.defaults)
+                out = IpoptSolver().run(problem.subset(idx), **IpoptSolver.defaults)
                 joints[idx] = out.joints
                 lam[idx] = out.multipliers
                 iterations[idx] += out.iterations
+                status[idx] = np.where([s.ok for s in out.status], Status.UNCERTIFIED, out.status)
                 extras["fallback"][idx] = True
-                message += "; finished with ipopt"
+                message += "; finished with ipopt (status 'uncertified')"
             warnings.warn(message, RuntimeWarning, stacklevel=4)
         return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=lam,
                             lower_bound=lower, certified=certified, extras=extras)
@@ -194,4 +196,4 @@ def _maximise_dual(red, L2, tol, max_iterations):
         stuck[active[pending]] = True
         stuck[active[step < 1e-6]] = True                                  # crawling along the boundary
         iterations[active] += 1
-    return lam, b, phi, converged, iterations
+    return lam, b, phi, converged, stuck & ~converged, iterations

@@ -1,0 +1,187 @@
+"""Exact solvers (ipopt, newton) and their optimality certificates.
+
+Tolerances, per solver:
+- ipopt vs certified newton: joints agree to <= 1e-4 mm. Both solve the same problem to
+  tolerances (IPOPT tol 1e-11 on the scaled NLP, Newton 1e-10 on relative squared lengths)
+  that put the solutions within ~1e-8 mm of each other; 1e-4 mm is the issue's bar.
+- KKT stationarity <= 1e-8 (relative to ||grad f||) and feasibility <= 1e-6 mm for both.
+- Lower bounds: phi(lambda) <= any feasible objective up to 1e-12 relative (rounding of
+  objective values of order 1e10), plus 1e-12 of the objective of a 1e-3 px error in every
+  observation (noise-free optima are rounding noise, ~1e-18, on either side of zero).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+
+import st_opt
+from st_opt import Status
+from conftest import official_cases
+from st_opt.solvers.dual_newton import objective_floor
+
+PARENTS, NAMES, CASES = official_cases()
+EXACT = {"ipopt": {}, "newton": {}}
+
+
+def _official_problem(case):
+    skel = st_opt.skeletons.get("h36m-root-first")
+    return st_opt.Problem(skel, case["projections"], case["keypoints_2d"], case["confidences"], case["bone_lengths"])
+
+
+@pytest.fixture(scope="module")
+def official_results():
+    out = []
+    for case in CASES:
+        problem = _official_problem(case)
+        out.append((case, problem, st_opt.solve(problem, "ipopt"), st_opt.solve(problem, "newton")))
+    return out
+
+
+def test_official_vectors_exact_agreement(official_results):
+    for case, problem, ip, nw in official_results:
+        assert ip.status == Status.SOLVED, case["name"]
+        assert nw.certified and nw.status == Status.OPTIMAL, case["name"]
+        assert np.abs(ip.joints - nw.joints).max() <= 1e-4, case["name"]
+        for res in (ip, nw):
+            assert res.kkt.stationarity <= 1e-8, (case["name"], res.solver, res.kkt.stationarity)
+            assert res.kkt.feasibility <= 1e-6, (case["name"], res.solver)
+        floor = objective_floor(problem)[0]
+        assert nw.lower_bound <= ip.objective * (1 + 1e-12) + 1e-12 * floor
+
+
+@pytest.fixture(scope="module")
+def virtual_results():
+    out = []
+    for c, layout, sigma in [(3, "half", 4.0), (4, "round", 10.0), (6, "round", 20.0), (8, "half", 2.0)]:
+        scene = st_opt.synthetic.scene(c, layout, sigma, 40, seed=c)
+        problem = scene.problem()
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out.append((problem, st_opt.solve(problem, "ipopt"), st_opt.solve(problem, "newton")))
+    return out
+
+
+def test_virtual_exact_agreement(virtual_results):
+    for problem, ip, nw in virtual_results:
+        cert = nw.certified
+        assert cert.mean() > 0.9
+        assert np.abs(ip.joints[cert] - nw.joints[cert]).max() <= 1e-4
+        for res, frames in ((ip, np.ones(problem.n_frames, bool)), (nw, cert)):
+            assert np.all(res.kkt.stationarity[frames] <= 1e-8), res.solver
+            assert np.all(res.kkt.feasibility[frames] <= 1e-6), res.solver
+        assert all(s.ok for s in ip.status)
+
+
+def test_newton_first_step_is_the_st_step(noisy_scene):
+    problem = noisy_scene.problem()
+    st = st_opt.solve(problem, "st", n_steps=1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        nw = st_opt.solve(problem, "newton", max_iterations=1, fallback="none")
+    assert np.allclose(nw.multipliers, st.multipliers, rtol=1e-9, atol=0)
+    assert all(s == Status.MAX_ITERATIONS for s in nw.status if s != Status.OPTIMAL)
+
+
+def _multistart_ipopt(problem, starts=6, seed=0):
+    """The best objective IPOPT finds from ST and from perturbed starts, per frame."""
+    from st_opt.solvers.ipopt import compiled_nlp
+    nlp = compiled_nlp(problem, "algebraic", 1e-11, 200)
+    st = st_opt.solve(problem, "st").joints
+    rng = np.random.default_rng(seed)
+    best = np.full(problem.n_frames, np.inf)
+    for s in range(starts):
+        start = st if s == 0 else st + rng.normal(scale=150.0, size=st.shape)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            out = nlp.solve_frames(problem, start)
+        ok = np.array([x.ok for x in out.status])
+        f = problem.objective.value(out.joints)
+        feas = problem.bone_length_constraint.violation(out.joints) <= 1e-6
+        best = np.where(ok & feas, np.minimum(best, f), best)
+    return best
+
+
+def test_certificates_and_bounds_hold_against_multistart_ipopt():
+    """newton never certifies a point that a feasible point beats; every bound is below the best."""
+    scene = st_opt.synthetic.scene(4, "round", 20.0, 40, seed=21)      # noisy: some hard cases
+    problem = scene.problem()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        nw = st_opt.solve(problem, "newton")
+    best = _multistart_ipopt(problem)
+    rtol = 1e-9
+    assert np.all(nw.objective[nw.certified] <= best[nw.certified] * (1 + rtol))
+    bounded = np.isfinite(nw.lower_bound)
+    floor = objective_floor(problem)
+    assert np.all(nw.lower_bound[bounded] <= (np.minimum(best, nw.objective) * (1 + 1e-12) + 1e-12 * floor)[bounded])
+    assert (~nw.certified).any(), "this seed is chosen to contain hard cases"
+    assert np.all(nw.status[~nw.certified] == Status.UNCERTIFIED)      # finished by the ipopt fallback
+
+
+def test_hard_case_without_fallback_is_flagged_not_ok():
+    scene = st_opt.synthetic.scene(4, "round", 20.0, 40, seed=21)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        nw = st_opt.solve(scene.problem(), "newton", fallback="none")
+    hard = ~nw.certified
+    assert hard.any() and not nw.success
+    assert set(nw.status[hard]) <= {Status.HARD_CASE, Status.MAX_ITERATIONS}
+    assert np.all(np.isfinite(nw.lower_bound[hard]))          # the bound of the last iterate stays valid
+
+
+def test_ipopt_reprojection_objective(noisy_scene):
+    problem = noisy_scene.problem()
+    alg = st_opt.solve(problem, "ipopt")
+    rep = st_opt.solve(problem, "ipopt", objective="reprojection")
+    assert np.all(rep.kkt.feasibility <= 1e-6)
+    from st_opt.formulations.objectives import pixel_residuals
+    sq = lambda res: np.einsum("fcj,fcj->f", problem.confidences,
+                               pixel_residuals(problem.projections, problem.keypoints, res.joints) ** 2)
+    assert np.all(sq(rep) <= sq(alg) * (1 + 1e-9))          # it minimises the weighted squared pixel error
+    assert np.all(problem.objective.value(alg.joints) <= problem.objective.value(rep.joints) * (1 + 1e-9))
+    assert rep.kkt.multiplier_source == "least_squares"                       # its own multipliers are for Eq. 1
+
+
+def test_ipopt_cache_reuses_the_compiled_solver(noisy_scene):
+    from st_opt.solvers import ipopt
+    st_opt.solve(noisy_scene.problem().frame(0), "ipopt")
+    n = len(ipopt._CACHE)
+    st_opt.solve(noisy_scene.problem().frame(1), "ipopt")
+    st_opt.solve(noisy_scene.problem(), "ipopt")
+    assert len(ipopt._CACHE) == n
+
+
+def test_non_convergence_is_flagged_with_a_warning(noisy_scene):
+    problem = noisy_scene.problem().subset(slice(0, 5))
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        res = st_opt.solve(problem, "ipopt", max_iterations=1, warm_start="ls")
+    assert not res.success and all(s == Status.MAX_ITERATIONS for s in res.status)
+    assert np.all(np.isfinite(res.joints))                   # the last iterate is returned
+
+
+def test_solver_that_cannot_do_it_names_alternatives(noisy_scene):
+    problem = st_opt.Problem(noisy_scene.skeleton, noisy_scene.projections, noisy_scene.keypoints)
+    with pytest.raises(st_opt.UnsupportedError, match=r"method 'newton': needs fixed bone lengths.*'ls'"):
+        st_opt.solve(problem, "newton")
+    with pytest.raises(st_opt.ProblemError, match="objective: expected 'algebraic' or 'reprojection'"):
+        st_opt.solve(noisy_scene.problem(), "ipopt", objective="pixels")
+    with pytest.raises(st_opt.ProblemError, match="fallback"):
+        st_opt.solve(noisy_scene.problem(), "newton", fallback="sdp")
+
+
+def test_compare_reports_the_gap_exactly(noisy_scene):
+    problem = noisy_scene.problem()
+    rows = st_opt.compare(problem, ["dlt", "st", "newton"], reference="ipopt")
+    by = {r["method"]: r for r in rows}
+    ip = st_opt.solve(problem, "ipopt")
+    st = by["st"]["result"]
+    assert np.array_equal(by["st"]["gap"], (st.objective - ip.objective) / np.abs(ip.objective))
+    assert np.allclose(by["st"]["distance"], np.linalg.norm(st.joints - ip.joints, axis=-1).max(axis=-1))
+    for key in ("method", "objective", "gap", "distance", "feasibility", "stationarity", "lower_bound",
+                "certified", "time"):
+        assert key in by["newton"]
+    text = str(rows)
+    assert "newton" in text and "reference: ipopt" in text
