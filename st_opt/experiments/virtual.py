@@ -91,7 +91,9 @@ def format_table(rows, columns=("layout", "cameras", "sigma", "method", "mpjpe_a
                                 "mbls", "pib", "outperform_rate")) -> str:
     """A plain-text table of result rows."""
     def cell(v):
-        return f"{v:.2f}" if isinstance(v, float) else str(v)
+        if isinstance(v, float):
+            return f"{v:.2e}" if v != 0 and abs(v) < 0.01 else f"{v:.2f}"
+        return str(v)
     body = [[cell(r.get(c, "")) for c in columns] for r in rows]
     widths = [max(len(c), *(len(b[i]) for b in body)) for i, c in enumerate(columns)]
     lines = ["  ".join(c.rjust(w) for c, w in zip(columns, widths))]

@@ -84,7 +84,10 @@ class DualNewton(Solver):
             raise ProblemError(f"max_iterations: expected a positive integer, got {max_iterations!r}")
         red = problem.reduced
         L2 = problem.bone_lengths ** 2
-        lam, b, phi, converged, stuck, iterations = _maximise_dual(red, L2, tol, int(max_iterations))
+        F = problem.n_frames
+        parts = [_maximise_dual(red, L2[sl], tol, int(max_iterations), sl.start)
+                 for sl in (slice(a, min(F, a + _CHUNK)) for a in range(0, F, _CHUNK))]
+        lam, b, phi, converged, stuck, iterations = (np.concatenate(v) for v in zip(*parts))
         F = problem.n_frames
 
         # A feasible point: each bone scaled to its exact length (the change is O(tol)).
@@ -94,6 +97,7 @@ class DualNewton(Solver):
         determined = problem.determined_joints().all(axis=1)
         certified = converged & (f_feasible - phi <= gap_tol * scale) & determined
         joints = red.joints(b_feasible)
+        F = problem.n_frames
         status = np.where(certified, Status.OPTIMAL, np.where(
             converged, Status.SOLVED, np.where(stuck, Status.HARD_CASE, Status.MAX_ITERATIONS))).astype(object)
         lower = np.where(determined, phi, np.nan)
@@ -141,16 +145,20 @@ def _dual_value(red, frames, lam, b, X, L2):
     return f + np.einsum("fj,fj->f", lam, np.einsum("fja,fja->fj", b, b) - L2)
 
 
+#: Frames per block: small enough that the per-iteration arrays stay in cache.
+_CHUNK = 256
+
 #: An accepted step this small (after halving) means the iterates are pinned against the boundary
 #: of the positive-definite set: the hard case.
 _MIN_STEP = 2.0 ** -30
 
 
-def _maximise_dual(red, L2, tol, max_iterations):
+def _maximise_dual(red, L2, tol, max_iterations, first=0):
+    """Damped Newton on the dual for frames ``first .. first + len(L2)`` of ``red``."""
     skel = red.skeleton
     F, nb = L2.shape
     lam = np.zeros((F, nb))
-    every = np.arange(F)
+    every = np.arange(first, first + F)
     fac = TreeFactorization(red, lam, every)
     b, X = _primal(red, fac, every)
     phi = _dual_value(red, every, lam, b, X, L2)
@@ -182,9 +190,9 @@ def _maximise_dual(red, L2, tol, max_iterations):
         while pending.size and step[pending[0]] >= _MIN_STEP:
             frames = active[pending]
             trial = lam[frames] + step[pending, None] * delta[pending]
-            fac_t = TreeFactorization(red, trial, frames)
-            bt, Xt = _primal(red, fac_t, frames)
-            phit = _dual_value(red, frames, trial, bt, Xt, L2[frames])
+            fac_t = TreeFactorization(red, trial, first + frames)
+            bt, Xt = _primal(red, fac_t, first + frames)
+            phit = _dual_value(red, first + frames, trial, bt, Xt, L2[frames])
             slack = 1e-13 * np.abs(phi[frames])
             good = fac_t.positive_definite() & np.isfinite(phit) & (phit >= phi[frames] - slack)
             if good.any():

@@ -1,0 +1,69 @@
+"""Exact solvers' cost, as ratios measured in one run.
+
+    python benchmarks/bench_exact.py [--frames 2000] [--ipopt-frames 100] [--sigma 4] [--repeats 3]
+
+- batched ``newton`` against batched ``st`` (3 steps), microseconds per frame (target: <= 2x);
+- ``ipopt`` per frame against the dense per-frame ST baseline of bench_core.py (target: <= 3x).
+Virtual data, 17 joints, 4 cameras. Medians of --repeats runs; each method is timed on a fresh
+Problem, so nothing is cached between methods except IPOPT's compiled solver (built once, as
+in use: the first, compiling call is reported separately).
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import st_opt  # noqa: E402
+from dense_reference import dense_st_frame  # noqa: E402
+
+
+def timed(fn, repeats):
+    out = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - t)
+    return statistics.median(out)
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--frames", type=int, default=2000)
+    ap.add_argument("--ipopt-frames", type=int, default=100)
+    ap.add_argument("--sigma", type=float, default=4.0)
+    ap.add_argument("--repeats", type=int, default=3)
+    args = ap.parse_args(argv)
+    scene = st_opt.synthetic.scene(4, "round", args.sigma, args.frames, seed=0)
+    skel, P, x, L = scene.skeleton, scene.projections, scene.keypoints, scene.bone_lengths
+    F = args.frames
+    mk = lambda sl=slice(None): st_opt.Problem(skel, P, x[sl], bone_lengths=L[sl])
+    warnings.simplefilter("ignore")
+    st = timed(lambda: st_opt.solve(mk(), "st", n_steps=3), args.repeats) / F
+    newton = timed(lambda: st_opt.solve(mk(), "newton"), args.repeats) / F
+    res = st_opt.solve(mk(), "newton")
+    n = args.ipopt_frames
+    t = time.perf_counter()
+    st_opt.solve(mk(slice(0, 1)), "ipopt")
+    first = time.perf_counter() - t
+    ipopt = timed(lambda: st_opt.solve(mk(slice(0, n)), "ipopt"), args.repeats) / n
+    w = np.ones(x.shape[:-1])
+    dense = timed(lambda: [dense_st_frame(skel.parents, P, x[f], w[f], L[f], 3) for f in range(n)], args.repeats) / n
+    print(f"{F} frames (ipopt and dense baseline: {n}), 4 cameras, sigma {args.sigma:g} px; "
+          f"newton certified {res.certified.mean():.1%} of frames")
+    print(f"st (3 steps), batched      {st * 1e6:9.1f} us/frame")
+    print(f"newton, batched            {newton * 1e6:9.1f} us/frame   ratio to st: {newton / st:5.2f}x (target <= 2)")
+    print(f"dense per-frame st         {dense * 1e6:9.1f} us/frame")
+    print(f"ipopt, per frame           {ipopt * 1e6:9.1f} us/frame   ratio to dense st: {ipopt / dense:5.2f}x "
+          f"(target <= 3); first call with compilation {first * 1e3:.0f} ms")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,86 @@
+"""How far is ST/SCA from the exact optimum? A study on the virtual data.
+
+For each (cameras, sigma), the certified ``newton`` solution is the reference
+(frames it cannot certify are finished by IPOPT and counted as uncertified);
+ST with each number of SCA steps is measured against it.
+
+Run it without the CLI::
+
+    python -m st_opt.experiments.gap --cameras 3,4,8 --sigmas 2,10,20 --n-steps 1,3,9 --frames 200
+
+It prints one row per (cameras, sigma, n_steps): the median and 95th percentile of the
+max joint distance to the exact optimum (mm), the median relative objective gap, the
+median bone-length violation (mm), and the share of frames the reference certifies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import warnings
+
+import numpy as np
+
+from .. import synthetic
+from ..solvers import solve
+from .virtual import setting_seed
+
+__all__ = ["gap_study"]
+
+
+def gap_study(cameras=(3, 4, 8), sigmas=(2.0, 10.0, 20.0), n_steps=(1, 3, 9), n_frames=200, layout="round",
+              seed=0):
+    """Rows of ST/SCA's distance to the exact optimum per (cameras, sigma, n_steps).
+
+    Returns
+    -------
+    list of dict
+        Keys ``cameras, sigma, n_steps, frames, distance_median, distance_p95`` (mm),
+        ``gap_median`` ((f_st - f_exact) / |f_exact|), ``feasibility_median`` (mm),
+        ``certified_share`` (of the exact reference).
+    """
+    rows = []
+    for c in cameras:
+        for sigma in sigmas:
+            rng = np.random.default_rng(setting_seed(seed, layout, c, sigma))
+            P = synthetic.camera_ring(int(c), layout)
+            truth = synthetic.sample_poses(n_frames, rng)
+            x = synthetic.add_noise(synthetic.project(P, truth), float(sigma), rng)
+            from .. import skeletons
+            from ..formulations.problem import Problem
+            skel = skeletons.get("h36m")
+            problem = Problem(skel, P, x, bone_lengths=skel.bone_lengths(truth))
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                exact = solve(problem, "newton")
+            for n in n_steps:
+                st = solve(problem, "st", n_steps=int(n))
+                dist = np.linalg.norm(st.joints - exact.joints, axis=-1).max(axis=-1)
+                gap = (st.objective - exact.objective) / np.abs(exact.objective)
+                rows.append({"cameras": int(c), "sigma": float(sigma), "n_steps": int(n), "frames": int(n_frames),
+                             "distance_median": float(np.median(dist)),
+                             "distance_p95": float(np.percentile(dist, 95)),
+                             "gap_median": float(np.median(gap)),
+                             "feasibility_median": float(np.median(st.kkt.feasibility)),
+                             "certified_share": float(np.mean(exact.certified))})
+    return rows
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description="Gap of ST/SCA to the certified exact optimum on virtual data.")
+    ap.add_argument("--cameras", default="3,4,8")
+    ap.add_argument("--sigmas", default="2,10,20")
+    ap.add_argument("--n-steps", default="1,3,9")
+    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--layout", default="round", choices=("round", "half"))
+    ap.add_argument("--seed", type=int, default=0)
+    args = ap.parse_args(argv)
+    ints = lambda s: [int(v) for v in s.split(",")]
+    rows = gap_study(ints(args.cameras), [float(v) for v in args.sigmas.split(",")], ints(args.n_steps),
+                     args.frames, args.layout, args.seed)
+    from .virtual import format_table
+    print(format_table(rows, ("cameras", "sigma", "n_steps", "distance_median", "distance_p95", "gap_median",
+                              "feasibility_median", "certified_share")))
+
+
+if __name__ == "__main__":
+    main()
