@@ -12,7 +12,8 @@ that measure how far it is from the true optimum.
 from . import skeletons
 from .exceptions import (DataError, DegenerateError, ProblemError, SolverError, SolverNotFound, StOptError,
                          UnsupportedError)
-from .formulations import BoneLengths, Problem
+from .formulations import BoneLengthPrior, BoneLengths, JointAngle, Problem, SharedLengths, Symmetry
+from . import constraints  # noqa: F401
 from .result import KKT, Result, Status
 from .skeleton import Skeleton
 from .solvers import available_solvers, solve
@@ -22,7 +23,8 @@ from .diagnostics import Comparison, compare  # noqa: E402
 __version__ = "0.1.0"
 
 __all__ = [
-    "Skeleton", "skeletons", "Problem", "BoneLengths", "solve", "available_solvers", "Result", "Status", "KKT",
+    "Skeleton", "skeletons", "Problem", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior",
+    "constraints", "solve", "available_solvers", "Result", "Status", "KKT",
     "metrics", "synthetic", "compare", "Comparison", "StOptError", "ProblemError", "DegenerateError", "DataError", "SolverNotFound",
     "SolverError", "UnsupportedError",
 ]

@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from .formulations.objectives import pixel_residuals
+from .formulations.constraints import BoneLengths
 from .result import KKT
 
 __all__ = ["objective_value", "reprojection_error", "kkt", "least_squares_multipliers"]
@@ -72,6 +73,8 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None) -> K
         ``feasibility`` now; ``stationarity``, ``min_eig`` (the smallest eigenvalue of
         :math:`A + 2\\Lambda`) and the least-squares multipliers on first access.
     """
+    if any(type(c) is not BoneLengths for c in problem.constraints):
+        return general_kkt(problem, joints, multipliers)
     constraint = problem.bone_length_constraint
     if constraint is None:
         feas = np.zeros(problem.n_frames)
@@ -100,6 +103,73 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None) -> K
     compute = {"stationarity": stationarity, "multipliers": lam,
                "min_eig": lambda: min_eigenvalue(problem.reduced.A, lam())}
     return KKT(feas, compute, "solver" if multipliers is not None else "least_squares")
+
+
+def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shared=None) -> KKT:
+    r"""KKT residuals in joint coordinates, for any combination of constraints.
+
+    With :math:`c(X)` all hard constraints stacked (``Constraint.residual`` forms, bounds
+    :math:`\ell \le c \le u`), stationarity is :math:`\|\nabla f + J_c^T \mu\|_\infty` relative to
+    :math:`\|\nabla f\|_\infty` (same floor as for bone lengths), with :math:`\nabla f` the gradient of
+    Eq. (4) plus soft terms. Least-squares multipliers use the equalities and the inequalities
+    within 1e-6 (relative) of a bound. ``feasibility`` is the bone-length violation when lengths
+    are fixed, else the largest violation of the equalities (mm); every constraint's own
+    violation (mm or degrees) is in ``violations``. ``min_eig`` is not defined here (NaN).
+    """
+    F, J = joints.shape[:2]
+    hard = [c for c in problem.constraints if not c.soft]
+    violations = {repr(c): c.violation(joints, shared) for c in problem.constraints if not c.soft}
+    if problem.bone_length_constraint is not None:
+        feas = violations[repr(problem.bone_length_constraint)]
+    else:
+        eq = [violations[repr(c)] for c in hard if c.equality]
+        feas = np.max(eq, axis=0) if eq else np.zeros(F)
+    state = {}
+
+    def pieces():
+        if not state:
+            red = problem.reduced
+            grad = 2.0 * np.matmul(red.H, (joints - red.joint_minimisers)[..., None])[..., 0]
+            for c in problem.constraints:
+                if c.soft:
+                    grad = grad + c.gradient(joints)
+            rows, active = [], []
+            for c in hard:
+                r = c.residual(joints, shared)
+                lo, hi = c.bounds()
+                tol = 1e-6 * np.maximum(np.abs(lo), np.abs(hi)).clip(min=1.0)
+                rows.append(c.jacobian(joints, shared).reshape(F, -1, 3 * J))
+                active.append(np.ones_like(r, dtype=bool) if c.equality else (r <= lo + tol) | (r >= hi - tol))
+            state["grad"] = grad.reshape(F, 3 * J)
+            state["jac"] = np.concatenate(rows, axis=1) if rows else np.zeros((F, 0, 3 * J))
+            state["active"] = np.concatenate(active, axis=1) if active else np.zeros((F, 0), dtype=bool)
+        return state["grad"], state["jac"], state["active"]
+
+    def lam():
+        if multipliers is not None:
+            return multipliers
+        if "lam" not in state:
+            g, Jc, act = pieces()
+            norms = np.linalg.norm(Jc, axis=-1)                  # rows are scaled to unit norm first:
+            norms = np.where(act & (norms > 0), norms, 1.0)       # constraints differ by many decades
+            Ja = Jc * (act / norms)[..., None]
+            G = np.matmul(Ja, Ja.transpose(0, 2, 1))
+            m = G.shape[1]
+            G[:, np.arange(m), np.arange(m)] += np.where(act, 1e-14, 1.0)
+            state["lam"] = -np.linalg.solve(G, np.matmul(Ja, g[..., None]))[..., 0] * act / norms
+        return state["lam"]
+
+    def stationarity():
+        g, Jc, _ = pieces()
+        r = g + np.matmul(Jc.transpose(0, 2, 1), lam()[..., None])[..., 0]
+        floor = 1e-6 * np.max(np.abs(problem.reduced.beta), axis=(1, 2))
+        scale = np.maximum(np.max(np.abs(g), axis=1), np.maximum(floor, np.finfo(float).tiny))
+        return np.max(np.abs(r), axis=1) / scale
+
+    out = KKT(feas, {"stationarity": stationarity, "multipliers": lam},
+              "solver" if multipliers is not None else "least_squares")
+    out.violations = violations
+    return out
 
 
 def _unconstrained_stationarity(problem, joints):

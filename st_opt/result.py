@@ -45,6 +45,17 @@ class Status(str, Enum):
         """Whether a frame with this status holds a usable solution."""
         return self in _OK
 
+    @staticmethod
+    def array(values, n: int | None = None) -> np.ndarray:
+        """An object array of :class:`Status` from statuses or their names (``n`` copies of one value).
+
+        (``np.full`` and ``np.where`` would turn these str-based members into plain strings.)
+        """
+        items = [values] * n if n is not None else list(np.atleast_1d(np.asarray(values, dtype=object)))
+        out = np.empty(len(items), dtype=object)
+        out[:] = [Status(v) for v in items]
+        return out
+
 
 _OK = {Status.SOLVED, Status.OPTIMAL, Status.UNCERTIFIED, Status.PARTIAL}
 
@@ -95,6 +106,8 @@ class KKT:
         self._values = dict(values)
         self._n_frames = len(feasibility)
         self._squeeze = False
+        #: Each constraint's violation per frame, in its natural units (general constraints only).
+        self.violations = {}
 
     def _get(self, name):
         if name not in self._values:
@@ -112,6 +125,7 @@ class KKT:
         out = KKT(self.feasibility, self._compute, self.multiplier_source)
         out._values = self._values          # share the cache with the batched record
         out.feasibility = _one(self.feasibility)
+        out.violations = {k: _one(v) for k, v in self.violations.items()}
         out._squeeze = True
         return out
 
@@ -123,8 +137,10 @@ class KKT:
                 vals = [p._get(name) for p in parts]
                 return None if vals[0] is None else np.concatenate(vals)
             return fn
-        return KKT(np.concatenate([p.feasibility for p in parts]), {k: joined(k) for k in KKT._LAZY},
-                   parts[0].multiplier_source)
+        out = KKT(np.concatenate([p.feasibility for p in parts]), {k: joined(k) for k in KKT._LAZY},
+                  parts[0].multiplier_source)
+        out.violations = {k: np.concatenate([p.violations[k] for p in parts]) for k in parts[0].violations}
+        return out
 
     def as_dict(self) -> dict:
         return {"feasibility": self.feasibility, "stationarity": self.stationarity, "min_eig": self.min_eig,

@@ -96,7 +96,7 @@ def _multistart_ipopt(problem, starts=6, seed=0):
         start = st if s == 0 else st + rng.normal(scale=150.0, size=st.shape)
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            out = nlp.solve_frames(problem, start)
+            out = nlp.solve(problem, start)
         ok = np.array([x.ok for x in out.status])
         f = problem.objective.value(out.joints)
         feas = problem.bone_length_constraint.violation(out.joints) <= 1e-6

@@ -130,6 +130,15 @@ class AlgebraicObjective:
         r = self.residuals(joints)
         return np.einsum("fcj,fcj->f", self.confidences, np.einsum("fcjr,fcjr->fcj", r, r))
 
+    def per_joint_minimisers_or_zero(self) -> np.ndarray:
+        """Per-joint minimisers where a joint's block is invertible (two or more views), else 0."""
+        from .._linalg import inv3
+        inv, det = inv3(self.hessian_blocks, with_det=True)
+        scale = np.einsum("fjaa->fj", self.hessian_blocks) ** 3
+        ok = np.abs(det) > 1e-12 * np.maximum(scale, np.finfo(float).tiny)
+        X = -np.einsum("fjab,fjb->fja", inv, self.linear_terms)
+        return np.where(ok[..., None], X, 0.0)
+
     def per_joint_minimisers(self) -> np.ndarray:
         """The unconstrained minimiser of each joint, :math:`-H_i^{-1} g_i`, shape (F, J, 3)."""
         return -np.linalg.solve(self.hessian_blocks, self.linear_terms[..., None])[..., 0]

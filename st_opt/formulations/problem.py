@@ -103,22 +103,24 @@ class Problem:
         for arr in (self.projections, self.keypoints, self.confidences):
             arr.setflags(write=False)
 
-        bound = []
         self.bone_length_constraint = None
-        if bone_lengths is not None:
-            self.bone_length_constraint = BoneLengths(bone_lengths).bind(skeleton, F)
-            bound.append(self.bone_length_constraint)
-        for c in constraints:
+        given = list(constraints)
+        for c in given:
             if not isinstance(c, Constraint):
                 raise ProblemError(f"constraints: expected st_opt constraint objects, got {type(c).__name__}")
-            if isinstance(c, BoneLengths):
-                if self.bone_length_constraint is not None:
-                    raise ProblemError("constraints: BoneLengths given twice (through bone_lengths= and constraints=)")
-                c = c.bind(skeleton, F)
-                self.bone_length_constraint = c
-            else:
-                c = c.bind(skeleton, F)
-            bound.append(c)
+        fixed = [c for c in given if isinstance(c, BoneLengths)]
+        if bone_lengths is not None:
+            fixed.insert(0, BoneLengths(bone_lengths))
+        if len(fixed) > 1:
+            raise ProblemError("constraints: BoneLengths given twice (through bone_lengths= and constraints=)")
+        bound = []
+        if fixed:
+            self.bone_length_constraint = fixed[0].bind(self)
+            bound.append(self.bone_length_constraint)
+        for c in given:
+            if not isinstance(c, BoneLengths):
+                bound.append(c.bind(self))
+        _check_combination(bound)
         self.constraints = tuple(bound)
 
     # -- sizes ---------------------------------------------------------------------
@@ -152,6 +154,21 @@ class Problem:
         from .reduced import ReducedQuadratic
         return ReducedQuadratic(self.skeleton, self.objective, self.determined_joints())
 
+    def pixel_scale(self) -> np.ndarray:
+        """Per frame, the value of Eq. (4) for a 1-pixel error in one average observation, shape (F,).
+
+        Eq. (4) weighs a pixel error by the weight and the squared projective depth
+        :math:`p_k^T \\tilde X_i`; this is the mean of :math:`w_{ik} (p_k^T \\tilde X_i)^2` over the
+        observations, at the per-joint least-squares points (or the camera-centroid depth when
+        a joint has none).
+        """
+        from .objectives import _homogeneous_projections
+        X = np.nan_to_num(self.objective.per_joint_minimisers_or_zero())
+        depth = _homogeneous_projections(self.projections, X)[..., 2]
+        w = self.confidences
+        n = np.maximum((w > 0).sum(axis=(1, 2)), 1)
+        return np.einsum("fcj,fcj->f", w, depth * depth) / n
+
     def view_counts(self) -> np.ndarray:
         """Number of views that observe each joint (confidence > 0), shape (F, J)."""
         return np.count_nonzero(self.confidences > 0, axis=1)
@@ -169,7 +186,7 @@ class Problem:
         else:
             idx = np.atleast_1d(np.arange(self.n_frames)[frames])
             rows = idx
-        others = [c.subset(rows) for c in self.constraints if c is not self.bone_length_constraint]
+        others = [c.subset(idx) for c in self.constraints if c is not self.bone_length_constraint]
         sub = Problem(self.skeleton, self.projections[idx], self.keypoints[idx], self.confidences[idx],
                       None if self.bone_lengths is None else self.bone_lengths[idx], constraints=others)
         sub.batched = True
@@ -178,12 +195,32 @@ class Problem:
     def frame(self, index: int) -> "Problem":
         """The single-frame (unbatched) problem of frame ``index``."""
         i = int(index)
-        others = [c for c in self.constraints if c is not self.bone_length_constraint]
+        others = [c.subset(np.array([i])) for c in self.constraints if c is not self.bone_length_constraint]
         return Problem(self.skeleton, self.projections[i], self.keypoints[i], self.confidences[i],
-                       None if self.bone_lengths is None else self.bone_lengths[i],
-                       constraints=[c.subset(np.array([i])) for c in others])
+                       None if self.bone_lengths is None else self.bone_lengths[i], constraints=others)
 
     def __repr__(self) -> str:
         cons = ", ".join(type(c).__name__ for c in self.constraints) or "none"
         return (f"Problem({self.n_frames} frame(s), {self.n_cameras} cameras, {self.n_joints} joints, "
                 f"constraints: {cons})")
+
+
+def _check_combination(constraints) -> None:
+    """Refuse duplicated or contradictory constraints."""
+    from .constraints import JointAngle
+    seen = {}
+    for c in constraints:
+        if isinstance(c, JointAngle):
+            key = ("JointAngle", tuple(c.ids))
+            if key in seen:
+                other = seen[key]
+                lo, hi = max(c.min_deg, other.min_deg), min(c.max_deg, other.max_deg)
+                if lo > hi:
+                    raise ProblemError(f"constraints: contradictory JointAngle limits at {c.name}: "
+                                       f"{other.min_deg:g}..{other.max_deg:g} and {c.min_deg:g}..{c.max_deg:g} deg")
+            seen[key] = c
+            continue
+        key = type(c).__name__
+        if key in seen:
+            raise ProblemError(f"constraints: {key} given twice; expected each kind once")
+        seen[key] = c

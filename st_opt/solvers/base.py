@@ -145,9 +145,9 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
     """
     F = problem.n_frames
     joints = np.array(out.joints, dtype=float)
-    status = np.asarray([Status(s) for s in np.atleast_1d(out.status)], dtype=object)
+    status = Status.array(out.status)
     if status.shape != (F,):
-        status = np.full(F, status[0], dtype=object)
+        status = Status.array(status[0], F)
     counts = problem.view_counts()
     determined = counts >= 2
     joint_status = np.where(determined, JointStatus.OBSERVED.value,

@@ -88,7 +88,7 @@ class StructuralTriangulation(Solver):
             bones[sl], lam[:, sl] = _sca(red, sl, L[sl], int(n_steps), interpolation)
         joints = red.joints(bones)
         ok = np.all(np.isfinite(joints), axis=(1, 2))
-        status = np.where(ok, Status.SOLVED, Status.NUMERICAL_ERROR).astype(object)
+        status = Status.array(np.where(ok, Status.SOLVED.value, Status.NUMERICAL_ERROR.value))
         return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
                             multipliers=lam[-1], kkt_multipliers=False, extras={"step_multipliers": lam.transpose(1, 0, 2), "n_steps": int(n_steps),
                                                          "interpolation": interpolation})

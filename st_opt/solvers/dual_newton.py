@@ -98,8 +98,8 @@ class DualNewton(Solver):
         certified = converged & (f_feasible - phi <= gap_tol * scale) & determined
         joints = red.joints(b_feasible)
         F = problem.n_frames
-        status = np.where(certified, Status.OPTIMAL, np.where(
-            converged, Status.SOLVED, np.where(stuck, Status.HARD_CASE, Status.MAX_ITERATIONS))).astype(object)
+        status = Status.array(np.where(certified, "optimal", np.where(
+            converged, "solved", np.where(stuck, "hard_case", "max_iterations"))))
         lower = np.where(determined, phi, np.nan)
         extras = {"dual_value": phi, "duality_gap": f_feasible - phi, "fallback": np.zeros(F, dtype=bool)}
 
@@ -114,7 +114,8 @@ class DualNewton(Solver):
                 joints[idx] = out.joints
                 lam[idx] = out.multipliers
                 iterations[idx] += out.iterations
-                status[idx] = np.where([s.ok for s in out.status], Status.UNCERTIFIED, out.status)
+                fallback_status = Status.array(out.status)
+                status[idx] = Status.array([Status.UNCERTIFIED if s.ok else s for s in fallback_status])
                 extras["fallback"][idx] = True
                 message += "; finished with ipopt (status 'uncertified')"
             warnings.warn(message, RuntimeWarning, stacklevel=4)

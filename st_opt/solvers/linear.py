@@ -15,7 +15,7 @@ def _output(problem, joints: np.ndarray) -> SolverOutput:
     """Joints a baseline cannot determine (fewer than two views) are NaN; ``solve`` flags them."""
     F = joints.shape[0]
     joints[~problem.determined_joints()] = np.nan
-    return SolverOutput(joints=joints, status=np.full(F, Status.SOLVED, dtype=object),
+    return SolverOutput(joints=joints, status=Status.array(Status.SOLVED, F),
                         iterations=np.zeros(F, dtype=int))
 
 
