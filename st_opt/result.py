@@ -26,6 +26,9 @@ class Status(str, Enum):
     HARD_CASE = "hard_case"
     #: Solved, but some joints are seen by fewer than two views: see ``Result.joint_status``.
     PARTIAL = "partial"
+    #: Some joint's views are nearly parallel (e.g. two opposite cameras): the data barely determine
+    #: the frame. The solution is returned but is not to be trusted; see ``Result.joint_status``.
+    ILL_CONDITIONED = "ill_conditioned"
     #: The iteration limit was reached before convergence; the last iterate is returned.
     MAX_ITERATIONS = "max_iterations"
     #: The solver found the constraints infeasible.
@@ -69,6 +72,8 @@ class JointStatus(str, Enum):
     ONE_VIEW = "one_view"
     #: No view: constrained solvers place it by its bones and a weak prior only; baselines give NaN.
     UNSEEN = "unseen"
+    #: Two or more views whose rays are nearly parallel: poorly determined in depth.
+    ILL_CONDITIONED = "ill_conditioned"
 
     def __str__(self) -> str:
         return self.value

@@ -38,6 +38,9 @@ class Problem:
         Bone lengths in calibration units, bones ordered by distal joint.
     constraints : iterable of Constraint
         Further constraints.
+    image_size : array_like, shape (2,) or (C, 2), optional
+        Width and height of each camera's image, in pixels. Keypoints outside
+        ``[0, width] x [0, height]`` are then missing observations.
 
     Notes
     -----
@@ -53,7 +56,7 @@ class Problem:
     """
 
     def __init__(self, skeleton: Skeleton, projections, keypoints, confidences=None,
-                 bone_lengths=None, constraints: Iterable[Constraint] = ()):
+                 bone_lengths=None, constraints: Iterable[Constraint] = (), image_size=None):
         if not isinstance(skeleton, Skeleton):
             raise ProblemError(f"skeleton: expected a st_opt.Skeleton, got {type(skeleton).__name__}")
         self.skeleton = skeleton
@@ -96,7 +99,18 @@ class Problem:
         self.projections = P if P_batched else np.broadcast_to(P, (F,) + P.shape)
         self.keypoints = x if x_batched else np.broadcast_to(x, (F,) + x.shape)
         self.confidences = w if w_batched else np.broadcast_to(w, (F,) + w.shape)
-        if missing.any():       # NaN keypoints: missing observations (weight 0, placeholder coordinates)
+        self.image_size = None
+        if image_size is not None:
+            size = as_float_array(image_size, "image_size")
+            check_shape(size, "image_size", [(2,), (C, 2)], f"(2,) or (C, 2) with C={C} (width, height in pixels)")
+            check_finite(size, "image_size")
+            if np.any(size <= 0):
+                raise ProblemError(f"image_size: expected positive widths and heights in pixels, got {size.tolist()}")
+            self.image_size = np.broadcast_to(size, (C, 2)).copy()
+            with np.errstate(invalid="ignore"):
+                outside = ((x < 0) | (x > self.image_size[:, None, :])).any(axis=-1)
+            missing = missing | outside
+        if missing.any():       # NaN or out-of-image keypoints: missing observations (weight 0)
             missing = np.broadcast_to(missing, self.keypoints.shape[:-1])
             self.keypoints = np.where(missing[..., None], 0.0, self.keypoints)
             self.confidences = np.where(missing, 0.0, self.confidences)
@@ -173,6 +187,26 @@ class Problem:
         """Number of views that observe each joint (confidence > 0), shape (F, J)."""
         return np.count_nonzero(self.confidences > 0, axis=1)
 
+    #: Below this ``joint_conditioning()`` (about an eigenvalue ratio of 1e-4: rays within ~0.6 deg
+    #: of parallel), a joint that two or more views see is still not determined by the data.
+    ILL_CONDITIONED = 3e-4
+
+    def joint_conditioning(self) -> np.ndarray:
+        """Per frame and joint, :math:`\\det H_i / (\\mathrm{tr} H_i / 3)^3` in [0, 1], shape (F, J).
+
+        1 for views all around a joint, about 3.4 times the smallest-to-largest eigenvalue
+        ratio of :math:`H_i` when it is small: near 0 when the views' rays are nearly
+        parallel (for example a joint on the line between two opposite cameras). 0 for joints
+        fewer than two views see.
+        """
+        from .._linalg import inv3
+        H = self.objective.hessian_blocks
+        _, det = inv3(H, with_det=True)
+        mean = np.einsum("fjaa->fj", H) / 3.0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            ratio = np.where(mean > 0, det / mean**3, 0.0)
+        return np.where(self.view_counts() >= 2, np.clip(ratio, 0.0, 1.0), 0.0)
+
     def determined_joints(self) -> np.ndarray:
         """Joints that at least two views observe, shape (F, J) bool (Property 1)."""
         return self.view_counts() >= 2
@@ -188,7 +222,8 @@ class Problem:
             rows = idx
         others = [c.subset(idx) for c in self.constraints if c is not self.bone_length_constraint]
         sub = Problem(self.skeleton, self.projections[idx], self.keypoints[idx], self.confidences[idx],
-                      None if self.bone_lengths is None else self.bone_lengths[idx], constraints=others)
+                      None if self.bone_lengths is None else self.bone_lengths[idx], constraints=others,
+                      image_size=self.image_size)
         sub.batched = True
         return sub
 
@@ -197,7 +232,8 @@ class Problem:
         i = int(index)
         others = [c.subset(np.array([i])) for c in self.constraints if c is not self.bone_length_constraint]
         return Problem(self.skeleton, self.projections[i], self.keypoints[i], self.confidences[i],
-                       None if self.bone_lengths is None else self.bone_lengths[i], constraints=others)
+                       None if self.bone_lengths is None else self.bone_lengths[i], constraints=others,
+                       image_size=self.image_size)
 
     def __repr__(self) -> str:
         cons = ", ".join(type(c).__name__ for c in self.constraints) or "none"

@@ -141,7 +141,8 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
     Frames are flagged here, the same way for every solver: a frame with no joint
     that two views observe is ``DEGENERATE``; a frame whose well-observed joints are
     not all finite is ``NUMERICAL_ERROR``; both become NaN. A usable frame with
-    under-observed joints becomes ``PARTIAL`` (see ``Result.joint_status``).
+    under-observed joints becomes ``PARTIAL``, one with a joint whose views are nearly
+    parallel ``ILL_CONDITIONED`` (see ``Result.joint_status``).
     """
     F = problem.n_frames
     joints = np.array(out.joints, dtype=float)
@@ -150,8 +151,10 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
         status = Status.array(status[0], F)
     counts = problem.view_counts()
     determined = counts >= 2
-    joint_status = np.where(determined, JointStatus.OBSERVED.value,
-                            np.where(counts == 1, JointStatus.ONE_VIEW.value, JointStatus.UNSEEN.value))
+    ill = determined & (problem.joint_conditioning() < problem.ILL_CONDITIONED)
+    joint_status = np.where(ill, JointStatus.ILL_CONDITIONED.value, np.where(
+        determined, JointStatus.OBSERVED.value,
+        np.where(counts == 1, JointStatus.ONE_VIEW.value, JointStatus.UNSEEN.value)))
     ok = np.array([s.ok for s in status], dtype=bool)
     degenerate = ~determined.any(axis=1)
     broken = ~np.all(np.isfinite(joints) | ~determined[..., None], axis=(1, 2)) & ~degenerate
@@ -160,10 +163,17 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
     joints[degenerate | broken] = np.nan
     partial = ~determined.all(axis=1) & ~degenerate & ~broken & ok
     status[partial] = Status.PARTIAL
+    ill_frames = ill.any(axis=1) & ~degenerate & ~broken & ok
+    status[ill_frames] = Status.ILL_CONDITIONED
     if (broken | degenerate).any():
         warnings.warn(f"method {name!r}: {int((broken | degenerate).sum())} frame(s) have no usable solution "
                       f"({int(degenerate.sum())} with no joint seen by two views); they are NaN and flagged "
                       f"in Result.status", RuntimeWarning, stacklevel=3)
+    if ill_frames.any():
+        f, j = (int(v) for v in np.argwhere(ill & ill_frames[:, None])[0])
+        warnings.warn(f"method {name!r}: {int(ill_frames.sum())} frame(s) have joints whose views are nearly "
+                      f"parallel (first: joint {problem.skeleton.names[j]!r}, frame {f}); they are flagged "
+                      f"'ill_conditioned'", RuntimeWarning, stacklevel=3)
     if partial.any():
         f, j = (int(v) for v in np.argwhere(~determined & partial[:, None])[0])
         warnings.warn(f"method {name!r}: {int((~determined[partial]).sum())} joint(s) in {int(partial.sum())} "
