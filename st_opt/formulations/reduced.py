@@ -97,7 +97,7 @@ class ReducedQuadratic:
             return 0.0
         mu, c, mask = self._prior
         d = X - c[:, None, :]
-        return mu * np.einsum("fj,fja,fja->f", mask, d, d)
+        return mu[:, 0] * np.einsum("fj,fja,fja->f", mask, d, d)
 
     @property
     def n_frames(self) -> int:

@@ -29,6 +29,8 @@ approximation :math:`T^{(i-1)}` (not :math:`T^{(0)} = A^{-1}`). The first T is
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..exceptions import ProblemError
@@ -65,33 +67,64 @@ class StructuralTriangulation(Solver):
         Number of SCA steps; 1 is plain ST (Eq. 14-15).
     interpolation : {"length", "squared"}, default "length"
         How the intermediate target lengths are interpolated (see the module docs).
+    fallback : {"newton", "none"}, default "newton"
+        SCA is watched step by step: a frame *diverges* when a step grows the largest
+        bone-length error by more than half, when it ends with a larger error than the
+        unconstrained start, or when it turns non-finite. Such frames are re-solved with
+        ``newton`` (recorded in ``extras["fallback"]``); with ``"none"`` they keep the SCA
+        result and the status ``numerical_error``.
     """
 
     name = "st"
     supported_constraints = (BoneLengths,)
     requires_bone_lengths = True
     parallel_frames = True
-    defaults = {"n_steps": 3, "interpolation": "length"}
+    defaults = {"n_steps": 3, "interpolation": "length", "fallback": "newton"}
 
-    def run(self, problem, n_steps=3, interpolation="length") -> SolverOutput:
+    def run(self, problem, n_steps=3, interpolation="length", fallback="newton") -> SolverOutput:
         if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
             raise ProblemError(f"n_steps: expected an integer >= 1, got {n_steps!r}")
         if interpolation not in ("length", "squared"):
             raise ProblemError(f"interpolation: expected 'length' or 'squared', got {interpolation!r}")
+        if fallback not in ("newton", "none"):
+            raise ProblemError(f"fallback: expected 'newton' or 'none', got {fallback!r}")
         red = problem.reduced
         L = problem.bone_lengths
         F = problem.n_frames
         bones = np.empty_like(red.b0)
         lam = np.empty((int(n_steps), F, red.n_bones))
+        violation = np.empty((int(n_steps) + 1, F))
         for start in range(0, F, _CHUNK):
             sl = slice(start, min(F, start + _CHUNK))
-            bones[sl], lam[:, sl] = _sca(red, sl, L[sl], int(n_steps), interpolation)
+            bones[sl], lam[:, sl], violation[:, sl] = _sca(red, sl, L[sl], int(n_steps), interpolation)
         joints = red.joints(bones)
-        ok = np.all(np.isfinite(joints), axis=(1, 2))
-        status = Status.array(np.where(ok, Status.SOLVED.value, Status.NUMERICAL_ERROR.value))
+        diverged = _diverged(violation)
+        status = Status.array(np.where(diverged, Status.NUMERICAL_ERROR.value, Status.SOLVED.value))
+        multipliers = lam[-1]
+        extras = {"step_multipliers": lam.transpose(1, 0, 2), "step_feasibility": violation.T,
+                  "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool)}
+        message = ""
+        if diverged.any():
+            idx = np.flatnonzero(diverged)
+            message = f"st: SCA diverged in {idx.size} frame(s)"
+            if fallback == "newton":
+                from .dual_newton import DualNewton
+                out = DualNewton().run(problem.subset(idx), **DualNewton.defaults)
+                joints[idx], multipliers[idx] = out.joints, out.multipliers
+                status[idx] = Status.array(out.status)
+                extras["fallback"][idx] = True
+                message += "; re-solved with newton (extras['fallback'])"
+            warnings.warn(message, RuntimeWarning, stacklevel=4)
         return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
-                            multipliers=lam[-1], kkt_multipliers=False, extras={"step_multipliers": lam.transpose(1, 0, 2), "n_steps": int(n_steps),
-                                                         "interpolation": interpolation})
+                            multipliers=multipliers, kkt_multipliers=False, message=message, extras=extras)
+
+
+def _diverged(violation: np.ndarray) -> np.ndarray:
+    """Frames whose SCA went wrong, from the (N + 1, F) largest bone-length errors per step."""
+    with np.errstate(invalid="ignore"):
+        grew = np.any(violation[1:] > 1.5 * np.maximum(violation[:-1], 1e-9), axis=0)
+        worse = violation[-1] > violation[0]
+    return grew | worse | ~np.all(np.isfinite(violation), axis=0)
 
 
 def _sca(red, sl: slice, L: np.ndarray, N: int, interpolation: str):
@@ -100,6 +133,8 @@ def _sca(red, sl: slice, L: np.ndarray, N: int, interpolation: str):
     F, nb, _ = b.shape
     n = 3 * nb
     lam_steps = np.empty((N, F, nb))
+    violation = np.empty((N + 1, F))             # max | |b_j| - L_j | before and after each step
+    violation[0] = np.max(np.abs(np.linalg.norm(b, axis=-1) - L), axis=-1)
     T = _InverseApproximation(red, sl)
     diag = np.arange(nb)
     for i in range(N):
@@ -115,7 +150,8 @@ def _sca(red, sl: slice, L: np.ndarray, N: int, interpolation: str):
         lam_steps[i] = lam
         b = b - 2.0 * step(lam).reshape(F, nb, 3)                         # b - 2 T Lambda b  (Eq. 15)
         T.update(lam)                                                    # T - 2 T Lambda T  (Eq. 15)
-    return b, lam_steps
+        violation[i + 1] = np.max(np.abs(np.linalg.norm(b, axis=-1) - L), axis=-1)
+    return b, lam_steps, violation
 
 
 class _InverseApproximation:
