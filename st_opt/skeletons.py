@@ -72,3 +72,13 @@ def get(name: str) -> Skeleton:
     except KeyError:
         raise ProblemError(f"skeleton: unknown preset {name!r}; expected one of {available()}") from None
     return factory()
+
+
+def _register_detector_presets() -> None:
+    # Hook: the detector skeletons (body25b, coco17, halpe26) live in st_opt.detectors.
+    from .detectors import PRESETS
+    for name, preset in PRESETS.items():
+        register(name, preset.skeleton)
+
+
+_register_detector_presets()

@@ -9,7 +9,10 @@ import numpy as np
 
 from ..exceptions import DataError
 
-__all__ = ["TRC", "read_trc"]
+__all__ = ["TRC", "read_trc", "to_trc_axes", "from_trc_axes", "AXES"]
+
+#: Axis conventions of :func:`st_opt.io.write_trc` and :meth:`TRC.world`.
+AXES = ("opensim", "calibration")
 
 
 @dataclass
@@ -32,6 +35,37 @@ class TRC:
     frame_numbers: np.ndarray
     rate: float
     units: str
+
+    def world(self, units: str = "mm", axes: str = "opensim") -> np.ndarray:
+        """Marker positions in a calibration world frame, shape (F, M, 3), in ``units``.
+
+        ``axes`` undoes :func:`to_trc_axes`: ``"opensim"`` maps OpenSim's Y-up axes back to a
+        Z-up world, ``(x, y, z)_world = (Z, X, Y)_opensim``; ``"calibration"`` keeps them.
+        """
+        scale = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
+        if self.units not in scale or units not in scale:
+            raise DataError(f"units: cannot convert {self.units!r} to {units!r}; expected m, cm or mm")
+        return from_trc_axes(self.positions, axes) * (scale[self.units] / scale[units])
+
+
+def to_trc_axes(points: np.ndarray, axes: str = "opensim") -> np.ndarray:
+    """World points (..., 3) in the TRC axis convention ``axes`` (see :func:`st_opt.io.write_trc`)."""
+    points = np.asarray(points, dtype=float)
+    if axes == "opensim":
+        return points[..., [1, 2, 0]]
+    if axes == "calibration":
+        return points.copy()
+    raise DataError(f"axes: expected one of {list(AXES)}, got {axes!r}")
+
+
+def from_trc_axes(points: np.ndarray, axes: str = "opensim") -> np.ndarray:
+    """The inverse of :func:`to_trc_axes`."""
+    points = np.asarray(points, dtype=float)
+    if axes == "opensim":
+        return points[..., [2, 0, 1]]
+    if axes == "calibration":
+        return points.copy()
+    raise DataError(f"axes: expected one of {list(AXES)}, got {axes!r}")
 
 
 def read_trc(path) -> TRC:

@@ -1,0 +1,54 @@
+"""Atomic writes: write to a temporary file next to the target, then rename it.
+
+An interrupted run therefore leaves either the old file or the new one, never
+a truncated file.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+
+from ..exceptions import DataError
+
+__all__ = ["atomic_write"]
+
+
+@contextlib.contextmanager
+def atomic_write(path, mode: str = "w", **open_kwargs):
+    """Open a temporary file in ``path``'s folder; on success rename it to ``path``.
+
+    Parameters
+    ----------
+    path : str or Path
+    mode : {"w", "wb"}
+    **open_kwargs
+        Passed to :func:`open` (e.g. ``encoding``, ``newline``).
+
+    Raises
+    ------
+    DataError
+        If the folder does not exist or is not writable; the message names the path.
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise DataError(f"{path}: cannot write, the folder {folder} does not exist")
+    if "b" not in mode:
+        open_kwargs.setdefault("encoding", "utf-8")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
+    except OSError as exc:
+        raise DataError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    try:
+        with os.fdopen(fd, mode, **open_kwargs) as handle:
+            yield handle
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise

@@ -1,0 +1,146 @@
+"""From files to a problem: calibration + keypoints + skeleton -> :class:`Recording`."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from .. import detectors, skeletons
+from ..cameras import Cameras, check_camera_count
+from ..exceptions import DataError, ProblemError
+from ..formulations import Problem
+from ..skeleton import Skeleton
+from .calibration import read_calibration
+from .keypoints import Keypoints, read_keypoints_npz, read_openpose
+
+__all__ = ["Recording", "load_recording", "read_keypoints"]
+
+
+@dataclass
+class Recording:
+    """A calibrated multi-view recording of one subject, ready to solve.
+
+    Attributes
+    ----------
+    cameras : Cameras
+    skeleton : Skeleton
+    keypoints : ndarray, shape (F, C, J, 2)
+        Undistorted pixels (consistent with ``cameras.projections``); 0 where missing.
+    confidences : ndarray, shape (F, C, J)
+        0 marks a missing observation (not detected, below ``min_confidence``, unreadable
+        file, or a view where the subject was not found).
+    frames : ndarray, shape (F,), int
+        Frame numbers.
+    raw : Keypoints
+        The detections as read.
+    """
+
+    cameras: Cameras
+    skeleton: Skeleton
+    keypoints: np.ndarray
+    confidences: np.ndarray
+    frames: np.ndarray
+    raw: Keypoints
+
+    @property
+    def n_frames(self) -> int:
+        return int(self.keypoints.shape[0])
+
+    @property
+    def units(self) -> str:
+        return self.cameras.units
+
+    def view_counts(self) -> np.ndarray:
+        """Views observing each joint (confidence > 0), shape (F, J)."""
+        return np.count_nonzero(self.confidences > 0, axis=1)
+
+    def problem(self, bone_lengths=None, frames=None) -> Problem:
+        """The :class:`~st_opt.Problem` of this recording (all frames, or ``frames``: a slice or indices).
+
+        ``bone_lengths``: shape (J-1,) in calibration units, bones ordered by distal joint.
+        """
+        sl = slice(None) if frames is None else frames
+        return Problem(self.skeleton, self.cameras.projections, self.keypoints[sl], self.confidences[sl],
+                       bone_lengths=bone_lengths)
+
+
+def read_keypoints(path, cameras: Cameras | None = None, n_keypoints: int | None = None,
+                   progress: Callable[[int, int], None] | None = None, **association) -> Keypoints:
+    """Read keypoints from an OpenPose folder (:func:`read_openpose`) or an ``.npz`` file."""
+    path = Path(path)
+    if path.is_dir():
+        return read_openpose(path, cameras=cameras, n_keypoints=n_keypoints, progress=progress, **association)
+    if not path.exists():
+        raise DataError(f"{path}: no such keypoint folder or file")
+    if path.suffix.lower() == ".npz":
+        return read_keypoints_npz(path)
+    raise DataError(f"{path}: expected a folder of per-camera OpenPose JSON folders or an .npz file")
+
+
+def load_recording(calibration, keypoints, skeleton, min_confidence: float = 0.0,
+                   progress: Callable[[int, int], None] | None = None, **association) -> Recording:
+    """Read a calibration and keypoints and shape them for ``skeleton``.
+
+    Parameters
+    ----------
+    calibration : path or Cameras
+        Any format :func:`read_calibration` reads.
+    keypoints : path or Keypoints
+        An OpenPose output folder (one sub-folder per camera, in the calibration's camera
+        order) or an ``.npz`` file (:func:`read_keypoints_npz`).
+    skeleton : str or Skeleton
+        A detector preset (``"body25b"``, ``"coco17"``, ``"halpe26"``): raw detector keypoints are
+        mapped onto its joints (derived mid-hip root). Or any skeleton whose joints the keypoint
+        file already holds, in order.
+    min_confidence : float
+        Observations with a smaller confidence are treated as missing (confidence 0).
+    **association
+        ``association_threshold`` (pixels) and ``association_min_confidence`` for the subject
+        selection of :func:`read_openpose`.
+
+    Returns
+    -------
+    Recording
+        With undistorted keypoints.
+
+    Raises
+    ------
+    DataError
+        Missing or unreadable files, a camera count that differs between the calibration and the
+        keypoints, or keypoints that do not fit the skeleton.
+    """
+    cams = calibration if isinstance(calibration, Cameras) else read_calibration(calibration)
+    preset = None
+    if isinstance(skeleton, Skeleton):
+        skel = skeleton
+    else:
+        name = str(skeleton).lower()
+        preset = detectors.PRESETS.get(name)
+        skel = skeletons.get(name)
+    if isinstance(keypoints, Keypoints):
+        kp = keypoints
+        check_camera_count(cams, kp.n_cameras, kp.source or "keypoints")
+    else:
+        kp = read_keypoints(keypoints, cameras=cams, n_keypoints=None if preset is None else preset.n_keypoints,
+                            progress=progress, **association)
+        check_camera_count(cams, kp.n_cameras, str(keypoints))
+    if not (np.isfinite(min_confidence) and min_confidence >= 0):
+        raise ProblemError(f"min_confidence: expected a number >= 0, got {min_confidence!r}")
+    if preset is not None and kp.n_keypoints == preset.n_keypoints:
+        xy, w = preset.build(kp.keypoints, kp.confidences)
+    elif kp.n_keypoints == skel.n_joints:
+        xy, w = kp.keypoints, kp.confidences
+    else:
+        expected = f"{preset.n_keypoints} ({preset.detector}) or {skel.n_joints}" if preset else f"{skel.n_joints}"
+        raise DataError(f"{kp.source or 'keypoints'}: holds {kp.n_keypoints} keypoints per person; the skeleton "
+                        f"{skel.name or ''!s} expects {expected}")
+    w = np.where(w >= min_confidence, w, 0.0) if min_confidence > 0 else w.copy()
+    und = cams.undistort(xy)
+    seen = w > 0
+    und = np.where(seen[..., None] & np.all(np.isfinite(und), axis=-1, keepdims=True), und, 0.0)
+    w = np.where(np.all(np.isfinite(und), axis=-1), w, 0.0)
+    return Recording(cameras=cams, skeleton=skel, keypoints=und, confidences=w, frames=np.asarray(kp.frames),
+                     raw=kp)
