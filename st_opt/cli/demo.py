@@ -1,9 +1,48 @@
-"""``st-opt demo``: ST against the linear baselines on one setting of the virtual study."""
+"""``st-opt demo``: the whole pipeline on the bundled real 4-camera sample.
+
+``--virtual`` runs the former demo instead: one setting of the paper's virtual study.
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
+
+#: Methods the demo compares. Until a method is registered it is left out of the table
+#: (see :func:`demo_methods`).
+METHODS = ("dlt", "st", "newton")
+
+
+def demo_methods() -> list[str]:
+    """:data:`METHODS` that are registered (``st_opt.available_solvers()``)."""
+    from ..solvers import available_solvers
+    return [m for m in METHODS if m in available_solvers()]
+
 
 def run(args) -> int:
+    if args.virtual:
+        return run_virtual(args)
+    from ..experiments.real_sample import format_rows, run_sample, sample_files
+    from ._common import Progress, warnings_to_stderr
+    warnings_to_stderr()
+    methods = demo_methods()
+    missing = [m for m in METHODS if m not in methods]
+    bar = Progress("solving the sample", len(methods))
+    try:
+        rows, figures = run_sample(methods, output_dir=args.output_dir, progress=bar)
+    finally:
+        bar.close()
+    files = sample_files()
+    print("Real 4-camera recording (Pose2Sim demo S00, BSD-3-Clause, perfanalytics; "
+          f"{files['license']}): 100 frames, OpenPose BODY_25B, bone lengths from the static trial "
+          "(DLT, per-bone median, mirrored average); lengths in mm")
+    print(format_rows(rows))
+    if missing:
+        print(f"(not registered, left out: {', '.join(missing)})")
+    print("figures: " + ", ".join(str(f) for f in figures))
+    return 0
+
+
+def run_virtual(args) -> int:
     from ..experiments.virtual import evaluate_setting, format_table
     rows = evaluate_setting(args.layout, args.cameras, args.sigma, n_frames=args.frames, seed=args.seed,
                             methods=("dlt", "ls", "st"), n_steps=(args.n_steps,))
@@ -14,12 +53,18 @@ def run(args) -> int:
 
 
 def register(sub) -> None:
-    p = sub.add_parser("demo", help="run the demo: ST against DLT on virtual cameras",
-                       description="Run dlt, ls and st on one setting of the paper's virtual study.")
-    p.add_argument("--cameras", type=int, default=4, help="number of virtual cameras (default 4)")
-    p.add_argument("--layout", choices=("round", "half"), default="round", help="camera layout (default round)")
-    p.add_argument("--sigma", type=float, default=8.0, help="pixel noise (default 8)")
-    p.add_argument("--frames", type=int, default=1000, help="frames (default 1000)")
-    p.add_argument("--n-steps", type=int, default=3, help="SCA steps for st (default 3)")
-    p.add_argument("--seed", type=int, default=0)
+    p = sub.add_parser("demo", help="run the pipeline on the bundled real 4-camera sample",
+                       description="Solve the bundled real sample (Pose2Sim demo, 4 cameras, 100 frames) with "
+                                   f"{', '.join(METHODS)}; print MBLS, PIB, reprojection error and the certified "
+                                   "share; write figures. With --virtual: one setting of the virtual study.")
+    p.add_argument("--output-dir", type=Path, default=Path("st-opt-demo"),
+                   help="folder for the figures (default ./st-opt-demo)")
+    p.add_argument("--virtual", action="store_true", help="run the virtual-camera study setting instead")
+    g = p.add_argument_group("virtual study (with --virtual)")
+    g.add_argument("--cameras", type=int, default=4, help="number of virtual cameras (default 4)")
+    g.add_argument("--layout", choices=("round", "half"), default="round", help="camera layout (default round)")
+    g.add_argument("--sigma", type=float, default=8.0, help="pixel noise (default 8)")
+    g.add_argument("--frames", type=int, default=1000, help="frames (default 1000)")
+    g.add_argument("--n-steps", type=int, default=3, help="SCA steps for st (default 3)")
+    g.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=run)

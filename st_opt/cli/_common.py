@@ -1,0 +1,154 @@
+"""Helpers shared by the subcommands: input arguments, progress bars, loading, solving, summaries."""
+
+from __future__ import annotations
+
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+from .. import metrics
+from ..exceptions import DataError
+
+__all__ = ["Progress", "add_input_arguments", "load", "solve_with_progress", "summary_lines", "complete_frames",
+           "warnings_to_stderr"]
+
+#: Frames solved per call when showing progress (results do not depend on it: methods work per frame).
+CHUNK = 2000
+
+
+class Progress:
+    """A small progress bar on stderr, drawn only once the work has lasted ``delay`` seconds.
+
+    >>> bar = Progress("reading", total=400)
+    >>> for i in range(400): bar.update(i + 1)
+    >>> bar.close()
+    """
+
+    def __init__(self, label: str, total: int, stream=None, delay: float = 1.0, width: int = 30):
+        self.label, self.total, self.stream = label, max(int(total), 1), stream or sys.stderr
+        self.delay, self.width = delay, width
+        self.start = time.monotonic()
+        self.drawn = False
+        self._last = 0.0
+
+    def update(self, done: int, total: int | None = None) -> None:
+        if total is not None:
+            self.total = max(int(total), 1)
+        now = time.monotonic()
+        if now - self.start < self.delay or (now - self._last < 0.1 and done < self.total):
+            return
+        self._last = now
+        frac = min(max(done / self.total, 0.0), 1.0)
+        fill = int(round(frac * self.width))
+        self.stream.write(f"\r{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {done}/{self.total} "
+                          f"{now - self.start:5.1f}s")
+        self.stream.flush()
+        self.drawn = True
+
+    def close(self) -> None:
+        if self.drawn:
+            self.stream.write("\n")
+            self.stream.flush()
+
+    __call__ = update
+
+
+def warnings_to_stderr() -> None:
+    """Show library warnings (a corrupt frame file, ...) as one line each: ``st-opt: warning: ...``."""
+    def show(message, category, filename, lineno, file=None, line=None):
+        sys.stderr.write(f"st-opt: warning: {message}\n")
+    warnings.showwarning = show
+
+
+def add_input_arguments(p, keypoints_help: str = "folder of per-camera OpenPose JSON folders, or an .npz file"):
+    p.add_argument("--calibration", required=True, metavar="FILE",
+                   help="calibration: .toml (aniposelib/Pose2Sim), .qca.txt (Qualisys), .npz/.json (projections)")
+    p.add_argument("--keypoints", required=True, metavar="DIR", help=keypoints_help)
+    p.add_argument("--skeleton", required=True, metavar="NAME",
+                   help="skeleton preset: body25b, coco17, halpe26 (detector presets) or another preset name")
+    p.add_argument("--min-confidence", type=float, default=0.0, metavar="X",
+                   help="treat keypoints with a smaller confidence as missing (default 0: confidences are weights)")
+    p.add_argument("--association-threshold", type=float, default=40.0, metavar="PX",
+                   help="subject selection: a view further than this from the cross-view triangulation (median "
+                        "pixels) is not used in that frame (default 40)")
+    p.add_argument("--units", default=None, metavar="UNIT",
+                   help="length unit of a TOML or projection calibration (default: from the file, else m for "
+                        "TOML and mm for projections; Qualisys files are mm)")
+
+
+def load(calibration, keypoints, skeleton, min_confidence=0.0, association_threshold=40.0, units=None, label=None):
+    """Read a recording with a progress bar on stderr."""
+    from ..io import load_recording, read_calibration
+    cams = read_calibration(calibration, units=units)
+    bar = Progress(label or f"reading {Path(keypoints).name}", 1)
+    try:
+        return load_recording(cams, keypoints, skeleton, min_confidence=min_confidence, progress=bar,
+                              association_threshold=association_threshold)
+    finally:
+        bar.close()
+
+
+def solve_with_progress(problem, method: str, label: str | None = None, **options):
+    """``st_opt.solve`` over blocks of frames, with a progress bar for long runs."""
+    from ..result import Result
+    from ..solvers import solve
+    F = problem.n_frames
+    if F <= CHUNK:
+        return solve(problem, method, **options)
+    bar = Progress(label or f"solving ({method})", F)
+    parts = []
+    try:
+        for start in range(0, F, CHUNK):
+            parts.append(solve(problem.subset(slice(start, min(F, start + CHUNK))), method, **options))
+            bar.update(min(F, start + CHUNK))
+    finally:
+        bar.close()
+    res = Result.concatenate(parts)
+    res.solve_time = sum(p.solve_time for p in parts)
+    return res
+
+
+def complete_frames(recording, result=None) -> np.ndarray:
+    """Per frame: every joint seen by >= 2 views and, with ``result``, solved and finite. Shape (F,)."""
+    ok = recording.view_counts().min(axis=1) >= 2
+    if result is not None:
+        ok &= result.frame_ok & np.all(np.isfinite(result.joints), axis=(1, 2))
+    return ok
+
+
+def joint_errors(problem, joints):
+    """Per-joint mean reprojection error over the views that see it (pixels) and that view count, (F, J) each."""
+    from ..formulations.objectives import pixel_residuals
+    d = pixel_residuals(problem.projections, problem.keypoints, joints)
+    seen = problem.confidences > 0
+    n = seen.sum(axis=1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = np.where(seen, d, 0.0).sum(axis=1) / n
+    return np.where(n > 0, err, np.nan), n
+
+
+def summary_lines(recording, result, skeleton, reference_lengths=None) -> list[str]:
+    counts = ", ".join(f"{k} {v}" for k, v in result.status_counts().items())
+    F = recording.n_frames
+    lines = [f"frames: {F} ({counts})",
+             f"frames with every joint seen by >= 2 views and solved: {int(complete_frames(recording, result).sum())}"
+             f" of {F}",
+             f"median reprojection error: {np.nanmedian(result.reprojection_error):.2f} px",
+             f"MBLS (bone-length stability): {metrics.mbls(skeleton, result.joints):.3f} {recording.units}"]
+    if reference_lengths is not None:
+        lines.append(f"PIB (bones within 0.8-1.2 of the given lengths): "
+                     f"{100 * metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
+    return lines
+
+
+def check_output_folder(path) -> Path:
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise DataError(f"{path}: cannot write, the folder {folder} does not exist")
+    if path.suffix.lower() not in (".npz", ".csv", ".trc"):
+        raise DataError(f"{path}: unknown output format {path.suffix or '(none)'!r}; expected .npz, .csv or .trc")
+    return path

@@ -1,0 +1,72 @@
+"""``st-opt triangulate``: one method on a recording; writes the result and prints a summary."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..exceptions import DataError
+
+
+def run(args) -> int:
+    from .. import bone_lengths as bl
+    from ..io import write_result
+    from ..solvers import get_solver
+    from ._common import (check_output_folder, joint_errors, load, solve_with_progress, summary_lines,
+                          warnings_to_stderr)
+    warnings_to_stderr()
+    output = check_output_folder(args.output)
+    solver = get_solver(args.method)                    # refuse an unknown method before reading anything
+    options = {}
+    if args.n_steps is not None:
+        if "n_steps" not in solver.defaults:
+            raise DataError(f"--n-steps: method {args.method!r} has no n_steps option")
+        options["n_steps"] = args.n_steps
+    rec = load(args.calibration, args.keypoints, args.skeleton, args.min_confidence, args.association_threshold,
+               args.units)
+    skel = rec.skeleton
+    lengths = None
+    if args.bone_lengths is not None:
+        named = bl.load(args.bone_lengths)
+        if named.units and named.units != rec.units:
+            raise DataError(f"{args.bone_lengths}: lengths in {named.units!r} but the calibration is in {rec.units!r}")
+        lengths = named.to_array(skel)
+    elif args.bone_lengths_from is not None:
+        static = load(args.calibration, args.bone_lengths_from, args.skeleton, args.min_confidence,
+                      args.association_threshold, args.units)
+        named = bl.from_static(skel, static.cameras.projections, static.keypoints, static.confidences, rec.units)
+        named.source["keypoints"] = str(args.bone_lengths_from)
+        path = output.with_name(output.stem + ".bone_lengths.json")
+        named.save(path)
+        print(f"bone lengths ({rec.units}) estimated from {args.bone_lengths_from}: {path}")
+        lengths = named.to_array(skel)
+    problem = rec.problem(lengths)
+    result = solve_with_progress(problem, args.method, **options)
+    error, ncams = joint_errors(problem, result.joints)
+    write_result(output, skel, result.joints, status=[str(s) for s in result.status], bone_lengths=lengths,
+                 units=rec.units, frames=rec.frames, error=error, ncams=ncams, rate=args.rate, axes=args.axes,
+                 reprojection_error=result.reprojection_error, method=args.method)
+    print(f"{args.method} on {rec.cameras.n_cameras} cameras, skeleton {args.skeleton}: wrote {output} "
+          f"({'metres' if output.suffix.lower() == '.trc' else rec.units})")
+    for line in summary_lines(rec, result, skel, lengths):
+        print(line)
+    return 0
+
+
+def register(sub) -> None:
+    from ._common import add_input_arguments
+    p = sub.add_parser("triangulate", help="solve a recording with one method and write the 3D joints",
+                       description="Read a calibration and 2D keypoints, solve every frame with one method, write "
+                                   ".npz, .csv (aniposelib) or .trc (OpenSim, metres) and print a summary.")
+    add_input_arguments(p)
+    lengths = p.add_mutually_exclusive_group()
+    lengths.add_argument("--bone-lengths", metavar="FILE", help="JSON of named bone lengths (calibration units)")
+    lengths.add_argument("--bone-lengths-from", metavar="DIR",
+                         help="estimate the bone lengths from this static-trial keypoint folder (DLT, per-bone "
+                              "median, mirrored average) and write them next to the output")
+    p.add_argument("--method", default="st", help="dlt, ls, st, ... (see st_opt.available_solvers(); default st)")
+    p.add_argument("--output", required=True, metavar="FILE", help="output file: .npz, .csv or .trc")
+    p.add_argument("--n-steps", type=int, default=None, metavar="N", help="SCA steps for st (default 3)")
+    p.add_argument("--rate", type=float, default=60.0, help="frame rate written to .trc files (default 60)")
+    p.add_argument("--axes", choices=("opensim", "calibration"), default="opensim",
+                   help=".trc axes: opensim (Y up, from a Z-up calibration, as Pose2Sim) or calibration")
+    p.set_defaults(func=run)
