@@ -144,7 +144,7 @@ class Cameras:
                 M, p4 = -M, -P[c, :, 3]
             else:
                 p4 = P[c, :, 3]
-            K, R = cv2.RQDecomp3x3(np.ascontiguousarray(M))[:2]
+            K, R = cv2.RQDecomp3x3(np.ascontiguousarray(M))[1:3]
             S = np.diag(np.sign(np.diag(K)))  # make K's diagonal positive: K R = (K S)(S R)
             K, R = K @ S, S @ R
             t = np.linalg.solve(K, p4)
