@@ -17,11 +17,12 @@ from .result import KKT, Result, Status
 from .skeleton import Skeleton
 from .solvers import available_solvers, solve
 from . import metrics, synthetic  # noqa: E402
+from . import bone_lengths, cameras, detectors, io  # noqa: E402  (real recordings: files, cameras, detectors)
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Skeleton", "skeletons", "Problem", "BoneLengths", "solve", "available_solvers", "Result", "Status", "KKT",
-    "metrics", "synthetic", "StOptError", "ProblemError", "DegenerateError", "DataError", "SolverNotFound",
+    "metrics", "synthetic", "io", "cameras", "detectors", "bone_lengths", "StOptError", "ProblemError", "DegenerateError", "DataError", "SolverNotFound",
     "SolverError", "UnsupportedError",
 ]

@@ -3,7 +3,6 @@ with no network and no access to ../shared."""
 
 from __future__ import annotations
 
-import os
 import shutil
 import subprocess
 import sys

@@ -158,9 +158,9 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
         dirs = camera_folders(root)
     else:
         dirs = [Path(f) for f in folders]
-        root = Path(*Path(dirs[0]).parts[:-1]) if dirs else Path(".")
         if not dirs:
             raise DataError("keypoints: expected at least one camera folder, got none")
+        root = dirs[0].parent
     for d in dirs:
         if not d.is_dir():
             raise DataError(f"{d}: no such keypoint folder")

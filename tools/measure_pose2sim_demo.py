@@ -1,0 +1,53 @@
+"""The issue's acceptance numbers on ../shared/data/pose2sim-demo, measured through the command line.
+
+Run from the project root:  python tools/measure_pose2sim_demo.py [../shared/data/pose2sim-demo] [extra st-opt args]
+
+Runs `st-opt triangulate ... --method dlt` and `... --method st` (npz outputs in a temporary folder)
+and prints, per method: frames, frames whose body joints are complete (every joint finite and seen by
+>= 2 views), MBLS (mm), median reprojection error (px), and the median distance (mm) to Pose2Sim's
+own triangulation pose2sim-output/Balancing_for_IK.trc after a rigid alignment (Kabsch, least squares
+over all markers and frames).
+"""
+
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from st_opt import io, metrics, skeletons  # noqa: E402
+from st_opt.cli import main  # noqa: E402
+
+src = Path(sys.argv[1] if len(sys.argv) > 1 else "../shared/data/pose2sim-demo")
+extra = sys.argv[2:]
+skel = skeletons.get("body25b")
+trc = io.read_trc(src / "pose2sim-output" / "Balancing_for_IK.trc")
+peer = trc.world("mm", axes="opensim")
+idx = [skel.joint_index(m) for m in trc.markers]
+rows = {}
+with tempfile.TemporaryDirectory() as tmp:
+    for method in ("dlt", "st"):
+        out = Path(tmp) / f"{method}.npz"
+        args = ["triangulate", "--calibration", str(src / "calibration" / "Calib.qca.txt"), "--keypoints",
+                str(src / "balancing"), "--skeleton", "body25b", "--bone-lengths-from", str(src / "static"),
+                "--method", method, "--output", str(out), *extra]
+        print("+ st-opt " + " ".join(args))
+        if main(args) != 0:
+            sys.exit(2)
+        res = io.read_npz(out)
+        X = res.joints[:, idx]
+        ok = np.all(np.isfinite(X), axis=2) & np.all(np.isfinite(peer), axis=2)
+        A, B = X[ok], peer[ok]
+        ca, cb = A.mean(0), B.mean(0)
+        U, _, Vt = np.linalg.svd((A - ca).T @ (B - cb))
+        R = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
+        dist = np.linalg.norm((A - ca) @ R.T + cb - B, axis=1)
+        complete = np.all(np.isfinite(res.joints), axis=(1, 2)) & (res.extras["ncams"] >= 2).all(axis=1)
+        rows[method] = (len(res.joints), int(complete.sum()), metrics.mbls(skel, res.joints),
+                        float(np.median(res.extras["reprojection_error"])), float(np.median(dist)))
+print(f"\n{'method':>6} {'frames':>6} {'complete':>8} {'MBLS mm':>8} {'reproj px':>9} {'to Pose2Sim mm':>14}")
+for m, (F, c, mb, rp, d) in rows.items():
+    print(f"{m:>6} {F:6d} {c:8d} {mb:8.3f} {rp:9.2f} {d:14.1f}")
+print(f"MBLS st / dlt = {rows['st'][2] / rows['dlt'][2]:.4f};  reprojection st - dlt = "
+      f"{rows['st'][3] - rows['dlt'][3]:+.2f} px")
