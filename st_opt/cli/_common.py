@@ -12,7 +12,8 @@ import numpy as np
 from .. import metrics
 from ..exceptions import DataError
 
-__all__ = ["Progress", "add_input_arguments", "load", "solve_with_progress", "summary_lines", "complete_frames",
+__all__ = ["Progress", "add_input_arguments", "add_bone_length_arguments", "resolve_bone_lengths", "load",
+           "solve_with_progress", "summary_lines", "complete_frames", "joint_errors", "check_output_folder",
            "warnings_to_stderr"]
 
 #: Frames solved per call when showing progress (results do not depend on it: methods work per frame).
@@ -77,6 +78,38 @@ def add_input_arguments(p, keypoints_help: str = "folder of per-camera OpenPose 
     p.add_argument("--units", default=None, metavar="UNIT",
                    help="length unit of a TOML or projection calibration (default: from the file, else m for "
                         "TOML and mm for projections; Qualisys files are mm)")
+
+
+def add_bone_length_arguments(p):
+    lengths = p.add_mutually_exclusive_group()
+    lengths.add_argument("--bone-lengths", metavar="FILE", help="JSON of named bone lengths (calibration units)")
+    lengths.add_argument("--bone-lengths-from", metavar="DIR",
+                         help="estimate the bone lengths from this static-trial keypoint folder (DLT, per-bone "
+                              "median, mirrored average) and write them next to the output")
+
+
+def resolve_bone_lengths(args, recording, output):
+    """The lengths given by ``--bone-lengths`` or estimated from ``--bone-lengths-from`` (written next to
+    ``output`` as ``<stem>.bone_lengths.json``); None when neither is given. Shape (J-1,), calibration units."""
+    from .. import bone_lengths as bl
+    skel = recording.skeleton
+    if args.bone_lengths is not None:
+        named = bl.load(args.bone_lengths)
+        if named.units and named.units != recording.units:
+            raise DataError(f"{args.bone_lengths}: lengths in {named.units!r} but the calibration is in "
+                            f"{recording.units!r}")
+        return named.to_array(skel)
+    if args.bone_lengths_from is not None:
+        static = load(args.calibration, args.bone_lengths_from, args.skeleton, args.min_confidence,
+                      args.association_threshold, args.units)
+        named = bl.from_static(skel, static.cameras.projections, static.keypoints, static.confidences,
+                               recording.units)
+        named.source["keypoints"] = str(args.bone_lengths_from)
+        path = Path(output).with_name(Path(output).stem + ".bone_lengths.json")
+        named.save(path)
+        print(f"bone lengths ({recording.units}) estimated from {args.bone_lengths_from}: {path}")
+        return named.to_array(skel)
+    return None
 
 
 def load(calibration, keypoints, skeleton, min_confidence=0.0, association_threshold=40.0, units=None, label=None):

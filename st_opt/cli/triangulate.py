@@ -2,16 +2,14 @@
 
 from __future__ import annotations
 
-
 from ..exceptions import DataError
 
 
 def run(args) -> int:
-    from .. import bone_lengths as bl
     from ..io import write_result
     from ..solvers import get_solver
-    from ._common import (check_output_folder, joint_errors, load, solve_with_progress, summary_lines,
-                          warnings_to_stderr)
+    from ._common import (check_output_folder, joint_errors, load, resolve_bone_lengths, solve_with_progress,
+                          summary_lines, warnings_to_stderr)
     warnings_to_stderr()
     output = check_output_folder(args.output)
     solver = get_solver(args.method)                    # refuse an unknown method before reading anything
@@ -23,21 +21,7 @@ def run(args) -> int:
     rec = load(args.calibration, args.keypoints, args.skeleton, args.min_confidence, args.association_threshold,
                args.units)
     skel = rec.skeleton
-    lengths = None
-    if args.bone_lengths is not None:
-        named = bl.load(args.bone_lengths)
-        if named.units and named.units != rec.units:
-            raise DataError(f"{args.bone_lengths}: lengths in {named.units!r} but the calibration is in {rec.units!r}")
-        lengths = named.to_array(skel)
-    elif args.bone_lengths_from is not None:
-        static = load(args.calibration, args.bone_lengths_from, args.skeleton, args.min_confidence,
-                      args.association_threshold, args.units)
-        named = bl.from_static(skel, static.cameras.projections, static.keypoints, static.confidences, rec.units)
-        named.source["keypoints"] = str(args.bone_lengths_from)
-        path = output.with_name(output.stem + ".bone_lengths.json")
-        named.save(path)
-        print(f"bone lengths ({rec.units}) estimated from {args.bone_lengths_from}: {path}")
-        lengths = named.to_array(skel)
+    lengths = resolve_bone_lengths(args, rec, output)
     problem = rec.problem(lengths)
     result = solve_with_progress(problem, args.method, **options)
     error, ncams = joint_errors(problem, result.joints)
@@ -52,16 +36,12 @@ def run(args) -> int:
 
 
 def register(sub) -> None:
-    from ._common import add_input_arguments
+    from ._common import add_bone_length_arguments, add_input_arguments
     p = sub.add_parser("triangulate", help="solve a recording with one method and write the 3D joints",
                        description="Read a calibration and 2D keypoints, solve every frame with one method, write "
                                    ".npz, .csv (aniposelib) or .trc (OpenSim, metres) and print a summary.")
     add_input_arguments(p)
-    lengths = p.add_mutually_exclusive_group()
-    lengths.add_argument("--bone-lengths", metavar="FILE", help="JSON of named bone lengths (calibration units)")
-    lengths.add_argument("--bone-lengths-from", metavar="DIR",
-                         help="estimate the bone lengths from this static-trial keypoint folder (DLT, per-bone "
-                              "median, mirrored average) and write them next to the output")
+    add_bone_length_arguments(p)
     p.add_argument("--method", default="st", help="dlt, ls, st, ... (see st_opt.available_solvers(); default st)")
     p.add_argument("--output", required=True, metavar="FILE", help="output file: .npz, .csv or .trc")
     p.add_argument("--n-steps", type=int, default=None, metavar="N", help="SCA steps for st (default 3)")
