@@ -140,3 +140,19 @@ def test_corrupt_keypoint_json_warns_and_carries_on(small, tmp_path):
     result = io.read_npz(out)
     assert result.joints.shape[0] == 8 and np.isfinite(result.joints).all()
     assert (result.extras["ncams"][3] == 3).all()                         # frame 3 seen by the other three views
+
+
+def test_progress_bar_goes_to_its_stream_only_after_the_delay():
+    import io as _io
+    from st_opt.cli._common import Progress
+    quiet, loud = _io.StringIO(), _io.StringIO()
+    bar = Progress("reading", 10, stream=quiet, delay=3600.0)
+    for i in range(10):
+        bar.update(i + 1)
+    bar.close()
+    assert quiet.getvalue() == ""                                  # short work: nothing drawn
+    bar = Progress("reading", 10, stream=loud, delay=0.0)
+    for i in range(10):
+        bar.update(i + 1)
+    bar.close()
+    assert "reading [" in loud.getvalue() and "10/10" in loud.getvalue() and loud.getvalue().endswith("\n")
