@@ -22,15 +22,29 @@ from .result import KKT
 __all__ = ["objective_value", "reprojection_error", "kkt", "least_squares_multipliers"]
 
 
+def _located(joints: np.ndarray):
+    """Joints with NaN replaced by 0, and the (F, J) mask of the finite ones."""
+    finite = np.all(np.isfinite(joints), axis=-1)
+    return np.where(finite[..., None], joints, 0.0), finite
+
+
 def objective_value(problem, joints: np.ndarray) -> np.ndarray:
-    """The algebraic objective of Eq. (4) per frame, shape (F,)."""
-    return problem.objective.value(joints)
+    """The algebraic objective of Eq. (4) per frame, shape (F,).
+
+    Joints that are NaN (not determined, see ``Result.joint_status``) contribute
+    nothing; a frame with no finite joint gives NaN.
+    """
+    X, finite = _located(joints)
+    r = problem.objective.residuals(X)
+    terms = problem.confidences * np.einsum("fcjr,fcjr->fcj", r, r) * finite[:, None, :]
+    return np.where(finite.any(axis=1), terms.sum(axis=(1, 2)), np.nan)
 
 
 def reprojection_error(problem, joints: np.ndarray) -> np.ndarray:
-    """Mean pixel distance over observed keypoints (confidence > 0), per frame, shape (F,)."""
-    d = pixel_residuals(problem.projections, problem.keypoints, joints)
-    seen = problem.confidences > 0
+    """Mean pixel distance over observed keypoints (confidence > 0) of finite joints, per frame, shape (F,)."""
+    X, finite = _located(joints)
+    d = pixel_residuals(problem.projections, problem.keypoints, X)
+    seen = (problem.confidences > 0) & finite[:, None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(seen, d, 0.0).sum(axis=(1, 2)) / seen.sum(axis=(1, 2))
 
@@ -81,8 +95,7 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None) -> K
     def stationarity():
         b, grad = gradient()
         r = grad + 2.0 * lam()[..., None] * b
-        scale = np.maximum(np.max(np.abs(grad), axis=(1, 2)), np.finfo(float).tiny)
-        return np.max(np.abs(r), axis=(1, 2)) / scale
+        return np.max(np.abs(r), axis=(1, 2)) / _gradient_scale(problem, grad)
 
     compute = {"stationarity": stationarity, "multipliers": lam,
                "min_eig": lambda: min_eigenvalue(problem.reduced.A, lam())}
@@ -96,6 +109,13 @@ def _unconstrained_stationarity(problem, joints):
         return np.max(np.abs(grad), axis=(1, 2)) / np.max(np.abs(red.beta), axis=(1, 2))
 
 
+def _gradient_scale(problem, grad):
+    """``||grad f||_inf``, floored at 1e-6 of ``||beta||_inf`` (the gradient at zero-length bones) so
+    that noise-free data, whose optimum has a vanishing gradient, do not divide rounding by rounding."""
+    floor = 1e-6 * np.max(np.abs(problem.reduced.beta), axis=(1, 2))
+    return np.maximum(np.max(np.abs(grad), axis=(1, 2)), np.maximum(floor, np.finfo(float).tiny))
+
+
 def min_eigenvalue(A: np.ndarray, multipliers: np.ndarray) -> np.ndarray:
     """Smallest eigenvalue of ``A + 2 Lambda`` per frame (NaN where the multipliers are not finite)."""
     F, n, _ = A.shape
@@ -106,4 +126,108 @@ def min_eigenvalue(A: np.ndarray, multipliers: np.ndarray) -> np.ndarray:
         diag = np.repeat(2.0 * multipliers[ok], 3, axis=1)
         M[:, np.arange(n), np.arange(n)] += diag
         out[ok] = np.linalg.eigvalsh(M)[:, 0]
+    return out
+
+
+class Comparison(list):
+    """The rows of :func:`compare`: a list of dicts, one per method, that prints as a table.
+
+    Per-frame quantities are arrays of shape (F,) for a batched problem and scalars for a
+    single frame. The table summarises batched values (medians, maxima, shares).
+    """
+
+    reference: str = ""
+
+    def table(self) -> str:
+        cols = ["method", "status", "objective", "gap", "distance", "feasibility", "stationarity",
+                "lower_bound", "certified", "ms/frame"]
+        lines = []
+        for row in self:
+            F = np.size(row["objective"])
+            med = lambda v: float(np.nanmedian(v)) if np.size(v) and not np.all(np.isnan(v)) else float("nan")
+            mx = lambda v: float(np.nanmax(v)) if np.size(v) and not np.all(np.isnan(v)) else float("nan")
+            counts = {}
+            for s in np.atleast_1d(row["status"]):
+                counts[str(s)] = counts.get(str(s), 0) + 1
+            lines.append([
+                row["method"], ",".join(f"{k}:{v}" for k, v in sorted(counts.items())),
+                f"{med(row['objective']):.6g}", f"{med(row['gap']):+.2e}", f"{mx(row['distance']):.3g}",
+                f"{mx(row['feasibility']):.2e}", f"{med(row['stationarity']):.1e}",
+                f"{med(row['lower_bound']):.6g}", f"{np.mean(row['certified']):.0%}",
+                f"{1e3 * row['time'] / max(F, 1):.3g}"])
+        widths = [max(len(c), *(len(l[i]) for l in lines)) for i, c in enumerate(cols)]
+        head = "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(cols, widths)))
+        body = ["  ".join(v.ljust(w) if i < 2 else v.rjust(w) for i, (v, w) in enumerate(zip(l, widths)))
+                for l in lines]
+        note = (f"reference: {self.reference}; gap = (f - f_ref)/|f_ref| (median), distance = max joint distance "
+                f"to the reference (max over frames), feasibility = max | |b_j| - L_j | (max), stationarity "
+                f"relative (median)")
+        return "\n".join([head] + body + [note])
+
+    def __str__(self) -> str:
+        return self.table()
+
+    def per_frame_rows(self) -> list[dict]:
+        """Long format: one dict per (method, frame), for CSV files."""
+        out = []
+        keys = ("objective", "gap", "distance", "feasibility", "stationarity", "lower_bound", "certified",
+                "reprojection_error", "status")
+        for row in self:
+            F = np.size(row["objective"])
+            for f in range(F):
+                item = {"method": row["method"], "frame": f}
+                for k in keys:
+                    v = np.atleast_1d(row[k])[f]
+                    item[k] = str(v) if k == "status" else (bool(v) if k == "certified" else float(v))
+                out.append(item)
+        return out
+
+
+def compare(problem, methods=("dlt", "ls", "st", "newton", "ipopt"), reference: str = "ipopt",
+            threads: int | None = None) -> Comparison:
+    """Solve one problem with several methods and measure each against a reference.
+
+    Parameters
+    ----------
+    problem : Problem
+    methods : sequence
+        Method names, or ``(label, method, options)`` tuples to run a method with options
+        (e.g. ``("st9", "st", {"n_steps": 9})``).
+    reference : str
+        The label (or method name) whose solution the others are measured against; it is
+        solved too if it is not among ``methods``.
+
+    Returns
+    -------
+    Comparison
+        One row per method with ``method``, ``objective``, ``gap`` = (f - f_ref) / |f_ref|,
+        ``distance`` (max joint distance to the reference, in length units), ``feasibility``,
+        ``stationarity``, ``lower_bound``, ``certified``, ``time`` (seconds, whole call),
+        ``status``, ``reprojection_error``, ``result`` (the full :class:`~st_opt.Result`).
+    """
+    from .solvers import solve
+    specs = []
+    for m in methods:
+        if isinstance(m, str):
+            specs.append((m, m, {}))
+        elif isinstance(m, (tuple, list)) and len(m) == 3 and isinstance(m[2], dict):
+            specs.append((str(m[0]), str(m[1]), dict(m[2])))
+        else:
+            from .exceptions import ProblemError
+            raise ProblemError(f"methods: expected method names or (label, method, options) tuples, got {m!r}")
+    results = {label: solve(problem, method, threads=threads, **opts) for label, method, opts in specs}
+    if reference not in results:
+        results[reference] = solve(problem, reference, threads=threads)
+    ref = results[reference]
+    out = Comparison()
+    out.reference = reference
+    for label, _, _ in specs:
+        res = results[label]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            gap = (np.asarray(res.objective) - np.asarray(ref.objective)) / np.abs(ref.objective)
+            dist = np.nanmax(np.linalg.norm(np.asarray(res.joints) - np.asarray(ref.joints), axis=-1), axis=-1)
+        out.append({"method": label, "objective": res.objective, "gap": gap, "distance": dist,
+                    "feasibility": res.kkt.feasibility, "stationarity": res.kkt.stationarity,
+                    "lower_bound": res.lower_bound, "certified": res.certified, "time": res.solve_time,
+                    "status": res.status, "reprojection_error": res.reprojection_error, "result": res})
     return out

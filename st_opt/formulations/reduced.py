@@ -22,6 +22,18 @@ The tree structure makes everything cheap. In joint coordinates
 
 Bone-vector arrays have shape (F, J-1, 3); the flattened (dense) order is
 bone-major, ``3*k + axis``, as in the official implementation.
+
+Joints seen by fewer than two views
+-----------------------------------
+Such a joint's :math:`H_i` is singular (rank 2 with one view, 0 with none), and
+so is A (Property 1). We regularise it: :math:`H_i + \mu I` and
+:math:`g_i - \mu c`, a prior :math:`\mu \|X_i - c\|^2` towards the centroid c of
+the frame's well-observed joints, with :math:`\mu = 10^{-6}` times their mean
+:math:`\mathrm{tr}(H)/3`. The prior is far too weak to move a joint its data
+determine; along an unobserved direction it only breaks the tie, and the bone
+constraints do the placing: a one-view joint lands where its ray meets the
+sphere of its bone length, a joint seen by no view at its bone length from its
+parent, towards c. Well-observed joints are untouched.
 """
 
 from __future__ import annotations
@@ -53,14 +65,20 @@ class ReducedQuadratic:
         The per-joint least-squares points :math:`\\hat X_i`.
     """
 
-    def __init__(self, skeleton: Skeleton, objective: AlgebraicObjective):
+    #: Strength of the prior on under-observed joints, relative to the observed ones' mean curvature.
+    PRIOR_WEIGHT = 1e-6
+
+    def __init__(self, skeleton: Skeleton, objective: AlgebraicObjective, determined: np.ndarray | None = None):
         self.skeleton = skeleton
         self.objective = objective
-        H = objective.hessian_blocks
+        H, g = objective.hessian_blocks, objective.linear_terms
+        self._prior = None          # (mu (F, 1), centre (F, 3), mask (F, J)) of the weak prior
+        if determined is not None and not determined.all():
+            H, g, self._prior = _regularise(H, g, determined, self.PRIOR_WEIGHT)
         self.H = H
         self.H_inv = inv3(H)
         self._half_H_inv = 0.5 * self.H_inv
-        self.joint_minimisers = -np.einsum("fjab,fjb->fja", self.H_inv, objective.linear_terms)
+        self.joint_minimisers = -np.einsum("fjab,fjb->fja", self.H_inv, g)
         self._S = skeleton.incidence()            # (J-1, J)
         self._R = skeleton.paths()                # (J, J-1)
         self.root_hessian = H.sum(axis=1)         # (F, 3, 3), sum_i H_i
@@ -69,8 +87,17 @@ class ReducedQuadratic:
 
     @cached_property
     def minimum(self) -> np.ndarray:
-        """:math:`f(b_0)`, the unconstrained minimum of Eq. (4), shape (F,)."""
-        return self.objective.value(self.joint_minimisers)
+        """:math:`f(b_0)`, the unconstrained minimum of Eq. (4) (with the prior of
+        under-observed joints, see the module notes), shape (F,)."""
+        e = self.joint_minimisers
+        return self.objective.value(e) + self._prior_value(e)
+
+    def _prior_value(self, X):
+        if self._prior is None:
+            return 0.0
+        mu, c, mask = self._prior
+        d = X - c[:, None, :]
+        return mu * np.einsum("fj,fja,fja->f", mask, d, d)
 
     @property
     def n_frames(self) -> int:
@@ -169,3 +196,134 @@ class ReducedQuadratic:
     def gradient(self, b: np.ndarray) -> np.ndarray:
         """:math:`A b - \\beta`, shape (F, J-1, 3)."""
         return self.A_apply((b - self.b0)[..., None])[..., 0]
+
+
+def _regularise(H, g, determined, weight):
+    """Add the weak prior of the module notes to joints not ``determined`` (F, J) by the data.
+
+    Returns the regularised H and g and the prior's (mu, centre, mask) for evaluating it.
+    """
+    F, J = determined.shape
+    H = np.array(H)
+    g = np.array(g)
+    det = determined.astype(float)
+    n_det = det.sum(axis=1)
+    trace = np.einsum("fjaa->fj", H) / 3.0
+    with np.errstate(invalid="ignore", divide="ignore"):
+        scale = np.where(n_det > 0, (trace * det).sum(axis=1) / n_det, trace.mean(axis=1))
+    scale = np.where(scale > 0, scale, 1.0)
+    mu = weight * scale                                                   # (F,)
+    X = np.zeros((F, J, 3))
+    ok = determined
+    X[ok] = -np.linalg.solve(H[ok], g[ok][..., None])[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.where(n_det[:, None] > 0, np.einsum("fj,fja->fa", det, X) / n_det[:, None], 0.0)
+    under = ~determined
+    m = mu[:, None] * under                                               # (F, J)
+    H[..., [0, 1, 2], [0, 1, 2]] += m[..., None]
+    g -= m[..., None] * c[:, None, :]
+    return H, g, (mu[:, None], c, under.astype(float))
+
+
+class TreeFactorization:
+    r"""The Hessian of the Lagrangian in joint coordinates, factorised along the tree.
+
+    For multipliers :math:`\lambda` of the bone constraints, the Lagrangian
+    :math:`f + \sum_j \lambda_j (\|b_j\|^2 - L_j^2)` has, in joint coordinates,
+    the Hessian :math:`2M` with
+
+    .. math::
+
+        M = \mathrm{blockdiag}(H_i) + (S^T \Lambda S) \otimes I_3,
+
+    block-diagonal plus :math:`\lambda` times a tree Laplacian. Eliminating joints
+    from the leaves to the root creates no fill-in: each step is a 3x3 Schur
+    complement :math:`D_p \leftarrow D_p - \lambda_i^2 D_i^{-1}`. M is positive
+    definite exactly when every pivot :math:`D_i` is, which is also when
+    :math:`A + 2\Lambda` is (the root block :math:`\sum_i H_i` is unaffected by
+    :math:`\lambda`). In bone coordinates
+    :math:`(A + 2\Lambda)^{-1} = \tfrac12 S M^{-1} S^T`.
+
+    Parameters
+    ----------
+    red : ReducedQuadratic
+    lam : ndarray, shape (F', J-1)
+        Multipliers, in bone order.
+    frames : slice or index array
+        The frames of ``red`` that ``lam`` belongs to.
+    """
+
+    def __init__(self, red: "ReducedQuadratic", lam: np.ndarray, frames=slice(None)):
+        skel = self.skeleton = red.skeleton
+        F = lam.shape[0]
+        self.lam_joint = np.zeros((skel.n_joints, F))           # multiplier of the bone ending at each joint
+        self.lam_joint[skel.bones] = lam.T
+        shift = np.zeros((skel.n_joints, F))                    # each bone adds lambda at both of its joints
+        shift[skel.bones] += lam.T
+        np.add.at(shift, skel.bone_parents, lam.T)
+        D = np.ascontiguousarray(np.swapaxes(red.H[frames], 0, 1))  # (J, F, 3, 3): joint-major, contiguous
+        D[..., [0, 1, 2], [0, 1, 2]] += shift[..., None]
+        self.Dinv = np.empty_like(D)
+        self._minors_ok = np.ones(F, dtype=bool)
+        parents = skel.parents
+        for i in skel.order[::-1]:                               # leaves first
+            Di = D[i]
+            self.Dinv[i], det = inv3(Di, with_det=True)
+            self._minors_ok &= (Di[:, 0, 0] > 0) & (Di[:, 0, 0] * Di[:, 1, 1] - Di[:, 0, 1] * Di[:, 1, 0] > 0) & (det > 0)
+            if i != skel.root:
+                li = self.lam_joint[i][:, None, None]
+                D[parents[i]] -= (li * li) * self.Dinv[i]
+        self.pivots = D
+
+    def subset(self, index) -> "TreeFactorization":
+        """The factorisation of some of its frames (a copy)."""
+        out = object.__new__(TreeFactorization)
+        out.skeleton = self.skeleton
+        out.lam_joint = self.lam_joint[:, index]
+        out.Dinv = self.Dinv[:, index]
+        out.pivots = self.pivots[:, index]
+        out._minors_ok = self._minors_ok[index]
+        return out
+
+    def assign(self, index, other: "TreeFactorization") -> None:
+        """Replace the factorisation of frames ``index`` by ``other``'s."""
+        self.lam_joint[:, index] = other.lam_joint
+        self.Dinv[:, index] = other.Dinv
+        self.pivots[:, index] = other.pivots
+        self._minors_ok[index] = other._minors_ok
+
+    def positive_definite(self) -> np.ndarray:
+        """Per frame, whether M (equivalently :math:`A + 2\\Lambda`) is positive definite
+        (Sylvester's criterion on every 3x3 pivot)."""
+        return self._minors_ok.copy()
+
+    def _forward(self, R):
+        """:math:`L^{-1} R` of the factorisation :math:`M = L D L^T`, joint-major (J, F, 3, k)."""
+        parents = self.skeleton.parents
+        r = np.ascontiguousarray(np.swapaxes(R, 0, 1))         # (J, F, 3, k), a copy
+        for i in self.skeleton.order[::-1][:-1]:                 # fold children into parents
+            r[parents[i]] += self.lam_joint[i][:, None, None] * np.matmul(self.Dinv[i], r[i])
+        return r
+
+    def solve(self, R: np.ndarray) -> np.ndarray:
+        """Solve :math:`M X = R` for R of shape (F, J, 3, k); returns X of the same shape."""
+        skel = self.skeleton
+        parents = skel.parents
+        r = self._forward(R)
+        X = np.empty_like(r)
+        X[skel.root] = np.matmul(self.Dinv[skel.root], r[skel.root])
+        for i in skel.order[1:]:                                 # back substitution, root first
+            X[i] = np.matmul(self.Dinv[i], r[i] + self.lam_joint[i][:, None, None] * X[parents[i]])
+        return np.swapaxes(X, 0, 1)
+
+    def quadratic_form(self, R: np.ndarray) -> np.ndarray:
+        """:math:`R^T M^{-1} R` for R of shape (F, J, 3, k), shape (F, k, k).
+
+        With :math:`M = L D L^T` this is :math:`(L^{-1}R)^T D^{-1} (L^{-1}R)`: the forward pass only.
+        """
+        Z = self._forward(R)                                     # (J, F, 3, k)
+        W = np.matmul(self.Dinv, Z)
+        J, F, _, k = Z.shape
+        Zf = Z.transpose(1, 0, 2, 3).reshape(F, 3 * J, k)
+        Wf = W.transpose(1, 0, 2, 3).reshape(F, 3 * J, k)
+        return np.matmul(Zf.transpose(0, 2, 1), Wf)
