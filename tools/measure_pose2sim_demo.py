@@ -1,8 +1,10 @@
 """The issue's acceptance numbers on ../shared/data/pose2sim-demo, measured through the command line.
 
-Run from the project root:  python tools/measure_pose2sim_demo.py [../shared/data/pose2sim-demo] [extra st-opt args]
+Run from the project root:
+    python tools/measure_pose2sim_demo.py [../shared/data/pose2sim-demo] [--methods dlt,st] [extra st-opt args]
 
-Runs `st-opt triangulate ... --method dlt` and `... --method st` (npz outputs in a temporary folder)
+Runs `st-opt triangulate ... --method dlt`, `... --method st` and, when registered, `--method newton`
+(npz outputs in a temporary folder)
 and prints, per method: frames, frames whose body joints are complete (every joint finite and seen by
 >= 2 views), MBLS (mm), median reprojection error (px), and the median distance (mm) to Pose2Sim's
 own triangulation pose2sim-output/Balancing_for_IK.trc after a rigid alignment (Kabsch, least squares
@@ -16,7 +18,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from st_opt import io, metrics, skeletons  # noqa: E402
+MBLS_NOTE = ("MBLS: sqrt of the mean over bones of each bone's length variance over the frames where it is finite "
+             "(st_opt.metrics.mbls when no joint is NaN)")
+from st_opt import available_solvers, io, skeletons  # noqa: E402
 from st_opt.cli import main  # noqa: E402
 
 src = Path(sys.argv[1] if len(sys.argv) > 1 else "../shared/data/pose2sim-demo")
@@ -27,7 +31,11 @@ peer = trc.world("mm", axes="opensim")
 idx = [skel.joint_index(m) for m in trc.markers]
 rows = {}
 with tempfile.TemporaryDirectory() as tmp:
-    for method in ("dlt", "st"):
+    methods = [m for m in ("dlt", "st", "newton") if m in available_solvers()]
+    if "--methods" in extra:
+        i = extra.index("--methods")
+        methods, extra = extra[i + 1].split(","), extra[:i] + extra[i + 2:]
+    for method in methods:
         out = Path(tmp) / f"{method}.npz"
         args = ["triangulate", "--calibration", str(src / "calibration" / "Calib.qca.txt"), "--keypoints",
                 str(src / "balancing"), "--skeleton", "body25b", "--bone-lengths-from", str(src / "static"),
@@ -44,10 +52,13 @@ with tempfile.TemporaryDirectory() as tmp:
         R = Vt.T @ np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))]) @ U.T
         dist = np.linalg.norm((A - ca) @ R.T + cb - B, axis=1)
         complete = np.all(np.isfinite(res.joints), axis=(1, 2)) & (res.extras["ncams"] >= 2).all(axis=1)
-        rows[method] = (len(res.joints), int(complete.sum()), metrics.mbls(skel, res.joints),
+        lengths = skel.bone_lengths(res.joints)                # MBLS over the frames where a bone is finite
+        mbls = float(np.sqrt(np.nanmean(np.nanvar(lengths, axis=0))))
+        rows[method] = (len(res.joints), int(complete.sum()), mbls,
                         float(np.median(res.extras["reprojection_error"])), float(np.median(dist)))
 print(f"\n{'method':>6} {'frames':>6} {'complete':>8} {'MBLS mm':>8} {'reproj px':>9} {'to Pose2Sim mm':>14}")
 for m, (F, c, mb, rp, d) in rows.items():
     print(f"{m:>6} {F:6d} {c:8d} {mb:8.3f} {rp:9.2f} {d:14.1f}")
+print(MBLS_NOTE)
 print(f"MBLS st / dlt = {rows['st'][2] / rows['dlt'][2]:.4f};  reprojection st - dlt = "
       f"{rows['st'][3] - rows['dlt'][3]:+.2f} px")

@@ -149,7 +149,20 @@ def complete_frames(recording, result=None) -> np.ndarray:
     ok = recording.view_counts().min(axis=1) >= 2
     if result is not None:
         ok &= result.frame_ok & np.all(np.isfinite(result.joints), axis=(1, 2))
+        status = getattr(result, "joint_status", None)
+        if status is not None:
+            ok &= np.all(np.asarray(status, dtype=str) == "observed", axis=1)
     return ok
+
+
+def finite_mbls(skeleton, joints) -> float:
+    """MBLS (:func:`st_opt.metrics.mbls`) with each bone's variance taken over the frames where it is finite."""
+    lengths = skeleton.bone_lengths(joints)
+    if np.isfinite(lengths).all():
+        return metrics.mbls(skeleton, joints)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        return float(np.sqrt(np.nanmean(np.nanvar(lengths, axis=0))))
 
 
 def joint_errors(problem, joints):
@@ -170,7 +183,8 @@ def summary_lines(recording, result, skeleton, reference_lengths=None) -> list[s
              f"frames with every joint seen by >= 2 views and solved: {int(complete_frames(recording, result).sum())}"
              f" of {F}",
              f"median reprojection error: {np.nanmedian(result.reprojection_error):.2f} px",
-             f"MBLS (bone-length stability): {metrics.mbls(skeleton, result.joints):.3f} {recording.units}"]
+             f"MBLS (bone-length stability): {finite_mbls(skeleton, result.joints):.3f} {recording.units}"
+             + ("" if np.isfinite(result.joints).all() else " (over the frames where each bone is finite)")]
     if reference_lengths is not None:
         lines.append(f"PIB (bones within 0.8-1.2 of the given lengths): "
                      f"{100 * metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")

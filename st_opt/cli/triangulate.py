@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import numpy as np
+
 from ..exceptions import DataError
 
 
@@ -25,9 +27,12 @@ def run(args) -> int:
     problem = rec.problem(lengths)
     result = solve_with_progress(problem, args.method, **options)
     error, ncams = joint_errors(problem, result.joints)
+    extras = {"reprojection_error": result.reprojection_error, "method": args.method}
+    if getattr(result, "joint_status", None) is not None:
+        extras["joint_status"] = np.asarray(result.joint_status, dtype=str)      # (F, J): observed, one_view, unseen
     write_result(output, skel, result.joints, status=[str(s) for s in result.status], bone_lengths=lengths,
                  units=rec.units, frames=rec.frames, error=error, ncams=ncams, rate=args.rate, axes=args.axes,
-                 reprojection_error=result.reprojection_error, method=args.method)
+                 **extras)
     print(f"{args.method} on {rec.cameras.n_cameras} cameras, skeleton {args.skeleton}: wrote {output} "
           f"({'metres' if output.suffix.lower() == '.trc' else rec.units})")
     for line in summary_lines(rec, result, skel, lengths):
