@@ -14,7 +14,7 @@ import pytest
 
 import st_opt
 from st_opt.cli import main
-from st_opt.cli.demo import METHODS, demo_methods
+from st_opt.cli.demo import METHODS
 from st_opt.experiments.real_sample import run_sample, sample_files
 
 from conftest import ROOT, SHARED
@@ -29,7 +29,7 @@ def test_demo_prints_the_methods_and_writes_the_figures(tmp_path, capsys):
     for column in ("MBLS", "PIB", "reproj", "certified"):
         assert column in header
     rows = {line.split()[0]: line.split() for line in out.splitlines() if line.split()[:1] in ([m] for m in METHODS)}
-    assert set(rows) == set(demo_methods()) and {"dlt", "st"} <= set(rows)
+    assert set(rows) == set(METHODS) == {"dlt", "st", "newton"}
     assert float(rows["st"][1]) < 0.2 * float(rows["dlt"][1])            # MBLS: st holds the lengths, dlt does not
     figures = sorted(p.name for p in (tmp_path / "figs").iterdir())
     assert figures == ["bone_lengths.png", "reprojection_cam_01.png", "skeleton_3d.png"]

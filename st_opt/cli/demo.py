@@ -7,15 +7,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
-#: Methods the demo compares. Until a method is registered it is left out of the table
-#: (see :func:`demo_methods`).
+#: Methods the demo compares.
 METHODS = ("dlt", "st", "newton")
-
-
-def demo_methods() -> list[str]:
-    """:data:`METHODS` that are registered (``st_opt.available_solvers()``)."""
-    from ..solvers import available_solvers
-    return [m for m in METHODS if m in available_solvers()]
 
 
 def run(args) -> int:
@@ -24,11 +17,9 @@ def run(args) -> int:
     from ..experiments.real_sample import format_rows, run_sample, sample_files
     from ._common import Progress, warnings_to_stderr
     warnings_to_stderr()
-    methods = demo_methods()
-    missing = [m for m in METHODS if m not in methods]
-    bar = Progress("solving the sample", len(methods))
+    bar = Progress("solving the sample", len(METHODS))
     try:
-        rows, figures = run_sample(methods, output_dir=args.output_dir, progress=bar)
+        rows, figures = run_sample(METHODS, output_dir=args.output_dir, progress=bar)
     finally:
         bar.close()
     files = sample_files()
@@ -36,8 +27,6 @@ def run(args) -> int:
           f"{files['license']}): 100 frames, OpenPose BODY_25B, bone lengths from the static trial "
           "(DLT, per-bone median, mirrored average); lengths in mm")
     print(format_rows(rows))
-    if missing:
-        print(f"(not registered, left out: {', '.join(missing)})")
     print("figures: " + ", ".join(str(f) for f in figures))
     return 0
 
