@@ -17,7 +17,7 @@ from ..exceptions import StOptError
 __all__ = ["main", "build_parser"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS = ["triangulate", "bone_lengths", "demo"]
+SUBCOMMANDS = ["triangulate", "compare", "bone_lengths", "demo"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,50 @@
+"""``st-opt compare``: several methods on one recording, measured against a reference."""
+
+from __future__ import annotations
+
+import csv
+
+
+def run(args) -> int:
+    from .. import compare as compare_methods
+    from ..exceptions import DataError
+    from ..io._atomic import atomic_write
+    from ..solvers import get_solver
+    from ._common import check_output_folder, load, resolve_bone_lengths, warnings_to_stderr
+    warnings_to_stderr()
+    output = check_output_folder(args.output)
+    if output.suffix.lower() != ".csv":
+        raise DataError(f"--output: expected a .csv file, got {output}")
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    for m in methods + [args.reference]:
+        get_solver(m)                                  # refuse unknown methods before reading anything
+    rec = load(args.calibration, args.keypoints, args.skeleton, args.min_confidence, args.association_threshold,
+               args.units)
+    lengths = resolve_bone_lengths(args, rec, output)
+    rows = compare_methods(rec.problem(lengths), methods, reference=args.reference)
+    per_frame = rows.per_frame_rows()
+    fields = list(per_frame[0])
+    with atomic_write(output, "w", newline="") as fh:
+        writer = csv.DictWriter(fh, fieldnames=fields)
+        writer.writeheader()
+        writer.writerows(per_frame)
+    print(f"{len(methods)} method(s) on {rec.cameras.n_cameras} cameras, {len(rec.frames)} frames, skeleton "
+          f"{args.skeleton}; objective of Eq. (4); lengths in {rec.units}")
+    print(rows.table())
+    print(f"per-frame rows: {output}")
+    return 0
+
+
+def register(sub) -> None:
+    from ._common import add_bone_length_arguments, add_input_arguments
+    p = sub.add_parser("compare", help="run several methods on a recording and compare them",
+                       description="Solve a recording with several methods and measure each against a reference "
+                                   "(objective gap, joint distance, feasibility, KKT stationarity, lower bounds, "
+                                   "certificates, time). Prints the table and writes one CSV row per method and "
+                                   "frame.")
+    add_input_arguments(p)
+    add_bone_length_arguments(p)
+    p.add_argument("--methods", default="dlt,st,newton,ipopt", help="comma-separated methods (default dlt,st,newton,ipopt)")
+    p.add_argument("--reference", default="ipopt", help="the method the others are measured against (default ipopt)")
+    p.add_argument("--output", required=True, metavar="FILE", help="CSV of per-frame rows")
+    p.set_defaults(func=run)
