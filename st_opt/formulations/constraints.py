@@ -556,10 +556,13 @@ class BoneLengthPrior(Constraint):
         return out
 
     def casadi_parameter_count(self) -> int:
-        return self.skeleton.n_bones + 1
+        return 2 * self.skeleton.n_bones + 1
 
     def casadi_parameters(self, frames):
-        return np.column_stack([self.lengths[frames], self.kappa[frames]])
+        """Per frame: the prior means, the standard deviations and kappa (all data, none compiled in)."""
+        n = len(np.atleast_1d(np.arange(self.lengths.shape[0])[frames]))
+        return np.column_stack([self.lengths[frames], np.broadcast_to(self.sigma, (n, self.sigma.size)),
+                                self.kappa[frames]])
 
     def casadi_objective(self, joints, params):
         """The prior term for one frame (unscaled objective units)."""
@@ -567,8 +570,8 @@ class BoneLengthPrior(Constraint):
         skel = self.skeleton
         nb = skel.n_bones
         b = joints[skel.bones.tolist(), :] - joints[skel.bone_parents.tolist(), :]
-        z = (ca.sqrt(ca.sum2(b * b)) - params[:nb]) / ca.DM(self.sigma)
-        return params[nb] * ca.sumsqr(z)
+        z = (ca.sqrt(ca.sum2(b * b)) - params[:nb]) / params[nb:2 * nb]
+        return params[2 * nb] * ca.sumsqr(z)
 
     def casadi_expression(self, joints, params, shared=None):
         import casadi as ca
