@@ -27,7 +27,7 @@ from .formulations.objectives import project as _project
 from .skeleton import Skeleton
 from . import skeletons
 
-__all__ = ["PAPER_K", "camera_ring", "project", "add_noise", "base_poses", "subject_bone_lengths",
+__all__ = ["PAPER_K", "camera_ring", "project", "add_noise", "add_outliers", "base_poses", "subject_bone_lengths",
            "sample_poses", "VirtualScene", "scene"]
 
 #: The intrinsics of the paper's virtual cameras (pixels).
@@ -84,6 +84,42 @@ def add_noise(keypoints, sigma: float, rng: np.random.Generator) -> np.ndarray:
     if not np.isfinite(sigma) or sigma < 0:
         raise ProblemError(f"sigma: expected a non-negative pixel standard deviation, got {sigma!r}")
     return x + sigma * rng.standard_normal(x.shape)
+
+
+def add_outliers(keypoints, skeleton: Skeleton, fraction: float, rng: np.random.Generator,
+                 far=(100.0, 400.0)):
+    """Replace a share of observations by gross errors, as detectors make them.
+
+    Each chosen observation becomes, with equal odds, a *far point* (moved by a uniform
+    100-400 px in each image axis, random signs) or a *left/right swap* (the keypoint of
+    its mirrored joint in the same view); joints without a mirror always get a far point.
+
+    Parameters
+    ----------
+    keypoints : ndarray, shape (F, C, J, 2), pixels
+    skeleton : Skeleton (its ``symmetric_pairs`` define the mirrors)
+    fraction : float in [0, 1]
+    rng : numpy Generator
+
+    Returns
+    -------
+    keypoints : ndarray, shape (F, C, J, 2)
+    outlier : ndarray of bool, shape (F, C, J)
+    """
+    x = as_float_array(keypoints, "keypoints")
+    if not 0.0 <= fraction <= 1.0:
+        raise ProblemError(f"fraction: expected a share in [0, 1], got {fraction!r}")
+    mirror = np.arange(skeleton.n_joints)
+    for a, b in skeleton.symmetric_pairs:
+        mirror[a], mirror[b] = b, a
+    outlier = rng.random(x.shape[:-1]) < fraction
+    swap = outlier & (rng.random(x.shape[:-1]) < 0.5) & (mirror != np.arange(skeleton.n_joints))
+    out = x.copy()
+    out[swap] = x[:, :, mirror][swap]
+    shift = rng.uniform(*far, size=x.shape) * rng.choice([-1.0, 1.0], size=x.shape)
+    farpts = outlier & ~swap
+    out[farpts] = x[farpts] + shift[farpts]
+    return out, outlier
 
 
 @lru_cache(maxsize=1)

@@ -97,7 +97,7 @@ def solvers_supporting(kinds: tuple[type, ...], with_lengths: bool = False) -> l
     return out
 
 
-def solve(problem, method: str = "st", threads: int | None = None, **options) -> Result:
+def solve(problem, method: str = "st", threads: int | None = None, robust=None, **options) -> Result:
     """Solve ``problem`` with ``method``.
 
     Parameters
@@ -108,6 +108,9 @@ def solve(problem, method: str = "st", threads: int | None = None, **options) ->
     threads : int, optional
         Threads for blocks of frames (vectorised methods only); default: the
         core count, or ``ST_OPT_THREADS``. Results do not depend on it.
+    robust : bool or float, optional
+        Reject outlier observations by re-projection gating and re-solve
+        (:mod:`st_opt.robust`); a number sets the threshold in pixels.
     **options
         Method options; an unknown option raises :class:`~st_opt.UnsupportedError`.
 
@@ -124,6 +127,9 @@ def solve(problem, method: str = "st", threads: int | None = None, **options) ->
     solver.check(problem)
     opts = solver.options(options)
     n_threads = check_threads(threads)
+    if robust is not None and robust is not False:
+        from ..robust import solve_robust
+        return solve_robust(problem, method, threshold=None if robust is True else robust, threads=threads, **opts)
     blocks = frame_blocks(problem.n_frames, n_threads) if solver.parallel_frames else [slice(0, problem.n_frames)]
     parts = [problem] if len(blocks) == 1 else [problem.subset(b) for b in blocks]
     start = time.perf_counter()

@@ -70,9 +70,12 @@ class StructuralTriangulation(Solver):
     fallback : {"newton", "none"}, default "newton"
         SCA is watched step by step: a frame *diverges* when a step grows the largest
         bone-length error by more than half, when it ends with a larger error than the
-        unconstrained start, or when it turns non-finite. Such frames are re-solved with
-        ``newton`` (recorded in ``extras["fallback"]``); with ``"none"`` they keep the SCA
-        result and the status ``numerical_error``.
+        unconstrained start, or when it turns non-finite. A frame with a joint seen by
+        fewer than two views, or by views whose rays are nearly parallel, makes A
+        (nearly) singular (Property 1), where the linearisation of Eq. (14) does not
+        hold. Such frames are re-solved with ``newton`` (recorded in
+        ``extras["fallback"]``); with ``"none"`` they keep the SCA result and the status
+        ``numerical_error``.
     """
 
     name = "st"
@@ -99,6 +102,11 @@ class StructuralTriangulation(Solver):
             bones[sl], lam[:, sl], violation[:, sl] = _sca(red, sl, L[sl], int(n_steps), interpolation)
         joints = red.joints(bones)
         diverged = _diverged(violation)
+        # Property 1: where a joint is under-observed or its views are nearly parallel, A is (nearly)
+        # singular and the linearisation behind Eq. (14) is not valid: those frames go to the exact solver.
+        singular = ~problem.determined_joints().all(axis=1) | \
+            (problem.joint_conditioning() < problem.ILL_CONDITIONED).any(axis=1)
+        diverged |= singular & problem.determined_joints().any(axis=1)
         status = Status.array(np.where(diverged, Status.NUMERICAL_ERROR.value, Status.SOLVED.value))
         multipliers = lam[-1]
         extras = {"step_multipliers": lam.transpose(1, 0, 2), "step_feasibility": violation.T,
@@ -106,7 +114,8 @@ class StructuralTriangulation(Solver):
         message = ""
         if diverged.any():
             idx = np.flatnonzero(diverged)
-            message = f"st: SCA diverged in {idx.size} frame(s)"
+            message = (f"st: SCA diverged in {int((diverged & ~singular).sum())} frame(s) and A is (nearly) singular "
+                       f"in {int((diverged & singular).sum())} (under-observed or ill-conditioned joints)")
             if fallback == "newton":
                 from .dual_newton import DualNewton
                 out = DualNewton().run(problem.subset(idx), **DualNewton.defaults)
