@@ -1,8 +1,10 @@
 """Joints seen by fewer than two views: kept, placed or NaN, and flagged (never silently wrong).
 
 Noise-free data, so the full-data solution is the truth. Tolerances: the other joints
-move by at most 0.01 mm when a leaf joint loses views (the weak prior on the leaf,
-1e-6 of the observed curvature, is the only perturbation; measured ~3e-3 mm).
+move by at most 0.05 mm when a leaf joint loses views. The weak prior on the leaf (1e-6 of
+the observed curvature, towards the centroid of the joints, 0.5-1 m away) is the only
+perturbation, and st solves such frames exactly with newton: the prior's pull, passed on
+through the leaf's bone, moves its parent by ~1e-5 of that distance (measured 0.015 mm).
 """
 
 from __future__ import annotations
@@ -49,8 +51,9 @@ def test_st_keeps_the_rest_of_the_skeleton(scene, views):
         warnings.simplefilter("ignore")
         res = st_opt.solve(problem, "st", n_steps=3)
     others = np.delete(res.joints, j, axis=1)
-    assert np.abs(others - np.delete(scene.joints, j, axis=1)).max() < 1e-2
+    assert np.abs(others - np.delete(scene.joints, j, axis=1)).max() < 5e-2
     assert np.all(np.isfinite(res.joints[:, j]))
+    assert res.extras["fallback"].all()                       # A is singular there: solved exactly
     assert set(res.joint_status[:, j]) == {"one_view" if views else "unseen"}
     assert all(s == Status.PARTIAL for s in res.status)
 

@@ -114,8 +114,13 @@ class StructuralTriangulation(Solver):
         message = ""
         if diverged.any():
             idx = np.flatnonzero(diverged)
-            message = (f"st: SCA diverged in {int((diverged & ~singular).sum())} frame(s) and A is (nearly) singular "
-                       f"in {int((diverged & singular).sum())} (under-observed or ill-conditioned joints)")
+            parts = []
+            if (diverged & ~singular).any():
+                parts.append(f"SCA diverged in {int((diverged & ~singular).sum())} frame(s)")
+            if (diverged & singular).any():
+                parts.append(f"A is (nearly) singular in {int((diverged & singular).sum())} frame(s) "
+                             f"(under-observed or ill-conditioned joints)")
+            message = "st: " + " and ".join(parts)
             if fallback == "newton":
                 from .dual_newton import DualNewton
                 out = DualNewton().run(problem.subset(idx), **DualNewton.defaults)
