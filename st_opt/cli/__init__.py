@@ -20,10 +20,17 @@ __all__ = ["main", "build_parser"]
 SUBCOMMANDS = ["triangulate", "compare", "bone_lengths", "demo"]
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with usage errors as one line (``st-opt: error: ...``, exit code 2)."""
+
+    def error(self, message):
+        self.exit(2, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="st-opt", description="Constrained multi-view 3D human pose estimation "
+    parser = _Parser(prog="st-opt", description="Constrained multi-view 3D human pose estimation "
                                      "(Structural Triangulation and exact solvers).")
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name in SUBCOMMANDS:
         importlib.import_module(f"{__name__}.{name}").register(sub)
     return parser

@@ -11,6 +11,7 @@ import numpy as np
 
 from .. import metrics
 from ..exceptions import DataError
+from ..result import Status
 
 __all__ = ["Progress", "add_input_arguments", "add_bone_length_arguments", "resolve_bone_lengths", "load",
            "solve_with_progress", "summary_lines", "complete_frames", "joint_errors", "check_output_folder",
@@ -185,10 +186,31 @@ def summary_lines(recording, result, skeleton, reference_lengths=None) -> list[s
              f"median reprojection error: {np.nanmedian(result.reprojection_error):.2f} px",
              f"MBLS (bone-length stability): {finite_mbls(skeleton, result.joints):.3f} {recording.units}"
              + ("" if np.isfinite(result.joints).all() else " (over the frames where each bone is finite)")]
+    status = np.atleast_1d(np.asarray(result.status, dtype=object))
+    bad = [i for i, st in enumerate(status) if not Status(st).ok]
+    flagged = [i for i, st in enumerate(status) if Status(st) in (Status.PARTIAL, Status.ILL_CONDITIONED)]
+    frames = np.asarray(recording.frames)
+    lines.append(f"frames without a usable solution: {len(bad)}" + (f" (frames {_ranges(frames[bad])})" if bad else ""))
+    if flagged:
+        lines.append(f"frames solved with flagged joints (partial / ill_conditioned): {len(flagged)} "
+                     f"(frames {_ranges(frames[flagged])})")
     if reference_lengths is not None:
         lines.append(f"PIB (bones within 0.8-1.2 of the given lengths): "
                      f"{100 * metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
     return lines
+
+
+def _ranges(indices) -> str:
+    """``0-3, 7, 9-10`` for [0, 1, 2, 3, 7, 9, 10]."""
+    idx = sorted(int(i) for i in indices)
+    out, start = [], None
+    for k, i in enumerate(idx):
+        if start is None:
+            start = i
+        if k + 1 == len(idx) or idx[k + 1] != i + 1:
+            out.append(str(start) if start == i else f"{start}-{i}")
+            start = None
+    return ", ".join(out)
 
 
 def check_output_folder(path) -> Path:

@@ -63,3 +63,21 @@ def _file_mode(path: Path) -> int:
         mask = os.umask(0)
         os.umask(mask)
         return 0o666 & ~mask
+
+
+def read_npz_arrays(path, what: str) -> dict:
+    """All arrays of an ``.npz`` file (no pickles), or a :class:`DataError` naming the file.
+
+    A truncated or corrupt archive can fail in many ways (a bad zip directory, a bad CRC, a
+    broken deflate stream, a malformed array header); each becomes one DataError.
+    """
+    import zipfile
+    import zlib
+
+    import numpy as np
+    try:
+        with np.load(path, allow_pickle=False) as data:
+            return {k: data[k] for k in data.files}
+    except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error, UnicodeDecodeError,
+            NotImplementedError) as exc:
+        raise DataError(f"{path}: cannot read the {what} ({type(exc).__name__}: {exc})") from None

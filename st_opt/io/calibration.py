@@ -21,7 +21,7 @@ import numpy as np
 
 from ..cameras import Cameras
 from ..exceptions import DataError, StOptError
-from ._atomic import atomic_write
+from ._atomic import atomic_write, read_npz_arrays
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -259,18 +259,13 @@ def read_projections(path, units: str | None = None) -> Cameras:
     path = Path(path)
     names = sizes = file_units = None
     if path.name.lower().endswith(".npz"):
-        try:
-            with np.load(path, allow_pickle=False) as data:
-                if "projections" not in data.files:
-                    raise DataError(f"{path}: no 'projections' array; expected (C, 3, 4) projection matrices")
-                P = data["projections"]
-                names = data["names"].tolist() if "names" in data.files else None
-                sizes = data["image_sizes"] if "image_sizes" in data.files else None
-                file_units = str(data["units"]) if "units" in data.files else None
-        except DataError:
-            raise
-        except (OSError, ValueError, EOFError) as exc:
-            raise DataError(f"{path}: cannot read the projection matrices ({exc})") from None
+        data = read_npz_arrays(path, "projection matrices")
+        if "projections" not in data:
+            raise DataError(f"{path}: no 'projections' array; expected (C, 3, 4) projection matrices")
+        P = data["projections"]
+        names = data["names"].tolist() if "names" in data else None
+        sizes = data["image_sizes"] if "image_sizes" in data else None
+        file_units = str(data["units"]) if "units" in data else None
     else:
         try:
             doc = json.loads(path.read_text(encoding="utf-8"))

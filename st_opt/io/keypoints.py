@@ -19,7 +19,7 @@ import numpy as np
 
 from ..cameras import Cameras, check_camera_count
 from ..exceptions import DataError
-from ._atomic import atomic_write
+from ._atomic import atomic_write, read_npz_arrays
 
 __all__ = ["Keypoints", "DataWarning", "read_openpose", "read_keypoints_npz", "write_keypoints_npz",
            "select_subject", "camera_folders"]
@@ -378,11 +378,7 @@ def read_keypoints_npz(path) -> Keypoints:
         Missing, unreadable or malformed files; the message names the file and the key.
     """
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise DataError(f"{path}: cannot read the keypoint file ({exc})") from None
+    arrays = read_npz_arrays(path, "keypoint file")
     if "keypoints" not in arrays:
         raise DataError(f"{path}: no 'keypoints' array; expected keys keypoints (F, C, J, 2|3) [, confidences]")
     x = np.asarray(arrays["keypoints"], dtype=float)

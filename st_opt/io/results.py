@@ -16,7 +16,7 @@ import numpy as np
 
 from .._validation import as_float_array
 from ..exceptions import DataError, ProblemError
-from ._atomic import atomic_write
+from ._atomic import atomic_write, read_npz_arrays
 from .trc import AXES, TRC, read_trc, to_trc_axes
 
 __all__ = ["Poses", "write_npz", "read_npz", "write_csv", "read_csv", "write_trc", "write_result"]
@@ -113,11 +113,7 @@ def write_npz(path, joints, joint_names, status=None, bone_lengths=None, units: 
 def read_npz(path) -> Poses:
     """Read a file written by :func:`write_npz`."""
     path = Path(path)
-    try:
-        with np.load(path, allow_pickle=False) as data:
-            arrays = {k: data[k] for k in data.files}
-    except (OSError, ValueError, EOFError) as exc:
-        raise DataError(f"{path}: cannot read the result file ({exc})") from None
+    arrays = read_npz_arrays(path, "result file")
     for key in ("joints", "joint_names"):
         if key not in arrays:
             raise DataError(f"{path}: no {key!r} array; expected a file written by st_opt.io.write_npz")

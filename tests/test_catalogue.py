@@ -1,0 +1,154 @@
+"""A catalogue of bad inputs, for the API and for the command line.
+
+API: every case raises a StOptError subclass whose message names the argument. CLI: every case
+exits with code 2 and prints exactly one line on stderr, without a traceback, in a fresh
+interpreter (as a user runs it).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+import st_opt
+from st_opt import StOptError
+
+from conftest import ROOT, SHARED
+
+DEMO = SHARED / "pose2sim-demo"
+QCA = DEMO / "calibration" / "Calib.qca.txt"
+
+
+def _scene():
+    return st_opt.synthetic.scene(4, "round", 2.0, 3, seed=1)
+
+
+def _api_cases():
+    s = _scene()
+    skel, P, x, L = s.skeleton, s.projections, s.keypoints, s.bone_lengths
+    mk = lambda **kw: st_opt.Problem(**{**dict(skeleton=skel, projections=P, keypoints=x, bone_lengths=L), **kw})
+    return [
+        ("keypoints", lambda: mk(keypoints=x.astype(str))),
+        ("keypoints", lambda: mk(keypoints=np.array([None] * 4, dtype=object))),
+        ("projections", lambda: mk(projections=np.full_like(P, np.inf))),
+        ("projections", lambda: mk(projections=P[:, :2])),
+        ("bone_lengths", lambda: mk(bone_lengths=np.zeros(16))),
+        ("bone_lengths", lambda: mk(bone_lengths=-L)),
+        ("confidences", lambda: mk(confidences=-np.ones(x.shape[:-1]))),
+        ("confidences", lambda: mk(confidences=np.ones((3, 4)))),
+        ("parents", lambda: st_opt.Skeleton([1, 0, -1])),
+        ("parents", lambda: st_opt.Skeleton([-1, -1, 0])),
+        ("parents", lambda: st_opt.Skeleton([-1, 0, 3])),
+        ("image_size", lambda: mk(image_size=(0, 100))),
+        ("method", lambda: st_opt.solve(mk(), "svd")),
+        ("unknown option", lambda: st_opt.solve(mk(), "st", steps=3)),
+        ("n_steps", lambda: st_opt.solve(mk(), "st", n_steps=-1)),
+        ("threads", lambda: st_opt.solve(mk(), "st", threads="2")),
+        ("tol", lambda: st_opt.solve(mk(), "newton", tol=5)),
+        ("truth", lambda: st_opt.metrics.mpjpe(np.zeros((2, 3)), np.zeros((2, 4)))),
+        ("estimate", lambda: st_opt.metrics.mpjpe(np.zeros((2, 4)), np.zeros((2, 4)))),
+        ("n_cameras", lambda: st_opt.synthetic.camera_ring(1)),
+        ("layout", lambda: st_opt.synthetic.camera_ring(3, "square")),
+        ("sigma", lambda: st_opt.synthetic.add_noise(x, -1.0, np.random.default_rng(0))),
+        ("skeleton", lambda: st_opt.skeletons.get("coco18")),
+        ("problem", lambda: st_opt.solve(None, "st")),
+        ("methods", lambda: st_opt.compare(mk(), [("st",)])),
+    ]
+
+
+@pytest.mark.parametrize("case", range(len(_api_cases())))
+def test_api_bad_input(case):
+    name, call = _api_cases()[case]
+    with pytest.raises(StOptError) as err:
+        call()
+    assert name in str(err.value), (name, str(err.value))
+
+
+def _cli(*args):
+    return subprocess.run([sys.executable, "-m", "st_opt.cli", *map(str, args)], capture_output=True, text=True,
+                          cwd=ROOT, timeout=300)
+
+
+@pytest.fixture(scope="module")
+def bad_files(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bad")
+    (root / "truncated.toml").write_text("[cam_01]\nname = \"cam_01\"\nmatrix = [[1, 0")
+    (root / "garbage.qca.txt").write_bytes(b"\x00\xff<calibration")
+    (root / "empty").mkdir()
+    (root / "lengths.json").write_text("{not json")
+    (root / "one_cam").mkdir()
+    (root / "one_cam" / "cam1_json").mkdir()
+    src = sorted((DEMO / "balancing" / "cam1_json").glob("*.json"))[:2]
+    for f in src:
+        (root / "one_cam" / "cam1_json" / f.name).write_bytes(f.read_bytes())
+    return root
+
+
+CLI_CASES = [
+    ("missing calibration", lambda r: ["triangulate", "--calibration", r / "nope.toml", "--keypoints", DEMO / "balancing",
+                                       "--skeleton", "body25b", "--output", r / "o.npz"], "nope.toml"),
+    ("truncated calibration", lambda r: ["triangulate", "--calibration", r / "truncated.toml", "--keypoints",
+                                         DEMO / "balancing", "--skeleton", "body25b", "--output", r / "o.npz"],
+     "truncated.toml"),
+    ("garbage qca", lambda r: ["triangulate", "--calibration", r / "garbage.qca.txt", "--keypoints", DEMO / "balancing",
+                               "--skeleton", "body25b", "--output", r / "o.npz"], "garbage.qca.txt"),
+    ("empty keypoint folder", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", r / "empty", "--skeleton",
+                                         "body25b", "--output", r / "o.npz"], "empty"),
+    ("camera count", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", r / "one_cam", "--skeleton",
+                                "body25b", "--output", r / "o.npz"], "camera"),
+    ("unknown skeleton", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+                                    "--skeleton", "body26", "--output", r / "o.npz"], "body26"),
+    ("unknown method", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+                                  "--skeleton", "body25b", "--method", "svd", "--output", r / "o.npz"], "svd"),
+    ("bad output folder", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+                                     "--skeleton", "body25b", "--output", r / "no" / "o.npz"], "does not exist"),
+    ("bad output format", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+                                     "--skeleton", "body25b", "--output", r / "o.xlsx"], ".xlsx"),
+    ("corrupt lengths", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+                                   "--skeleton", "body25b", "--bone-lengths", r / "lengths.json", "--output",
+                                   r / "o.npz"], "lengths.json"),
+    ("n-steps without steps", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+                                         "--skeleton", "body25b", "--method", "dlt", "--n-steps", "3", "--output",
+                                         r / "o.npz"], "n-steps"),
+    ("not a number", lambda r: ["demo", "--virtual", "--frames", "many"], "many"),
+    ("missing argument", lambda r: ["compare", "--calibration", QCA], "required"),
+    ("unknown command", lambda r: ["triangulte"], "triangulte"),
+]
+
+
+@pytest.mark.parametrize("name,args,fragment", CLI_CASES, ids=[c[0] for c in CLI_CASES])
+def test_cli_bad_input(bad_files, name, args, fragment):
+    proc = _cli(*args(bad_files))
+    assert proc.returncode == 2, (proc.stdout, proc.stderr)
+    lines = [l for l in proc.stderr.splitlines() if l.strip() and not l.startswith("st-opt: warning")]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr and fragment in lines[0], lines[0]
+
+
+def test_garbage_frame_changes_no_other_frame():
+    """One frame of garbage (huge, NaN and missing values) leaves every other frame's result unchanged
+    to 1e-12 relative, for every vectorised method and for ipopt."""
+    s = st_opt.synthetic.scene(4, "round", 5.0, 12, seed=8)
+    x = s.keypoints.copy()
+    w = np.ones(x.shape[:-1])
+    x[5] = 1e7 * np.random.default_rng(0).normal(size=x[5].shape)
+    x[5, 0, :4] = np.nan
+    w[5, 1:, 6] = 0.0
+    clean = st_opt.Problem(s.skeleton, s.projections, s.keypoints, bone_lengths=s.bone_lengths)
+    dirty = st_opt.Problem(s.skeleton, s.projections, x, w, bone_lengths=s.bone_lengths)
+    others = np.arange(12) != 5
+    import warnings
+    for method in ("dlt", "ls", "st", "newton", "ipopt"):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            a = st_opt.solve(clean, method)
+            b = st_opt.solve(dirty, method)
+        assert b.joints.shape == a.joints.shape                        # every input frame has an output row
+        rel = np.linalg.norm(a.joints[others] - b.joints[others]) / np.linalg.norm(a.joints[others])
+        assert rel <= 1e-12, (method, rel)
+        assert [str(v) for v in a.status[others]] == [str(v) for v in b.status[others]]
+        assert b.status[5] != st_opt.Status.SOLVED or b.joint_status[5].tolist().count("observed") < 17
