@@ -56,7 +56,7 @@ def least_squares_multipliers(b: np.ndarray, grad: np.ndarray) -> np.ndarray:
         return -np.einsum("fja,fja->fj", b, grad) / (2.0 * np.einsum("fja,fja->fj", b, b))
 
 
-def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None) -> KKT:
+def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shared=None) -> KKT:
     """KKT residuals of a solution of a problem with bone-length equalities.
 
     Parameters
@@ -74,7 +74,7 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None) -> K
         :math:`A + 2\\Lambda`) and the least-squares multipliers on first access.
     """
     if any(type(c) is not BoneLengths for c in problem.constraints):
-        return general_kkt(problem, joints, multipliers)
+        return general_kkt(problem, joints, multipliers, shared)
     constraint = problem.bone_length_constraint
     if constraint is None:
         feas = np.zeros(problem.n_frames)
@@ -115,6 +115,8 @@ def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = No
     within 1e-6 (relative) of a bound. ``feasibility`` is the bone-length violation when lengths
     are fixed, else the largest violation of the equalities (mm); every constraint's own
     violation (mm or degrees) is in ``violations``. ``min_eig`` is not defined here (NaN).
+    With shared variables (``SharedLengths``) and their values ``shared``, stationarity in them,
+    :math:`\sum_f J_s^T \mu_f = 0` relative to the largest frame's term, is included in every frame.
     """
     F, J = joints.shape[:2]
     hard = [c for c in problem.constraints if not c.soft]
@@ -164,7 +166,16 @@ def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = No
         r = g + np.matmul(Jc.transpose(0, 2, 1), lam()[..., None])[..., 0]
         floor = 1e-6 * np.max(np.abs(problem.reduced.beta), axis=(1, 2))
         scale = np.maximum(np.max(np.abs(g), axis=1), np.maximum(floor, np.finfo(float).tiny))
-        return np.max(np.abs(r), axis=1) / scale
+        stat = np.max(np.abs(r), axis=1) / scale
+        # Shared variables (SharedLengths): the objective does not depend on them, so the frames'
+        # multiplier terms must cancel: sum_f J_s^T mu_f = 0, relative to the largest frame's term.
+        if shared is not None and any(c.shared_size() for c in hard):
+            blocks = [c.shared_jacobian(joints, shared) for c in hard]
+            Js = np.concatenate(blocks, axis=1)                                  # (F, m, s)
+            per_frame = np.einsum("fms,fm->fs", Js, lam())
+            total = np.max(np.abs(per_frame.sum(axis=0)))
+            stat = np.maximum(stat, total / max(np.max(np.abs(per_frame)), np.finfo(float).tiny))
+        return stat
 
     out = KKT(feas, {"stationarity": stationarity, "multipliers": lam},
               "solver" if multipliers is not None else "least_squares")

@@ -523,7 +523,7 @@ class BoneLengthPrior(Constraint):
         return out
 
     def subset(self, frames):
-        out = BoneLengthPrior(*self._raw)
+        out = BoneLengthPrior(self.lengths[frames], self.sigma)      # re-binds to the subset's frames
         out.lengths, out.sigma, out.skeleton, out.kappa = self.lengths[frames], self.sigma, self.skeleton, self.kappa[frames]
         return out
 

@@ -188,7 +188,8 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
     with np.errstate(invalid="ignore"):
         objective = diagnostics.objective_value(problem, joints)
         reproj = diagnostics.reprojection_error(problem, joints)
-        kkt = diagnostics.kkt(problem, joints, out.multipliers if out.kkt_multipliers else None)
+        kkt = diagnostics.kkt(problem, joints, out.multipliers if out.kkt_multipliers else None,
+                              shared=out.extras.get("shared_lengths"))
     lower = np.full(F, np.nan) if out.lower_bound is None else np.asarray(out.lower_bound, dtype=float)
     cert = np.zeros(F, dtype=bool) if out.certified is None else np.asarray(out.certified, dtype=bool)
     return Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,

@@ -292,7 +292,11 @@ class _SequenceNLP:
     def solve(self, problem, start, shared0) -> SolverOutput:
         F, J = problem.n_frames, problem.n_joints
         params, ells, fscales = zip(*(self.fun.parameters(problem, start, f) for f in range(F)))
-        fscales = np.asarray(fscales)
+        # One objective for the whole sequence: every frame must be divided by the same scale,
+        # or IPOPT would minimise a reweighted sum of the frames' objectives.
+        fscale = float(np.mean(fscales))
+        params = [np.concatenate([p[:3 * J + 1], [fscale], p[3 * J + 2:]]) for p in params]
+        fscales = np.full(F, fscale)
         p = np.concatenate([np.concatenate(params), shared0])
         lo, hi = self.fun.bounds(problem)
         with self._lock:
@@ -323,7 +327,6 @@ def _output(nlp, problem, joints, status, iterations, scaled, fscales, native, s
     extras = {"ipopt_status": native}
     if shared is not None:
         extras["shared_lengths"] = shared
-    only_bones = all(type(c).__name__ == "BoneLengths" for c in problem.constraints)
     return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=multipliers,
-                        kkt_multipliers=nlp.objective == "algebraic" and only_bones and bool(problem.constraints),
+                        kkt_multipliers=nlp.objective == "algebraic" and multipliers is not None,
                         extras=extras)
