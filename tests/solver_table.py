@@ -13,4 +13,5 @@ SOLVERS = {
     "st": dict(options={"n_steps": 3}, recovery_mm=1e-6, exact=None, frames=20),
     "newton": dict(options={}, recovery_mm=1e-6, exact=dict(stationarity=1e-8, feasibility_mm=1e-6), frames=20),
     "ipopt": dict(options={}, recovery_mm=1e-6, exact=dict(stationarity=1e-8, feasibility_mm=1e-6), frames=10),
+    "sqp": dict(options={}, recovery_mm=1e-6, exact=dict(stationarity=1e-8, feasibility_mm=1e-6), frames=10),
 }

@@ -5,6 +5,6 @@ its own module.
 """
 
 from .base import Solver, available_solvers, get_solver, register, solve, solvers_supporting
-from . import linear, closed_form, dual_newton, ipopt  # noqa: F401  (registration)
+from . import linear, closed_form, dual_newton, ipopt, sqp  # noqa: F401  (registration)
 
 __all__ = ["Solver", "available_solvers", "get_solver", "register", "solve", "solvers_supporting"]

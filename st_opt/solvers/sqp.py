@@ -1,0 +1,846 @@
+r"""``sqp``: sequential quadratic programming, each QP solved by OSQP.
+
+The problem is stated in joint coordinates, as for ``ipopt``:
+
+.. math::
+
+    \min_X \; f(X) + s(X) \quad \text{s.t.} \quad \ell \le c(X) \le u,
+
+with :math:`f(X) = f_{\min} + \sum_i (X_i - \hat X_i)^T H_i (X_i - \hat X_i)` the algebraic
+objective of Eq. (4) (``problem.reduced``), :math:`s` the soft terms (``BoneLengthPrior``) and
+:math:`c` every hard constraint's :meth:`~st_opt.constraints.Constraint.residual`, stacked in
+constraint order (equalities have :math:`\ell = u`). The Lagrangian is
+:math:`\mathcal L = f + s + \mu^T c`.
+
+Iteration k linearises the constraints at :math:`X_k` and solves, with OSQP,
+
+.. math::
+
+    \min_d \; \tfrac12 d^T W_k d + \nabla (f + s)(X_k)^T d \quad
+    \text{s.t.} \quad \ell \le c(X_k) + J_c(X_k)\, d \le u,
+
+where :math:`W_k = \nabla^2_{XX} \mathcal L(X_k, \mu_k)` is the exact Hessian of the Lagrangian:
+the 2H blocks of the objective plus each constraint's and soft term's curvature, derived
+analytically below for every supported class (bone lengths and symmetry: multiples of the bone
+Laplacian; joint angles: the Hessian of the cosine; the prior: the Hessian of
+:math:`(\|b\| - \mu)^2`). The QP's multipliers are the next :math:`\mu_{k+1}`; they are
+multipliers of the residual forms, with OSQP's sign convention (positive at an upper bound).
+
+Regularisation
+--------------
+OSQP needs a convex QP, but :math:`W_k` can be indefinite (negative bone multipliers, the
+curvature of a joint-angle constraint). Where the smallest eigenvalue of the (scaled) QP
+Hessian is below :math:`10^{-8}` of its mean diagonal, :math:`\rho A_\mathcal{A}^T A_\mathcal{A}`
+is added, with :math:`A_\mathcal{A}` the scaled rows of the equalities, of the inequalities
+active in the previous QP and of the violated ones, and :math:`\rho` the smallest of 1, 10, 100
+that makes it positive definite. On the rows the QP holds at a bound this term is constant, so
+the step is that of the exact QP and its multipliers are recovered as
+:math:`y + \rho A_\mathcal{A} d`. Near a minimiser that satisfies the second-order sufficient
+conditions a large enough :math:`\rho` works (Finsler's lemma), so the iteration keeps Newton's
+fast local convergence; the ladder stops at 100 to keep the QP well conditioned. Where no
+:math:`\rho` suffices (far from a minimiser, with poor multipliers), the Hessian is shifted by a
+multiple of the identity instead, lifting its smallest eigenvalue to :math:`10^{-2}` of its mean
+diagonal: a damped, Levenberg-Marquardt-like step. Each QP is solved in scaled units: joint
+offsets in units of a length scale (the median bone length), the objective over a curvature
+scale, each constraint row by its CasADi scale (``casadi_multiplier_scale``, e.g.
+:math:`1/L_j^2` for bone lengths).
+
+Globalisation
+-------------
+A backtracking line search on the :math:`\ell_1` exact penalty
+:math:`\phi(X) = (f + s)(X) + \nu \sum_i r_i \,\mathrm{viol}_i(X)` (scaled rows :math:`r_i`),
+with :math:`\nu` at least 1.1 times the largest scaled QP multiplier (raised, never lowered),
+which makes every QP step a descent direction of :math:`\phi`. When the full step is refused, a
+second-order correction (the same QP with its bounds shifted by the constraints' curvature
+along the step, solved by the same OSQP object) is tried before backtracking, against the
+Maratos effect.
+
+Warm starts and OSQP
+--------------------
+The iteration starts from ``st`` where lengths are known (else ``ls``), via
+:func:`~st_opt.solvers.ipopt.warm_start_point`, with least-squares multipliers there. Every QP
+of a problem has the same sparsity pattern (fixed by the constraint structure), so one OSQP
+object is set up once per call and reused: each QP only updates its values (``update``), and is
+warm-started (``warm_start``) from the previous QP of the same frame: its duals, which carry
+the active set, and its solution point re-expressed at the new iterate (zero after a full
+step). OSQP runs to :math:`10^{-6}` and then polishes the solution on its active set, which
+makes the steps exact enough for the tight KKT tolerances. (A zero row with bounds 0 = 0 is
+appended to every QP so that OSQP always polishes: without an active row it skips polishing.)
+
+Frames are independent QP sequences, evaluated together with numpy (one OSQP solve per frame
+and iteration). With ``SharedLengths`` the whole sequence is one problem: the QP has every
+frame's joints and the shared lengths, block-sparse (a block per frame plus the lengths), and
+one line search. Frames with no joint seen by two views are not iterated on (the shared
+diagnostics flag them ``DEGENERATE``).
+
+Stopping
+--------
+A frame (or the sequence) has converged when, at :math:`(X_k, \mu_k)`:
+
+* stationarity :math:`\|\nabla(f+s) + J_c^T \mu\|_\infty` relative to
+  :math:`\max(\|\nabla (f+s)\|_\infty, 10^{-6}\|\beta\|_\infty)` (the measure of
+  :func:`st_opt.diagnostics.general_kkt`) is at most ``tol``; with shared lengths also the
+  gradient with respect to them, on the same scale;
+* every scaled constraint violation :math:`r_i\,\mathrm{viol}_i` is at most ``tol``;
+* complementarity: for each inequality, multiplier times scaled slack at most ``tol``
+  (relative to the largest multiplier, at least 1).
+
+The iterations reported are the QPs solved (second-order corrections are counted apart).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.sparse as sp
+
+from ..exceptions import ProblemError
+from ..formulations.constraints import (BoneLengthPrior, BoneLengths, JointAngle, SharedLengths, Symmetry)
+from ..result import SolverOutput, Status
+from .base import Solver, register
+
+__all__ = ["SQPSolver", "QP_STATUS_MAP"]
+
+#: OSQP's statuses on what the SQP iteration does with the QP. ``None``: the step is used (an
+#: inaccurate or unfinished QP solution still gives a step that the line search and the KKT test
+#: judge); a Status: the frame stops there with that status.
+QP_STATUS_MAP = {
+    "solved": None,
+    "solved inaccurate": None,
+    "maximum iterations reached": None,
+    "primal infeasible": Status.FAILED,            # linearised constraints inconsistent here (no proof
+    "primal infeasible inaccurate": Status.FAILED,  # that the problem is infeasible)
+    "dual infeasible": Status.NUMERICAL_ERROR,     # unbounded QP: impossible with a positive definite P
+    "dual infeasible inaccurate": Status.NUMERICAL_ERROR,
+    "problem non convex": Status.NUMERICAL_ERROR,  # the regularisation failed
+    "run time limit reached": Status.MAX_ITERATIONS,
+    "interrupted": Status.FAILED,
+    "unsolved": Status.FAILED,
+}
+
+_OSQP_SETTINGS = dict(verbose=False, polishing=True, warm_starting=True, eps_abs=1e-6, eps_rel=1e-6,
+                      eps_prim_inf=1e-9, eps_dual_inf=1e-9, check_termination=5, polish_refine_iter=5)
+_RHO_LADDER = (1.0, 10.0, 100.0)   # augmentation weights tried on the scaled QP
+_DAMPING = 1e-2                    # smallest eigenvalue of a damped QP Hessian, relative to its mean diagonal
+_PD_TOL = 1e-8                     # smallest eigenvalue accepted, relative to the mean diagonal
+_ARMIJO = 1e-4
+_MIN_STEP = 1e-10
+
+
+@register
+class SQPSolver(Solver):
+    """``sqp``: SQP with exact Hessians, an l1-merit line search and OSQP for the QPs.
+
+    Supports ``BoneLengths``, ``Symmetry``, ``JointAngle``, ``BoneLengthPrior`` and
+    ``SharedLengths`` (one QP over the whole sequence), single-frame and multi-frame.
+    See the module documentation for the method.
+
+    Options
+    -------
+    max_iterations : int, default 50
+        QPs per frame (per sequence with ``SharedLengths``).
+    tol : float, default 1e-9
+        KKT tolerance: relative stationarity, scaled feasibility and complementarity.
+    warm_start : {"st", "ls"}, default "st"
+        Starting point: ``st`` (3 steps) where lengths are fixed, else ``ls`` (as for ``ipopt``).
+    qp_max_iterations : int, default 4000
+        OSQP's iteration limit per QP.
+    """
+
+    name = "sqp"
+    supported_constraints = (BoneLengths, Symmetry, JointAngle, BoneLengthPrior, SharedLengths)
+    requires_bone_lengths = False
+    defaults = {"max_iterations": 50, "tol": 1e-9, "warm_start": "st", "qp_max_iterations": 4000}
+
+    def run(self, problem, max_iterations=50, tol=1e-9, warm_start="st", qp_max_iterations=4000) -> SolverOutput:
+        _check_count(max_iterations, "max_iterations")
+        _check_count(qp_max_iterations, "qp_max_iterations")
+        if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or not 0 < tol < 1:
+            raise ProblemError(f"tol: expected a number in (0, 1), got {tol!r}")
+        if warm_start not in ("st", "ls"):
+            raise ProblemError(f"warm_start: expected 'st' or 'ls', got {warm_start!r}")
+        from .ipopt import warm_start_point
+        start, shared0 = warm_start_point(problem, warm_start)
+        model = _Model(problem, start, shared0)
+        iteration = _SQP(model, float(tol), int(max_iterations), int(qp_max_iterations))
+        return iteration.run(start, shared0)
+
+
+def _check_count(value, name):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+        raise ProblemError(f"{name}: expected a positive integer, got {value!r}")
+
+
+# -- the model: values, derivatives and Hessians in joint coordinates ----------------------------
+
+class _Model:
+    """Objective, constraints and their derivatives for any subset of a problem's frames.
+
+    Joint arrays are (F', J, 3); stacked residuals (F', m) in constraint order; Jacobians
+    (F', m, 3J) with joint-major columns ``3*i + axis``; shared variables (s,).
+    """
+
+    def __init__(self, problem, start, shared0):
+        self.problem = problem
+        self.skeleton = skel = problem.skeleton
+        red = problem.reduced
+        self.H, self.Xhat = red.H, red.joint_minimisers
+        self.beta_scale = np.max(np.abs(red.beta), axis=(1, 2))          # (F,) floor of the gradient scale
+        self.hard = [c for c in problem.constraints if not c.soft]
+        self.soft = [c for c in problem.constraints if c.soft]
+        sizes = [c.size() for c in self.hard]
+        self.slices = []
+        offset = 0
+        for size in sizes:
+            self.slices.append(slice(offset, offset + size))
+            offset += size
+        self.m = offset
+        self.J = skel.n_joints
+        self.n = 3 * self.J
+        self.n_shared = sum(c.shared_size() for c in problem.constraints)
+        lo = [c.bounds()[0] for c in self.hard]
+        hi = [c.bounds()[1] for c in self.hard]
+        self.lower = np.concatenate(lo) if lo else np.zeros(0)
+        self.upper = np.concatenate(hi) if hi else np.zeros(0)
+        self.equality = self.lower == self.upper
+        # Bone-Laplacian coupling: C[(i, k), j] = S_ji S_jk, so that sum_j S_ji S_jk K_j is one matmul.
+        S = skel.incidence()
+        self._coupling = np.einsum("ji,jk->ikj", S, S).reshape(self.J * self.J, skel.n_bones)
+        # Scales: row scales from the constraints' CasADi scaling at the start, a length scale and a
+        # curvature scale per frame (as ipopt's).
+        F = problem.n_frames
+        rows = [np.broadcast_to(c.casadi_multiplier_scale(start, shared0), (F, c.size())) for c in self.hard]
+        r = np.concatenate(rows, axis=1) if rows else np.zeros((F, 0))
+        self.row_scale = np.where(np.isfinite(r) & (r > 0), r, 1.0)
+        L = problem.bone_lengths
+        lengths = L if L is not None else skel.bone_lengths(start)
+        ell = np.median(lengths, axis=1)
+        self.ell = np.where(np.isfinite(ell) & (ell > 0), ell, 100.0)
+        fscale = np.einsum("fjaa->f", self.H) / (3.0 * self.J) * self.ell**2
+        self.fscale = np.where(np.isfinite(fscale) & (fscale > 0), fscale, 1.0)
+
+    # constraint objects restricted to frames
+    def _constraints(self, idx, which):
+        if idx is None:
+            return which
+        return [c.subset(idx) for c in which]
+
+    def _frames(self, arr, idx):
+        return arr if idx is None else arr[idx]
+
+    def objective(self, X, idx=None):
+        """:math:`(f - f_{\\min}) + s` per frame, shape (F',) (the constant dropped, for precision)."""
+        e = X - self._frames(self.Xhat, idx)
+        out = np.einsum("fja,fjab,fjb->f", e, self._frames(self.H, idx), e)
+        for c in self._constraints(idx, self.soft):
+            out = out + c.value(X)
+        return out
+
+    def gradient(self, X, idx=None):
+        """:math:`\\nabla (f + s)`, shape (F', 3J)."""
+        e = X - self._frames(self.Xhat, idx)
+        g = 2.0 * np.matmul(self._frames(self.H, idx), e[..., None])[..., 0]
+        for c in self._constraints(idx, self.soft):
+            g = g + c.gradient(X)
+        return g.reshape(X.shape[0], self.n)
+
+    def residual(self, X, idx=None, shared=None):
+        F = X.shape[0]
+        parts = [c.residual(X, shared if c.shared_size() else None) for c in self._constraints(idx, self.hard)]
+        return np.concatenate(parts, axis=1) if parts else np.zeros((F, 0))
+
+    def jacobian(self, X, idx=None, shared=None):
+        """Jacobians with respect to the joints (F', m, 3J) and the shared variables (F', m, s)."""
+        F = X.shape[0]
+        jx, js = [], []
+        for c in self._constraints(idx, self.hard):
+            sh = shared if c.shared_size() else None
+            jx.append(c.jacobian(X, sh).reshape(F, c.size(), self.n))
+            if self.n_shared:
+                block = np.zeros((F, c.size(), self.n_shared))
+                if c.shared_size():          # one shared block in the supported classes
+                    block[:] = c.shared_jacobian(X, sh)
+                js.append(block)
+        jx = np.concatenate(jx, axis=1) if jx else np.zeros((F, 0, self.n))
+        js = np.concatenate(js, axis=1) if js else np.zeros((F, self.m, self.n_shared))
+        return jx, js
+
+    def violation(self, c):
+        """Per-row violation of the bounds (>= 0), shape like ``c``."""
+        return np.maximum(np.maximum(self.lower - c, c - self.upper), 0.0)
+
+    def hessian(self, X, mu, idx=None):
+        """:math:`\\nabla^2_{XX} \\mathcal L` (F', 3J, 3J) and the diagonal of
+        :math:`\\nabla^2_{ss} \\mathcal L` per frame (F', s), for multipliers ``mu`` (F', m)."""
+        F, J = X.shape[:2]
+        skel = self.skeleton
+        W = np.zeros((F, J, 3, J, 3))
+        jj = np.arange(J)
+        W[:, jj, :, jj, :] = 2.0 * np.swapaxes(self._frames(self.H, idx), 0, 1)
+        bone_coef = np.zeros((F, skel.n_bones))            # multiples of I_3 on each bone
+        bone_blocks = None                                 # full 3x3 blocks on each bone (the prior)
+        Wss = np.zeros((F, self.n_shared))
+        cons = self._constraints(idx, self.hard)
+        for c, sl in zip(cons, self.slices):
+            m = mu[:, sl]
+            if isinstance(c, (BoneLengths, SharedLengths)):
+                bone_coef += 2.0 * m                        # d2/db2 (|b|^2 - L^2) = 2 I
+                if isinstance(c, SharedLengths):
+                    Wss += -2.0 * m                         # d2/dl2 (|b|^2 - l^2) = -2
+            elif isinstance(c, Symmetry):
+                np.add.at(bone_coef, (slice(None), c.pairs[:, 0]), 2.0 * m)
+                np.add.at(bone_coef, (slice(None), c.pairs[:, 1]), -2.0 * m)
+            elif isinstance(c, JointAngle):
+                H9 = _angle_hessian(X, c.ids) * m[:, 0, None, None]     # (F, 9, 9)
+                for p, a in enumerate(c.ids):
+                    for q, b in enumerate(c.ids):
+                        W[:, a, :, b, :] += H9[:, 3 * p:3 * p + 3, 3 * q:3 * q + 3]
+            else:                                           # pragma: no cover - guarded by supported_constraints
+                raise ProblemError(f"sqp: no Hessian for {type(c).__name__}")
+        for c in self._constraints(idx, self.soft):
+            K = _prior_hessian(skel, X, c)
+            bone_blocks = K if bone_blocks is None else bone_blocks + K
+        blocks = bone_coef[..., None, None] * np.eye(3)
+        if bone_blocks is not None:
+            blocks = blocks + bone_blocks
+        lap = np.matmul(self._coupling, blocks.reshape(F, skel.n_bones, 9)).reshape(F, J, J, 3, 3)
+        W += lap.transpose(0, 1, 3, 2, 4)
+        W = W.reshape(F, self.n, self.n)
+        return 0.5 * (W + W.transpose(0, 2, 1)), Wss
+
+    def touched(self):
+        """Which joints (m, J) and shared variables (m, s) each row depends on: the Jacobian's
+        structural non-zeros, read at a generic (random, fixed-seed) point."""
+        rng = np.random.default_rng(12345)
+        X = rng.normal(scale=300.0, size=(1, self.J, 3))
+        shared = rng.uniform(200.0, 400.0, size=self.n_shared) if self.n_shared else None
+        jx, js = self.jacobian(X, np.array([0]), shared)
+        return (np.abs(jx[0].reshape(self.m, self.J, 3)).max(axis=-1) > 0), np.abs(js[0]) > 0
+
+    def least_squares_multipliers(self, X, g, jx, c, idx=None):
+        """Multipliers minimising the stationarity residual over the equalities and the inequalities
+        within 1e-6 (scaled) of a bound or beyond it; wrong-signed inequality ones are set to 0."""
+        r = self._frames(self.row_scale, idx)
+        sc = r * c
+        lo, hi = r * self.lower, r * self.upper
+        at_hi = sc >= hi - 1e-6
+        at_lo = sc <= lo + 1e-6
+        act = self.equality[None] | at_hi | at_lo
+        Ja = jx * (r * act)[..., None]
+        G = np.matmul(Ja, Ja.transpose(0, 2, 1))
+        diag = np.einsum("fii->fi", G)
+        G[:, np.arange(self.m), np.arange(self.m)] += np.where(act, 1e-12 * (diag.max(axis=1, keepdims=True) + 1e-300), 1.0)
+        mu_r = -np.linalg.solve(G, np.matmul(Ja, g[..., None]))[..., 0] * act
+        ineq = ~self.equality[None]
+        mu_r = np.where(ineq & at_hi & ~at_lo, np.maximum(mu_r, 0.0), mu_r)
+        mu_r = np.where(ineq & at_lo & ~at_hi, np.minimum(mu_r, 0.0), mu_r)
+        return mu_r * r
+
+
+def _angle_hessian(X, ids):
+    r"""Hessian of :math:`\cos\theta = \hat u \cdot \hat v` (u = x_a - x_b, v = x_c - x_b) with
+    respect to :math:`(x_a, x_b, x_c)`, shape (F, 9, 9).
+
+    With :math:`g_u = (\hat v - \cos\theta\, \hat u)/\|u\|` and :math:`P_u = I - \hat u \hat u^T`:
+    :math:`\partial^2_{uu} = -(\hat u g_u^T + g_u \hat u^T)/\|u\| - \cos\theta\, P_u/\|u\|^2`,
+    :math:`\partial^2_{uv} = (I - \hat u\hat u^T - \hat v \hat v^T + \cos\theta\, \hat u \hat v^T)/(\|u\|\|v\|)`,
+    and symmetrically for v; then :math:`T^T (\cdot) T` with :math:`(u, v) = T (x_a, x_b, x_c)`.
+    """
+    a, b, c = ids
+    u, v = X[:, a] - X[:, b], X[:, c] - X[:, b]
+    nu = np.linalg.norm(u, axis=-1)[:, None, None]
+    nv = np.linalg.norm(v, axis=-1)[:, None, None]
+    uh, vh = u / nu[..., 0], v / nv[..., 0]
+    cos = np.einsum("fa,fa->f", uh, vh)[:, None, None]
+    gu, gv = (vh - cos[..., 0] * uh) / nu[..., 0], (uh - cos[..., 0] * vh) / nv[..., 0]
+    I = np.eye(3)
+    outer = lambda p, q: p[:, :, None] * q[:, None, :]
+    Huu = -(outer(uh, gu) + outer(gu, uh)) / nu - cos * (I - outer(uh, uh)) / nu**2
+    Hvv = -(outer(vh, gv) + outer(gv, vh)) / nv - cos * (I - outer(vh, vh)) / nv**2
+    Huv = (I - outer(uh, uh) - outer(vh, vh) + cos * outer(uh, vh)) / (nu * nv)
+    H6 = np.concatenate([np.concatenate([Huu, Huv], axis=2), np.concatenate([Huv.transpose(0, 2, 1), Hvv], axis=2)],
+                        axis=1)
+    T = np.zeros((6, 9))
+    T[0:3, 0:3] = I
+    T[0:3, 3:6] = -I
+    T[3:6, 3:6] = -I
+    T[3:6, 6:9] = I
+    return T.T @ H6 @ T
+
+
+def _prior_hessian(skel, X, prior):
+    r"""Per-bone Hessian blocks (F, J-1, 3, 3) of the prior :math:`\kappa \sum_j ((\|b_j\| - \mu_j)/\sigma_j)^2`:
+    :math:`\frac{2\kappa}{\sigma_j^2}\left[\hat b \hat b^T + (1 - \mu_j/\|b_j\|)(I - \hat b \hat b^T)\right]`."""
+    b = skel.bone_vectors(X)
+    L = np.linalg.norm(b, axis=-1)
+    bh = b / L[..., None]
+    bb = bh[..., :, None] * bh[..., None, :]
+    coef = 2.0 * prior.kappa[:, None] / prior.sigma**2
+    return coef[..., None, None] * (bb + (1.0 - prior.lengths / L)[..., None, None] * (np.eye(3) - bb))
+
+
+# -- sparsity patterns -----------------------------------------------------------------------------
+
+class _Pattern:
+    """A fixed sparsity pattern: entries (rows, cols) in a chosen order, and their CSC order."""
+
+    def __init__(self, rows, cols, shape):
+        self.rows, self.cols, self.shape = np.asarray(rows), np.asarray(cols), shape
+        self.order = np.lexsort((self.rows, self.cols))
+        counts = np.bincount(self.cols, minlength=shape[1])
+        self.indptr = np.concatenate([[0], np.cumsum(counts)])
+        self.indices = self.rows[self.order]
+
+    def data(self, values):
+        """Values given in entry order, in CSC order."""
+        return np.ascontiguousarray(values[..., self.order])
+
+    def matrix(self, values):
+        return sp.csc_matrix((self.data(values), self.indices.copy(), self.indptr.copy()), shape=self.shape)
+
+
+def _frame_patterns(model):
+    """Per-frame patterns: the upper triangle of W (+ the augmentation) and the Jacobian rows."""
+    J, n, m = model.J, model.n, model.m
+    tj, ts = model.touched()
+    joint_pat = np.eye(J, dtype=bool)
+    if model.soft:                                     # the prior couples each bone's two joints
+        S = model.skeleton.incidence() != 0
+        joint_pat |= (S.T.astype(int) @ S.astype(int)) > 0
+    for row in tj:                                     # each row's Hessian and its J^T J term
+        joint_pat |= np.outer(row, row)
+    coord = np.kron(joint_pat, np.ones((3, 3), dtype=bool))
+    pr, pc = np.nonzero(np.triu(coord))
+    a_coord = np.repeat(tj, 3, axis=1)                 # (m, 3J)
+    ar, ac = np.nonzero(a_coord)
+    return (pr, pc), (ar, ac), ts
+
+
+# -- QPs -------------------------------------------------------------------------------------------
+
+class _QP:
+    """One OSQP object for every QP of a fixed sparsity pattern; values are updated between solves.
+
+    A zero row with bounds 0 = 0 is appended to the constraints. OSQP counts it as active, so it
+    always polishes the solution on its active set (it otherwise skips polishing, and prints a
+    notice to stdout, whenever no constraint is active, leaving only the ADMM accuracy).
+    """
+
+    def __init__(self, p_entries, a_entries, n, m, settings):
+        self.P = _Pattern(p_entries[0], p_entries[1], (n, n))
+        self.A = _Pattern(np.append(a_entries[0], m), np.append(a_entries[1], 0), (m + 1, n))
+        self.m, self.settings = m, settings
+        self.solver = None
+
+    def load(self, Pvals, Avals, q, l, u):
+        """Set the QP's values (the first call sets OSQP up, later ones update it)."""
+        import osqp
+        Avals, l, u = np.append(Avals, 0.0), np.append(l, 0.0), np.append(u, 0.0)
+        if self.solver is None:
+            self.solver = osqp.OSQP()
+            self.solver.setup(self.P.matrix(Pvals), q, self.A.matrix(Avals), l, u, **self.settings)
+        else:
+            self.solver.update(Px=self.P.data(Pvals), Ax=self.A.data(Avals), q=q, l=l, u=u)
+
+    def bounds(self, l, u):
+        """Change only the bounds (the factorisation is kept)."""
+        self.solver.update(l=np.append(l, 0.0), u=np.append(u, 0.0))
+
+    def solve(self, x0, y0):
+        """Solve from the primal and dual warm start ``x0``, ``y0``; returns (x, y, status, info)
+        with status None when the step may be used (see QP_STATUS_MAP)."""
+        self.solver.warm_start(x=x0, y=np.append(y0, 0.0))
+        res = self.solver.solve(raise_error=False)
+        x, y = np.array(res.x), np.array(res.y)[:self.m]
+        status = QP_STATUS_MAP.get(res.info.status, Status.FAILED)
+        if status is None and not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
+            status = Status.NUMERICAL_ERROR
+        return x, y, status, res.info
+
+
+def _positive_definite(M, floor):
+    """Per matrix of the stack M (F, n, n): whether its smallest eigenvalue is at least ``floor`` (F,).
+    One batched Cholesky of M - floor I when all pass (the common case), eigenvalues otherwise."""
+    n = M.shape[-1]
+    shifted = M - floor[:, None, None] * np.eye(n)
+    try:
+        np.linalg.cholesky(shifted)
+        return np.ones(len(M), dtype=bool)
+    except np.linalg.LinAlgError:
+        return np.linalg.eigvalsh(shifted)[:, 0] > 0
+
+
+def _regularise(P, A, aug):
+    """Make the scaled QP Hessians (F, n, n) positive definite (see the module notes).
+
+    Returns the matrices used, the augmentation weight rho per frame (0 where none was needed)
+    and the identity shift delta per frame (0 unless no augmentation sufficed).
+    """
+    F, n, _ = P.shape
+    rho, delta = np.zeros(F), np.zeros(F)
+    floor = _PD_TOL * np.einsum("fii->f", P) / n
+    todo = np.nonzero(~_positive_definite(P, floor))[0]
+    if not todo.size:
+        return P, rho, delta
+    P = P.copy()
+    Aa = A[todo] * aug[todo, :, None]
+    AtA = np.matmul(Aa.transpose(0, 2, 1), Aa)
+    left = np.arange(len(todo))
+    for weight in _RHO_LADDER:
+        trial = P[todo[left]] + weight * AtA[left]
+        ok = _positive_definite(trial, floor[todo[left]])
+        P[todo[left[ok]]] = trial[ok]
+        rho[todo[left[ok]]] = weight
+        left = left[~ok]
+        if not left.size:
+            return P, rho, delta
+    # W is not positive definite on the null space of the active rows: a damped step, P + delta I
+    # with the smallest eigenvalue lifted to _DAMPING times the mean diagonal (no augmentation).
+    rest = todo[left]
+    lam = np.linalg.eigvalsh(P[rest])[:, 0]
+    delta[rest] = _DAMPING * floor[rest] / _PD_TOL - lam
+    diag = np.arange(n)
+    P[rest[:, None], diag, diag] += delta[rest, None]
+    return P, rho, delta
+
+
+def _augmented_rows(model, y_prev, cs, r):
+    """Rows that the augmentation may use: equalities, inequalities with a multiplier in the
+    previous QP, and violated inequalities (F, m)."""
+    return model.equality[None] | (np.abs(y_prev) > 0) | (cs > r * model.upper) | (cs < r * model.lower)
+
+
+# -- the iteration ---------------------------------------------------------------------------------
+
+class _SQP:
+    """Options, patterns and KKT measures shared by both loops (frames alone, or the sequence)."""
+
+    def __init__(self, model, tol, max_iterations, qp_max_iterations):
+        self.model, self.tol, self.max_iterations = model, tol, max_iterations
+        self.settings = dict(_OSQP_SETTINGS, max_iter=qp_max_iterations)
+        (self.pr, self.pc), (self.ar, self.ac), _ = _frame_patterns(model)
+
+    def measures(self, mu, idx, g, jx, js, c):
+        """Relative stationarity, scaled feasibility and complementarity per frame (see the module
+        notes), and the relative stationarity in the shared variables (None without them)."""
+        model = self.model
+        F = len(idx)
+        r = model.row_scale[idx]
+        grad_scale = np.maximum(np.max(np.abs(g), axis=1),
+                                np.maximum(1e-6 * model.beta_scale[idx], np.finfo(float).tiny))
+        resid = g + np.matmul(jx.transpose(0, 2, 1), mu[..., None])[..., 0]
+        stat = np.max(np.abs(resid), axis=1) / grad_scale
+        if not model.m:
+            return stat, np.zeros(F), np.zeros(F), None
+        feas = (r * model.violation(c)).max(axis=1)
+        y = mu / (model.fscale[idx, None] * r)                                   # scaled multipliers
+        comp_rows = np.maximum(np.maximum(y, 0.0) * np.abs(r * (model.upper - c)),
+                               np.maximum(-y, 0.0) * np.abs(r * (c - model.lower)))
+        comp = (comp_rows * ~model.equality).max(axis=1) / np.maximum(np.abs(y).max(axis=1), 1.0)
+        shared_stat = None
+        if model.n_shared:
+            gs = np.einsum("fms,fm->s", js, mu)                                  # dL / d(shared)
+            shared_stat = float(np.max(np.abs(gs)) / np.max(grad_scale))
+        return stat, feas, comp, shared_stat
+
+    def run(self, start, shared0) -> SolverOutput:
+        return (_Sequence if self.model.n_shared else _Frames)(self).run(start, shared0)
+
+
+def _finite(*arrays):
+    """Per frame, whether every array (leading frame axis) is finite."""
+    out = None
+    for a in arrays:
+        ok = np.all(np.isfinite(a.reshape(a.shape[0], -1)), axis=1)
+        out = ok if out is None else out & ok
+    return out
+
+
+class _Frames:
+    """Independent frames: a QP sequence per frame, one OSQP object for every frame's QPs."""
+
+    def __init__(self, sqp):
+        self.sqp, self.model = sqp, sqp.model
+        self.qp = _QP((sqp.pr, sqp.pc), (sqp.ar, sqp.ac), self.model.n, self.model.m, sqp.settings)
+
+    def run(self, start, shared0) -> SolverOutput:
+        sqp, model, qp = self.sqp, self.model, self.qp
+        F, J, n, m = model.problem.n_frames, model.J, model.n, model.m
+        tol = sqp.tol
+        X = np.array(start, dtype=float)
+        g, (jx, _), c = model.gradient(X), model.jacobian(X), model.residual(X)
+        mu = model.least_squares_multipliers(X, g, jx, c) if m else np.zeros((F, 0))
+        status = Status.array(Status.MAX_ITERATIONS, F)
+        native = np.full(F, "max_iterations", dtype=object)
+        iterations, qp_iterations = np.zeros(F, dtype=int), np.zeros(F, dtype=int)
+        soc_steps, augmented, damped = np.zeros(F, dtype=int), np.zeros(F, dtype=int), np.zeros(F, dtype=int)
+        nu = np.zeros(F)                                   # merit penalty (scaled units)
+        x_warm = np.zeros((F, n))                          # previous QP's solution point, relative to X
+        y_warm = mu / (model.fscale[:, None] * model.row_scale) if m else np.zeros((F, 0))
+        # frames with no joint that two views observe are not determined: left to the shared
+        # diagnostics, which flag them DEGENERATE, and not iterated on
+        degenerate = ~model.problem.determined_joints().any(axis=1)
+        status[degenerate], native[degenerate] = Status.DEGENERATE, "degenerate"
+        active = np.nonzero(~degenerate)[0]
+        for k in range(sqp.max_iterations + 1):
+            idx = active
+            Xa = X[idx]
+            g, (jx, _), c = model.gradient(Xa, idx), model.jacobian(Xa, idx), model.residual(Xa, idx)
+            bad = ~_finite(Xa, g, jx, c, mu[idx])
+            stat, feas, comp, _ = sqp.measures(mu[idx], idx, g, jx, None, c)
+            done = (stat <= tol) & (feas <= tol) & (comp <= tol) & ~bad
+            status[idx[done]], native[idx[done]] = Status.SOLVED, "converged"
+            status[idx[bad]], native[idx[bad]] = Status.NUMERICAL_ERROR, "non-finite values"
+            keep = ~done & ~bad
+            idx, Xa, g, jx, c = idx[keep], Xa[keep], g[keep], jx[keep], c[keep]
+            if idx.size == 0 or k == sqp.max_iterations:
+                break
+            # the scaled QP of every frame
+            r, ell, fs = model.row_scale[idx], model.ell[idx], model.fscale[idx]
+            W, _ = model.hessian(Xa, mu[idx], idx)
+            P = W * (ell**2 / fs)[:, None, None]
+            q = g * (ell / fs)[:, None]
+            A = jx * (r * ell[:, None])[..., None]
+            cs = r * c
+            l, u = r * model.lower - cs, r * model.upper - cs
+            aug = _augmented_rows(model, y_warm[idx], cs, r)
+            P, rho, delta = _regularise(P, A, aug)
+            augmented[idx] += rho > 0
+            damped[idx] += delta > 0
+            Pv, Av = P[:, sqp.pr, sqp.pc], A[:, sqp.ar, sqp.ac]
+            step, y = np.zeros((len(idx), n)), np.zeros((len(idx), m))
+            stopped = np.zeros(len(idx), dtype=bool)
+            for t, f in enumerate(idx):
+                qp.load(Pv[t], Av[t], q[t], l[t], u[t])
+                step[t], y[t], st, info = qp.solve(x_warm[f], y_warm[f])
+                qp_iterations[f] += info.iter
+                if st is not None:
+                    status[f], native[f], stopped[t] = st, f"qp: {info.status}", True
+            iterations[idx] += 1
+            # multipliers of the unaugmented QP: y + rho A d on the rows held at a bound
+            Ad = np.einsum("fmn,fn->fm", A, step)
+            y_true = y + (rho[:, None] * Ad) * (aug & (model.equality[None] | (y != 0)))
+            nu[idx] = np.maximum(nu[idx], 1.1 * np.maximum(np.abs(y).max(axis=1, initial=0.0),
+                                                            np.abs(y_true).max(axis=1, initial=0.0)) + 1e-12)
+            go = ~stopped
+            idx = idx[go]
+            alpha, X_new, soc = self._line_search(X[idx], idx, step[go], q[go], cs[go], Ad[go], l[go], u[go],
+                                                  nu[idx], Pv[go], Av[go], y[go])
+            soc_steps[idx] += soc
+            failed = alpha == 0
+            status[idx[failed]], native[idx[failed]] = Status.FAILED, "line search failed"
+            ok = ~failed
+            moved = idx[ok]
+            x_warm[moved] = step[go][ok] - (X_new[ok] - X[moved]).reshape(len(moved), n) / model.ell[moved, None]
+            X[moved] = X_new[ok]
+            target = y_true[go][ok] * (model.fscale[moved, None] * model.row_scale[moved])
+            mu[moved] += alpha[ok, None] * (target - mu[moved])
+            y_warm[moved] = y_true[go][ok]
+            active = moved
+        bad = np.array([not s.ok for s in status]) & ~degenerate
+        if bad.any():
+            warnings.warn(f"sqp: {int(bad.sum())} of {F} frame(s) did not converge ({sorted(set(native[bad]))}); "
+                          f"their last iterate is returned and flagged", RuntimeWarning, stacklevel=4)
+        extras = {"sqp_status": native, "qp_iterations": qp_iterations, "second_order_corrections": soc_steps,
+                  "augmented_iterations": augmented, "damped_iterations": damped}
+        return SolverOutput(joints=X, status=status, iterations=iterations, multipliers=mu if m else None,
+                            kkt_multipliers=True, extras=extras)
+
+    def _merit(self, Xt, frames):
+        model = self.model
+        ct = model.residual(Xt, frames)
+        theta = (model.row_scale[frames] * model.violation(ct)).sum(axis=1)
+        return model.objective(Xt, frames) / model.fscale[frames], theta, ct
+
+    def _line_search(self, X0, idx, step, q, cs, Ad, l, u, nu, Pv, Av, y):
+        """Backtracking on the l1 merit, per frame, with a second-order correction tried before the
+        first cut. Returns the step lengths (0: failed), the new joints and the corrections used."""
+        model = self.model
+        F = len(idx)
+        ell, r = model.ell[idx], model.row_scale[idx]
+        d = step.reshape(F, model.J, 3) * ell[:, None, None]
+        f0, th0, _ = self._merit(X0, idx)
+        phi0 = f0 + nu * th0
+        slope = np.minimum(np.einsum("fn,fn->f", q, step) - nu * th0, 0.0)
+        slack = 10.0 * np.finfo(float).eps * np.maximum(np.abs(f0), 1.0)     # rounding of the merit
+        alpha, soc = np.ones(F), np.zeros(F, dtype=int)
+        X_new = X0 + d
+        ft, tht, ct = self._merit(X_new, idx)
+        accepted = ft + nu * tht <= phi0 + _ARMIJO * slope + slack
+        for t in np.nonzero(~accepted)[0]:        # second-order correction: bounds shifted by the
+            e = r[t] * ct[t] - cs[t] - Ad[t]      # constraints' curvature along the step
+            self.qp.load(Pv[t], Av[t], q[t], l[t] - e, u[t] - e)
+            xs, _, st, _ = self.qp.solve(step[t], y[t])
+            if st is not None:
+                continue
+            Xs = X0[t] + xs.reshape(model.J, 3) * ell[t]
+            fs_, ths, _ = self._merit(Xs[None], idx[t:t + 1])
+            if fs_[0] + nu[t] * ths[0] <= phi0[t] + _ARMIJO * slope[t] + slack[t]:
+                X_new[t], accepted[t], soc[t] = Xs, True, 1
+        pending = np.nonzero(~accepted)[0]
+        while pending.size:
+            alpha[pending] *= 0.5
+            low = alpha[pending] < _MIN_STEP
+            alpha[pending[low]] = 0.0
+            X_new[pending[low]] = X0[pending[low]]
+            pending = pending[~low]
+            if not pending.size:
+                break
+            Xt = X0[pending] + alpha[pending, None, None] * d[pending]
+            ft, tht, _ = self._merit(Xt, idx[pending])
+            good = ft + nu[pending] * tht <= phi0[pending] + _ARMIJO * alpha[pending] * slope[pending] + slack[pending]
+            X_new[pending[good]] = Xt[good]
+            pending = pending[~good]
+        return alpha, X_new, soc
+
+
+class _Sequence:
+    """Frames coupled by shared variables: one QP over the whole sequence per iteration.
+
+    Its variables are every frame's joint offsets and the shared lengths, in one length unit; the
+    objective is the sum over frames over one curvature scale. The QP Hessian is block-diagonal (a
+    block per frame), plus the shared block and, when augmented, the frame-shared couplings of
+    :math:`\\rho A^T A`; positive definiteness is checked block-wise (each frame's block, then the
+    Schur complement of the shared block).
+    """
+
+    def __init__(self, sqp):
+        self.sqp = sqp
+        model = self.model = sqp.model
+        F, n, m, s = model.problem.n_frames, model.n, model.m, model.n_shared
+        model.ell = np.full(F, float(np.median(model.ell)))
+        model.fscale = np.full(F, float(np.mean(model.fscale)))
+        tj, ts = model.touched()
+        cross = (np.repeat(tj, 3, axis=1).T.astype(int) @ ts.astype(int)) > 0      # (3J, s)
+        shared_pat = np.eye(s, dtype=bool) | ((ts.T.astype(int) @ ts.astype(int)) > 0)
+        self.cr, self.cc = np.nonzero(cross)
+        self.dr, self.dc = np.nonzero(np.triu(shared_pat))
+        self.sr, self.sc = np.nonzero(ts)
+        fr = np.arange(F)[:, None]
+        base = n * F
+        rows = np.concatenate([(sqp.pr + n * fr).ravel(), (self.cr + n * fr).ravel(), base + self.dr])
+        cols = np.concatenate([(sqp.pc + n * fr).ravel(), np.broadcast_to(base + self.cc, (F, len(self.cc))).ravel(),
+                               base + self.dc])
+        arows = np.concatenate([(sqp.ar + m * fr).ravel(), (self.sr + m * fr).ravel()])
+        acols = np.concatenate([(sqp.ac + n * fr).ravel(), np.broadcast_to(base + self.sc, (F, len(self.sc))).ravel()])
+        self.qp = _QP((rows, cols), (arows, acols), base + s, m * F, sqp.settings)
+
+    def _merit(self, X, sh):
+        model = self.model
+        c = model.residual(X, None, sh)
+        theta = float((model.row_scale * model.violation(c)).sum())
+        return float(model.objective(X).sum() / model.fscale[0]), theta, c
+
+    def run(self, start, shared0) -> SolverOutput:
+        sqp, model, qp = self.sqp, self.model, self.qp
+        F, J, n, m, s = model.problem.n_frames, model.J, model.n, model.m, model.n_shared
+        tol, ell, fs, r = sqp.tol, model.ell[0], model.fscale[0], model.row_scale
+        base = n * F
+        X, sh = np.array(start, dtype=float), np.array(shared0, dtype=float)
+        g, (jx, js), c = model.gradient(X), model.jacobian(X, None, sh), model.residual(X, None, sh)
+        mu = model.least_squares_multipliers(X, g, jx, c)
+        x_warm, y_warm = np.zeros(base + s), mu / (fs * r)
+        st, native = Status.MAX_ITERATIONS, "max_iterations"
+        it = qp_it = soc_steps = augmented = damped = 0
+        nu = 0.0
+        for k in range(sqp.max_iterations + 1):
+            g, (jx, js), c = model.gradient(X), model.jacobian(X, None, sh), model.residual(X, None, sh)
+            if not (_finite(X, g, jx, js, c, mu).all() and np.all(np.isfinite(sh))):
+                st, native = Status.NUMERICAL_ERROR, "non-finite values"
+                break
+            stat, feas, comp, shared_stat = sqp.measures(mu, np.arange(F), g, jx, js, c)
+            if max(stat.max(), feas.max(), comp.max(), shared_stat) <= tol:
+                st, native = Status.SOLVED, "converged"
+                break
+            if k == sqp.max_iterations:
+                break
+            W, Wss = model.hessian(X, mu)
+            P, Pss = W * (ell**2 / fs), Wss.sum(axis=0) * (ell**2 / fs)
+            q = np.concatenate([(g * (ell / fs)).ravel(), np.zeros(s)])
+            A, As = jx * (r * ell)[..., None], js * (r * ell)[..., None]
+            cs = r * c
+            l, u = (r * model.lower - cs).ravel(), (r * model.upper - cs).ravel()
+            aug = _augmented_rows(model, y_warm, cs, r)
+            B, C, D, rho, delta = _regularise_sequence(P, Pss, A, As, aug)
+            augmented += rho > 0
+            damped += delta > 0
+            qp.load(np.concatenate([B[:, sqp.pr, sqp.pc].ravel(), C[:, self.cr, self.cc].ravel(), D[self.dr, self.dc]]),
+                    np.concatenate([A[:, sqp.ar, sqp.ac].ravel(), As[:, self.sr, self.sc].ravel()]), q, l, u)
+            x, y, fail, info = qp.solve(x_warm, y_warm.ravel())
+            it += 1
+            qp_it += info.iter
+            if fail is not None:
+                st, native = fail, f"qp: {info.status}"
+                break
+            y = y.reshape(F, m)
+            Ad = np.einsum("fmn,fn->fm", A, x[:base].reshape(F, n)) + np.einsum("fms,s->fm", As, x[base:])
+            y_true = y + rho * Ad * (aug & (model.equality[None] | (y != 0)))
+            nu = max(nu, 1.1 * max(np.abs(y).max(initial=0.0), np.abs(y_true).max(initial=0.0)) + 1e-12)
+            # line search on the l1 merit of the whole sequence
+            f0, th0, _ = self._merit(X, sh)
+            phi0 = f0 + nu * th0
+            slope = min(float(q @ x) - nu * th0, 0.0)
+            slack = 10.0 * np.finfo(float).eps * max(abs(f0), 1.0)
+            d, ds = x[:base].reshape(F, J, 3) * ell, x[base:] * ell
+            alpha, new = 1.0, None
+            ft, tht, ct = self._merit(X + d, sh + ds)
+            if ft + nu * tht <= phi0 + _ARMIJO * slope + slack:
+                new = (X + d, sh + ds)
+            else:                                   # second-order correction
+                e = (r * ct - cs - Ad).ravel()
+                qp.bounds(l - e, u - e)
+                xs, _, fail_s, _ = qp.solve(x, y.ravel())
+                if fail_s is None:
+                    cand = (X + xs[:base].reshape(F, J, 3) * ell, sh + xs[base:] * ell)
+                    fs_, ths, _ = self._merit(*cand)
+                    if fs_ + nu * ths <= phi0 + _ARMIJO * slope + slack:
+                        new, x = cand, xs
+                        soc_steps += 1
+                while new is None and alpha >= _MIN_STEP:
+                    alpha *= 0.5
+                    cand = (X + alpha * d, sh + alpha * ds)
+                    ft, tht, _ = self._merit(*cand)
+                    if ft + nu * tht <= phi0 + _ARMIJO * alpha * slope + slack:
+                        new = cand
+            if new is None:
+                st, native = Status.FAILED, "line search failed"
+                break
+            x_warm = (1.0 - alpha) * x
+            X, sh = new
+            mu = mu + alpha * (y_true * (fs * r) - mu)
+            y_warm = y_true
+        if not st.ok:
+            warnings.warn(f"sqp: the sequence of {F} frames did not converge ({native}); its last iterate is "
+                          f"returned and every frame flagged", RuntimeWarning, stacklevel=4)
+        extras = {"sqp_status": np.full(F, native, dtype=object), "qp_iterations": np.full(F, qp_it),
+                  "second_order_corrections": np.full(F, soc_steps), "augmented_iterations": np.full(F, augmented),
+                  "damped_iterations": np.full(F, damped), "shared_lengths": sh}
+        return SolverOutput(joints=X, status=Status.array(st, F), iterations=np.full(F, it), multipliers=mu,
+                            kkt_multipliers=True, extras=extras)
+
+
+def _regularise_sequence(P, Pss, A, As, aug):
+    """The sequence QP's Hessian blocks, positive definite: frame blocks B (F, n, n), frame-shared
+    couplings C (F, n, s) and the shared block D (s, s); with rho and delta as in :func:`_regularise`
+    (here one rho for the sequence)."""
+    F, n, _ = P.shape
+    s = Pss.shape[0]
+    scale = (np.einsum("fii->", P) + Pss.sum()) / (F * n + s)
+    floor = _PD_TOL * scale
+    Aa, Asa = A * aug[..., None], As * aug[..., None]
+    XtX = np.matmul(Aa.transpose(0, 2, 1), Aa)
+    Xts = np.matmul(Aa.transpose(0, 2, 1), Asa)
+    sts = np.einsum("fmi,fmj->ij", Asa, Asa)
+    for rho in (0.0,) + _RHO_LADDER:
+        B = P + rho * XtX
+        if not _positive_definite(B, np.full(F, floor)).all():
+            continue
+        C = rho * Xts
+        D = np.diag(Pss) + rho * sts
+        schur = D - np.einsum("fni,fnj->ij", C, np.linalg.solve(B, C))
+        if np.linalg.eigvalsh(0.5 * (schur + schur.T))[0] >= floor:
+            return B, C, D, rho, 0.0
+    # damped, without augmentation: the blocks then decouple, so the shift is exact
+    delta = _DAMPING * scale - min(np.linalg.eigvalsh(P)[:, 0].min(), Pss.min())
+    return P + delta * np.eye(n), np.zeros((F, n, s)), np.diag(Pss + delta), 0.0, delta
