@@ -125,6 +125,7 @@ _RHO_LADDER = (1.0, 10.0, 100.0)   # augmentation weights tried on the scaled QP
 _DAMPING = 1e-2                    # smallest eigenvalue of a damped QP Hessian, relative to its mean diagonal
 _PD_TOL = 1e-8                     # smallest eigenvalue accepted, relative to the mean diagonal
 _ARMIJO = 1e-4
+_LM_MIN, _LM_UP, _LM_DOWN = 1e-2, 10.0, 0.1   # adaptive damping: first value, growth on a cut step, decay
 _MIN_STEP = 1e-10
 
 
@@ -505,6 +506,14 @@ def _regularise(P, A, aug):
     return P, rho, delta
 
 
+def _penalties(previous, y, y_true):
+    """Per-row l1 penalties: at least 1.1 times the QP multipliers (which makes the QP step a
+    descent direction of the merit), otherwise halfway back from their previous value (Powell's
+    rule, so that one large early multiplier does not dominate every later line search)."""
+    need = 1.1 * np.maximum(np.abs(y), np.abs(y_true)) + 1e-12
+    return np.maximum(need, 0.5 * (previous + need))
+
+
 def _augmented_rows(model, y_prev, cs, r):
     """Rows that the augmentation may use: equalities, inequalities with a multiplier in the
     previous QP, and violated inequalities (F, m)."""
@@ -575,7 +584,8 @@ class _Frames:
         native = np.full(F, "max_iterations", dtype=object)
         iterations, qp_iterations = np.zeros(F, dtype=int), np.zeros(F, dtype=int)
         soc_steps, augmented, damped = np.zeros(F, dtype=int), np.zeros(F, dtype=int), np.zeros(F, dtype=int)
-        nu = np.zeros(F)                                   # merit penalty (scaled units)
+        nu = np.zeros((F, m))                              # merit penalties per row (scaled units)
+        levenberg = np.zeros(F)                            # damping, relative to the mean diagonal
         x_warm = np.zeros((F, n))                          # previous QP's solution point, relative to X
         y_warm = mu / (model.fscale[:, None] * model.row_scale) if m else np.zeros((F, 0))
         # frames with no joint that two views observe are not determined: left to the shared
@@ -606,6 +616,10 @@ class _Frames:
             l, u = r * model.lower - cs, r * model.upper - cs
             aug = _augmented_rows(model, y_warm[idx], cs, r)
             P, rho, delta = _regularise(P, A, aug)
+            if levenberg[idx].any():               # adaptive damping after refused steps
+                scale = np.einsum("fii->f", P) / n
+                P = P + (levenberg[idx] * scale)[:, None, None] * np.eye(n)
+                delta = delta + levenberg[idx] * scale
             augmented[idx] += rho > 0
             damped[idx] += delta > 0
             Pv, Av = P[:, sqp.pr, sqp.pc], A[:, sqp.ar, sqp.ac]
@@ -621,13 +635,15 @@ class _Frames:
             # multipliers of the unaugmented QP: y + rho A d on the rows held at a bound
             Ad = np.einsum("fmn,fn->fm", A, step)
             y_true = y + (rho[:, None] * Ad) * (aug & (model.equality[None] | (y != 0)))
-            nu[idx] = np.maximum(nu[idx], 1.1 * np.maximum(np.abs(y).max(axis=1, initial=0.0),
-                                                            np.abs(y_true).max(axis=1, initial=0.0)) + 1e-12)
+            nu[idx] = _penalties(nu[idx], y, y_true)
             go = ~stopped
             idx = idx[go]
             alpha, X_new, soc = self._line_search(X[idx], idx, step[go], q[go], cs[go], Ad[go], l[go], u[go],
                                                   nu[idx], Pv[go], Av[go], y[go])
             soc_steps[idx] += soc
+            levenberg[idx] = np.where(alpha == 1.0, levenberg[idx] * _LM_DOWN,
+                                      np.maximum(levenberg[idx] * _LM_UP, _LM_MIN))
+            levenberg[idx] = np.where(levenberg[idx] < _LM_MIN, 0.0, levenberg[idx])
             failed = alpha == 0
             status[idx[failed]], native[idx[failed]] = Status.FAILED, "line search failed"
             ok = ~failed
@@ -647,10 +663,11 @@ class _Frames:
         return SolverOutput(joints=X, status=status, iterations=iterations, multipliers=mu if m else None,
                             kkt_multipliers=True, extras=extras)
 
-    def _merit(self, Xt, frames):
+    def _merit(self, Xt, frames, nu):
+        """Objective (scaled) and weighted l1 violation per frame, and the residuals."""
         model = self.model
         ct = model.residual(Xt, frames)
-        theta = (model.row_scale[frames] * model.violation(ct)).sum(axis=1)
+        theta = (nu * model.row_scale[frames] * model.violation(ct)).sum(axis=1)
         return model.objective(Xt, frames) / model.fscale[frames], theta, ct
 
     def _line_search(self, X0, idx, step, q, cs, Ad, l, u, nu, Pv, Av, y):
@@ -660,14 +677,14 @@ class _Frames:
         F = len(idx)
         ell, r = model.ell[idx], model.row_scale[idx]
         d = step.reshape(F, model.J, 3) * ell[:, None, None]
-        f0, th0, _ = self._merit(X0, idx)
-        phi0 = f0 + nu * th0
-        slope = np.minimum(np.einsum("fn,fn->f", q, step) - nu * th0, 0.0)
+        f0, th0, _ = self._merit(X0, idx, nu)
+        phi0 = f0 + th0
+        slope = np.minimum(np.einsum("fn,fn->f", q, step) - th0, 0.0)
         slack = 10.0 * np.finfo(float).eps * np.maximum(np.abs(f0), 1.0)     # rounding of the merit
         alpha, soc = np.ones(F), np.zeros(F, dtype=int)
         X_new = X0 + d
-        ft, tht, ct = self._merit(X_new, idx)
-        accepted = ft + nu * tht <= phi0 + _ARMIJO * slope + slack
+        ft, tht, ct = self._merit(X_new, idx, nu)
+        accepted = ft + tht <= phi0 + _ARMIJO * slope + slack
         for t in np.nonzero(~accepted)[0]:        # second-order correction: bounds shifted by the
             e = r[t] * ct[t] - cs[t] - Ad[t]      # constraints' curvature along the step
             self.qp.load(Pv[t], Av[t], q[t], l[t] - e, u[t] - e)
@@ -675,8 +692,8 @@ class _Frames:
             if st is not None:
                 continue
             Xs = X0[t] + xs.reshape(model.J, 3) * ell[t]
-            fs_, ths, _ = self._merit(Xs[None], idx[t:t + 1])
-            if fs_[0] + nu[t] * ths[0] <= phi0[t] + _ARMIJO * slope[t] + slack[t]:
+            fs_, ths, _ = self._merit(Xs[None], idx[t:t + 1], nu[t:t + 1])
+            if fs_[0] + ths[0] <= phi0[t] + _ARMIJO * slope[t] + slack[t]:
                 X_new[t], accepted[t], soc[t] = Xs, True, 1
         pending = np.nonzero(~accepted)[0]
         while pending.size:
@@ -688,8 +705,8 @@ class _Frames:
             if not pending.size:
                 break
             Xt = X0[pending] + alpha[pending, None, None] * d[pending]
-            ft, tht, _ = self._merit(Xt, idx[pending])
-            good = ft + nu[pending] * tht <= phi0[pending] + _ARMIJO * alpha[pending] * slope[pending] + slack[pending]
+            ft, tht, _ = self._merit(Xt, idx[pending], nu[pending])
+            good = ft + tht <= phi0[pending] + _ARMIJO * alpha[pending] * slope[pending] + slack[pending]
             X_new[pending[good]] = Xt[good]
             pending = pending[~good]
         return alpha, X_new, soc
@@ -726,10 +743,10 @@ class _Sequence:
         acols = np.concatenate([(sqp.ac + n * fr).ravel(), np.broadcast_to(base + self.sc, (F, len(self.sc))).ravel()])
         self.qp = _QP((rows, cols), (arows, acols), base + s, m * F, sqp.settings)
 
-    def _merit(self, X, sh):
+    def _merit(self, X, sh, nu):
         model = self.model
         c = model.residual(X, None, sh)
-        theta = float((model.row_scale * model.violation(c)).sum())
+        theta = float((nu * model.row_scale * model.violation(c)).sum())
         return float(model.objective(X).sum() / model.fscale[0]), theta, c
 
     def run(self, start, shared0) -> SolverOutput:
@@ -743,7 +760,8 @@ class _Sequence:
         x_warm, y_warm = np.zeros(base + s), mu / (fs * r)
         st, native = Status.MAX_ITERATIONS, "max_iterations"
         it = qp_it = soc_steps = augmented = damped = 0
-        nu = 0.0
+        nu = np.zeros((F, m))                              # merit penalties per row (scaled units)
+        levenberg = 0.0                                    # damping, relative to the mean diagonal
         for k in range(sqp.max_iterations + 1):
             g, (jx, js), c = model.gradient(X), model.jacobian(X, None, sh), model.residual(X, None, sh)
             if not (_finite(X, g, jx, js, c, mu).all() and np.all(np.isfinite(sh))):
@@ -763,6 +781,10 @@ class _Sequence:
             l, u = (r * model.lower - cs).ravel(), (r * model.upper - cs).ravel()
             aug = _augmented_rows(model, y_warm, cs, r)
             B, C, D, rho, delta = _regularise_sequence(P, Pss, A, As, aug)
+            if levenberg:                           # adaptive damping after refused steps
+                scale = (np.einsum("fii->", P) + Pss.sum()) / (F * n + s)
+                B, D = B + levenberg * scale * np.eye(n), D + levenberg * scale * np.eye(s)
+                delta += levenberg * scale
             augmented += rho > 0
             damped += delta > 0
             qp.load(np.concatenate([B[:, sqp.pr, sqp.pc].ravel(), C[:, self.cr, self.cc].ravel(), D[self.dr, self.dc]]),
@@ -776,16 +798,16 @@ class _Sequence:
             y = y.reshape(F, m)
             Ad = np.einsum("fmn,fn->fm", A, x[:base].reshape(F, n)) + np.einsum("fms,s->fm", As, x[base:])
             y_true = y + rho * Ad * (aug & (model.equality[None] | (y != 0)))
-            nu = max(nu, 1.1 * max(np.abs(y).max(initial=0.0), np.abs(y_true).max(initial=0.0)) + 1e-12)
+            nu = _penalties(nu, y, y_true)
             # line search on the l1 merit of the whole sequence
-            f0, th0, _ = self._merit(X, sh)
-            phi0 = f0 + nu * th0
-            slope = min(float(q @ x) - nu * th0, 0.0)
+            f0, th0, _ = self._merit(X, sh, nu)
+            phi0 = f0 + th0
+            slope = min(float(q @ x) - th0, 0.0)
             slack = 10.0 * np.finfo(float).eps * max(abs(f0), 1.0)
             d, ds = x[:base].reshape(F, J, 3) * ell, x[base:] * ell
             alpha, new = 1.0, None
-            ft, tht, ct = self._merit(X + d, sh + ds)
-            if ft + nu * tht <= phi0 + _ARMIJO * slope + slack:
+            ft, tht, ct = self._merit(X + d, sh + ds, nu)
+            if ft + tht <= phi0 + _ARMIJO * slope + slack:
                 new = (X + d, sh + ds)
             else:                                   # second-order correction
                 e = (r * ct - cs - Ad).ravel()
@@ -793,19 +815,21 @@ class _Sequence:
                 xs, _, fail_s, _ = qp.solve(x, y.ravel())
                 if fail_s is None:
                     cand = (X + xs[:base].reshape(F, J, 3) * ell, sh + xs[base:] * ell)
-                    fs_, ths, _ = self._merit(*cand)
-                    if fs_ + nu * ths <= phi0 + _ARMIJO * slope + slack:
+                    fs_, ths, _ = self._merit(*cand, nu)
+                    if fs_ + ths <= phi0 + _ARMIJO * slope + slack:
                         new, x = cand, xs
                         soc_steps += 1
                 while new is None and alpha >= _MIN_STEP:
                     alpha *= 0.5
                     cand = (X + alpha * d, sh + alpha * ds)
-                    ft, tht, _ = self._merit(*cand)
-                    if ft + nu * tht <= phi0 + _ARMIJO * alpha * slope + slack:
+                    ft, tht, _ = self._merit(*cand, nu)
+                    if ft + tht <= phi0 + _ARMIJO * alpha * slope + slack:
                         new = cand
             if new is None:
                 st, native = Status.FAILED, "line search failed"
                 break
+            levenberg = levenberg * _LM_DOWN if alpha == 1.0 else max(levenberg * _LM_UP, _LM_MIN)
+            levenberg = 0.0 if levenberg < _LM_MIN else levenberg
             x_warm = (1.0 - alpha) * x
             X, sh = new
             mu = mu + alpha * (y_true * (fs * r) - mu)
@@ -833,6 +857,8 @@ def _regularise_sequence(P, Pss, A, As, aug):
     Xts = np.matmul(Aa.transpose(0, 2, 1), Asa)
     sts = np.einsum("fmi,fmj->ij", Asa, Asa)
     for rho in (0.0,) + _RHO_LADDER:
+        if rho == 0.0 and Pss.size and Pss.min() < floor:
+            continue                    # without augmentation the shared block is diag(Pss) alone
         B = P + rho * XtX
         if not _positive_definite(B, np.full(F, floor)).all():
             continue
