@@ -68,16 +68,28 @@ def main(argv=None):
     ]
     print(f"4 cameras, sigma {args.sigma:g} px, {args.repeats} repeats (median); times per frame")
     print(f"{'problem':<26} {'frames':>6} {'ipopt ms':>9} {'sqp ms':>8} {'sqp/ipopt':>9}  "
-          f"{'ipopt it (mean/max)':>19} {'sqp it (mean/max)':>17} {'max |sqp - ipopt| mm':>21}  sqp status")
+          f"{'ipopt it (mean/max)':>19} {'sqp it (mean/max)':>17} {'dist median/max mm':>19} {'apart':>12}  sqp status")
+    notes = []
     for name, F, make in cases:
         for method in ("ipopt", "sqp"):
             st_opt.solve(make(), method)                     # warm-up (IPOPT compiles its NLP)
         t_ip, ip = timed(lambda: st_opt.solve(make(), "ipopt"), args.repeats)
         t_sq, sq = timed(lambda: st_opt.solve(make(), "sqp"), args.repeats)
-        dist = float(np.max(np.linalg.norm(sq.joints - ip.joints, axis=-1)))
+        per_frame = np.max(np.linalg.norm(sq.joints - ip.joints, axis=-1), axis=-1)
+        apart = per_frame > 1e-3
+        lower = int(np.sum(apart & (sq.objective < ip.objective)))
         print(f"{name:<26} {F:>6} {1e3 * t_ip / F:>9.3f} {1e3 * t_sq / F:>8.3f} {t_sq / t_ip:>9.2f}  "
               f"{np.mean(ip.iterations):>12.2f} / {np.max(ip.iterations):<4d} {np.mean(sq.iterations):>10.2f} / "
-              f"{np.max(sq.iterations):<4d} {dist:>21.2e}  {sq.status_counts()}")
+              f"{np.max(sq.iterations):<4d} {np.median(per_frame):>9.1e} {per_frame.max():>9.1e} "
+              f"{int(apart.sum()):>4d} ({lower} lower)  {sq.status_counts()}")
+        if name == "shared lengths":        # one problem over the sequence: the total objective decides
+            total = (sq.objective.sum() - ip.objective.sum()) / ip.objective.sum()
+            notes.append(f"shared lengths: total objective of sqp relative to ipopt's {total:+.2e}, shared lengths "
+                         f"differ by up to {np.abs(sq.extras['shared_lengths'] - ip.extras['shared_lengths']).max():.1e} mm")
+    print("distances: median and max over frames of the largest joint distance; apart: frames more than 1e-3 mm "
+          "apart, and in how many of them sqp's objective is lower (independent frames: different local minima)")
+    for note in notes:
+        print(note)
 
 
 if __name__ == "__main__":

@@ -47,13 +47,18 @@ scale, each constraint row by its CasADi scale (``casadi_multiplier_scale``, e.g
 
 Globalisation
 -------------
-A backtracking line search on the :math:`\ell_1` exact penalty
-:math:`\phi(X) = (f + s)(X) + \nu \sum_i r_i \,\mathrm{viol}_i(X)` (scaled rows :math:`r_i`),
-with :math:`\nu` at least 1.1 times the largest scaled QP multiplier (raised, never lowered),
-which makes every QP step a descent direction of :math:`\phi`. When the full step is refused, a
-second-order correction (the same QP with its bounds shifted by the constraints' curvature
-along the step, solved by the same OSQP object) is tried before backtracking, against the
-Maratos effect.
+A backtracking line search on the weighted :math:`\ell_1` exact penalty
+:math:`\phi(X) = (f + s)(X) / f_s + \sum_i \nu_i r_i \,\mathrm{viol}_i(X)` (curvature scale
+:math:`f_s`, row scales :math:`r_i`), with one penalty per row: at least 1.1 times that row's
+scaled QP multiplier, which makes every QP step a descent direction of :math:`\phi`, and
+otherwise halfway back to it from its previous value (Powell's rule), so that one large early
+multiplier (a strongly active joint-angle limit) does not dominate every later line search.
+When the full step is refused, a second-order correction (the same QP with its bounds shifted by
+the constraints' curvature along the step, solved by the same OSQP object) is tried before
+backtracking, against the Maratos effect. After a refused full step the next QP Hessian is
+damped by :math:`10^{-2}` of its mean diagonal times the identity, ten times more after each
+further refusal and ten times less after each accepted full step (gone below :math:`10^{-2}`):
+near a solution full steps are taken and the exact Newton step returns.
 
 Warm starts and OSQP
 --------------------
