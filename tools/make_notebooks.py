@@ -71,6 +71,134 @@ print(st_opt.compare(scene.problem(), ["dlt", ("st1", "st", {"n_steps": 1}), "st
                                        "newton", "ipopt"], reference="newton"))"""),
 ]
 
+NOTEBOOKS["01_quickstart"] = [
+    new_markdown_cell("""# Quick start: Structural Triangulation against DLT
+
+Virtual cameras as in the paper (Sec. 4.1): 4 cameras on a circle of radius 2 m around the
+bundled real poses, 8 px of Gaussian noise. Units: mm and pixels."""),
+    new_code_cell("""import numpy as np
+import st_opt
+from st_opt import metrics, plotting
+
+scene = st_opt.synthetic.scene(n_cameras=4, layout="round", sigma=8.0, n_frames=300, seed=0)
+problem = scene.problem()                      # projections, keypoints and the true bone lengths
+results = {m: st_opt.solve(problem, m) for m in ("dlt", "st")}
+for m, r in results.items():
+    print(f"{m:4s} MPJPE {metrics.mpjpe(r.joints, scene.joints):6.2f} mm   "
+          f"bone-length error {metrics.mpble(scene.skeleton, r.joints, scene.bone_lengths):6.2f} mm")
+better = metrics.per_frame_mpjpe(results["st"].joints, scene.joints) <= metrics.per_frame_mpjpe(results["dlt"].joints, scene.joints)
+print(f"st is at least as good as dlt in {better.mean():.1%} of frames")"""),
+    new_markdown_cell("## One frame in 3D"),
+    new_code_cell("""f = 7
+fig = plotting.skeleton_3d(scene.skeleton, {"truth": scene.joints[f], "dlt": results["dlt"].joints[f],
+                                            "st": results["st"].joints[f]}, title=f"frame {f}", units="mm")
+fig"""),
+    new_markdown_cell("""## What the result carries
+
+Every method returns the same `Result`: per-frame status, objective (Eq. 4), re-projection error,
+and a KKT record; `st`'s bone lengths are close to, not exactly, the given ones."""),
+    new_code_cell("""r = results["st"]
+print(r)
+print("max bone-length violation (mm):", r.kkt.feasibility.max())
+print("status counts:", r.status_counts())"""),
+]
+
+NOTEBOOKS["03_extending_constraints"] = [
+    new_markdown_cell("""# Constraints the paper did not have: joint limits and symmetry
+
+Each constraint is written once (`st_opt.constraints`) and reaches every solver that supports
+it. The closed form `st` only knows bone lengths; `ipopt` and `sqp` take any combination.
+Units: mm and degrees."""),
+    new_code_cell("""import numpy as np
+import st_opt
+from st_opt import plotting
+from st_opt.constraints import JointAngle, Symmetry
+
+scene = st_opt.synthetic.scene(n_cameras=3, layout="half", sigma=10.0, n_frames=40, seed=1)
+base = scene.problem()
+free = st_opt.solve(base, "ipopt")
+knee = JointAngle("RHip", "RKnee", "RAnkle").bind(base)
+angles = knee.angle(free.joints)
+f = int(np.argmax(angles))
+print(f"right-knee angle with bone lengths only: frame {f}: {angles[f]:.1f} deg")"""),
+    new_markdown_cell("""## A knee limit that the unconstrained optimum violates
+
+A limit 8 degrees below that frame's angle binds; `ipopt` and `sqp` must both meet it and agree."""),
+    new_code_cell("""limit = float(np.floor(angles[f] - 8))
+frame = scene.problem().frame(f)
+limited = st_opt.Problem(scene.skeleton, scene.projections, scene.keypoints[f], bone_lengths=scene.bone_lengths[f],
+                         constraints=[JointAngle("RHip", "RKnee", "RAnkle", min_deg=0, max_deg=limit)])
+out = {m: st_opt.solve(limited, m) for m in ("ipopt", "sqp")}
+for m, r in out.items():
+    a = limited.constraints[-1].angle(r.joints[None])[0]
+    print(f"{m:5s} angle {a:8.3f} deg (limit {limit:g})  stationarity {r.kkt.stationarity:.1e}  "
+          f"bone violation {r.kkt.feasibility:.1e} mm  objective {r.objective:.6g}")
+print("ipopt - sqp max joint distance (mm):", np.abs(out["ipopt"].joints - out["sqp"].joints).max())
+try:
+    st_opt.solve(limited, "st")
+except st_opt.StOptError as err:
+    print("st:", err)"""),
+    new_code_cell("""plotting.skeleton_3d(scene.skeleton, {"bones only": free.joints[f], f"knee <= {limit:g} deg": out["ipopt"].joints},
+                    title=f"frame {f}", units="mm")"""),
+    new_markdown_cell("""## Symmetry with unknown lengths
+
+Without `bone_lengths`, `Symmetry()` makes mirrored bones equal while their common length stays free."""),
+    new_code_cell("""unknown = st_opt.Problem(scene.skeleton, scene.projections, scene.keypoints[:10], constraints=[Symmetry()])
+sym = st_opt.solve(unknown, "ipopt")
+ls = st_opt.solve(st_opt.Problem(scene.skeleton, scene.projections, scene.keypoints[:10]), "ls")
+pairs = scene.skeleton.bone_pairs()
+for name, r in (("ls (free)", ls), ("ipopt + Symmetry", sym)):
+    L = scene.skeleton.bone_lengths(r.joints)
+    print(f"{name:17s} max |left - right| = {np.abs(L[:, pairs[:, 0]] - L[:, pairs[:, 1]]).max():.2e} mm")
+print("KKT stationarity:", sym.kkt.stationarity.max(), " violations:", {k: float(v.max()) for k, v in sym.kkt.violations.items()})"""),
+]
+
+NOTEBOOKS["04_unknown_lengths"] = [
+    new_markdown_cell("""# When the bone lengths are not known
+
+Two ways to get lengths for a real recording (the bundled Pose2Sim demo, 4 cameras):
+
+* the paper's protocol: triangulate a static trial with DLT, take per-bone medians, average
+  mirrored bones (`st_opt.bone_lengths.from_static`);
+* `SharedLengths`: treat one length per bone as an unknown shared by every frame of the
+  sequence and solve for poses and lengths together (one block-sparse NLP, `ipopt`).
+
+Units: mm."""),
+    new_code_cell("""import numpy as np
+import st_opt
+from st_opt import bone_lengths, plotting
+from st_opt.constraints import SharedLengths
+from st_opt.experiments.real_sample import sample_files
+from st_opt.io import load_recording
+
+files = sample_files()
+static = load_recording(files["calibration"], files["static"], "body25b")
+skel = static.skeleton
+estimate = bone_lengths.from_static(skel, static.cameras.projections, static.keypoints, static.confidences, static.units)
+rec = load_recording(static.cameras, files["balancing"], "body25b")
+frames = slice(0, 40)
+sub = rec.problem(None).subset(frames)
+shared = st_opt.solve(st_opt.Problem(skel, sub.projections, sub.keypoints, sub.confidences,
+                                     constraints=[SharedLengths()]), "ipopt")
+print(shared.status_counts(), "spread of each bone over frames (mm, max):",
+      float(np.ptp(skel.bone_lengths(shared.joints), axis=0).max()))"""),
+    new_code_cell("""static_L = estimate.to_array(skel)
+shared_L = shared.extras["shared_lengths"]
+dlt = st_opt.solve(sub, "dlt")
+dlt_L = np.nanmedian(skel.bone_lengths(dlt.joints), axis=0)
+print(f"{'bone':10s} {'static':>8s} {'shared':>8s} {'dlt med':>8s}")
+for name, a, b, c in zip(skel.bone_names, static_L, shared_L, dlt_L):
+    print(f"{name:10s} {a:8.1f} {b:8.1f} {c:8.1f}")"""),
+    new_markdown_cell("""The two estimates agree on the long bones and differ most on the short, poorly seen ones
+(the nose is seen from behind by two cameras). Solving the sequence with each set of lengths:"""),
+    new_code_cell("""with_static = st_opt.solve(st_opt.Problem(skel, sub.projections, sub.keypoints, sub.confidences, static_L), "newton")
+print("median re-projection error (px): static lengths %.2f, shared lengths %.2f, dlt %.2f" % (
+    np.median(with_static.reprojection_error), np.median(shared.reprojection_error), np.median(dlt.reprojection_error)))
+plotting.bone_lengths_over_time(skel, {"dlt": dlt.joints, "static lengths": with_static.joints,
+                                       "shared lengths": shared.joints},
+                                bones=["RKnee", "RAnkle", "LElbow", "Nose"], units="mm")"""),
+]
+
 
 def main():
     out = Path(__file__).resolve().parents[1] / "notebooks"
@@ -84,3 +212,20 @@ def main():
 
 if __name__ == "__main__":
     main()
+
+
+def execute(names=None):
+    """Run the notebooks in place, keeping their outputs (``python tools/make_notebooks.py --run``)."""
+    from nbclient import NotebookClient
+    out = Path(__file__).resolve().parents[1] / "notebooks"
+    for path in sorted(out.glob("*.ipynb")):
+        if names and path.stem not in names:
+            continue
+        nb = nbformat.read(path, as_version=4)
+        NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(out)}}).execute()
+        nbformat.write(nb, path)
+        print("ran", path)
+
+
+if __name__ == "__main__" and "--run" in __import__("sys").argv:
+    execute()
