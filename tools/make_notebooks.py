@@ -21,9 +21,8 @@ point as the global optimum. Frames it cannot certify (the "hard case") are fini
 
 Data: the paper's virtual cameras (Sec. 4.1) around the bundled real poses, with Gaussian pixel
 noise. Units: mm."""),
-    new_code_cell("""import numpy as np
-import matplotlib
-matplotlib.use("Agg")
+    new_code_cell("""%matplotlib inline
+import numpy as np
 import matplotlib.pyplot as plt
 import st_opt
 from st_opt.experiments.gap import gap_study
@@ -76,7 +75,8 @@ NOTEBOOKS["01_quickstart"] = [
 
 Virtual cameras as in the paper (Sec. 4.1): 4 cameras on a circle of radius 2 m around the
 bundled real poses, 8 px of Gaussian noise. Units: mm and pixels."""),
-    new_code_cell("""import numpy as np
+    new_code_cell("""%matplotlib inline
+import numpy as np
 import st_opt
 from st_opt import metrics, plotting
 
@@ -109,7 +109,8 @@ NOTEBOOKS["03_extending_constraints"] = [
 Each constraint is written once (`st_opt.constraints`) and reaches every solver that supports
 it. The closed form `st` only knows bone lengths; `ipopt` and `sqp` take any combination.
 Units: mm and degrees."""),
-    new_code_cell("""import numpy as np
+    new_code_cell("""%matplotlib inline
+import numpy as np
 import st_opt
 from st_opt import plotting
 from st_opt.constraints import JointAngle, Symmetry
@@ -164,7 +165,8 @@ Two ways to get lengths for a real recording (the bundled Pose2Sim demo, 4 camer
   sequence and solve for poses and lengths together (one block-sparse NLP, `ipopt`).
 
 Units: mm."""),
-    new_code_cell("""import numpy as np
+    new_code_cell("""%matplotlib inline
+import numpy as np
 import st_opt
 from st_opt import bone_lengths, plotting
 from st_opt.constraints import SharedLengths
