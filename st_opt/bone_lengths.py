@@ -24,6 +24,7 @@ import numpy as np
 
 from ._validation import as_float_array
 from .exceptions import DataError, ProblemError
+from .io._atomic import read_json
 from .skeleton import Skeleton
 
 __all__ = ["NamedBoneLengths", "from_static", "load", "save"]
@@ -109,12 +110,7 @@ class NamedBoneLengths:
             Missing, unreadable or malformed files; the message names the file.
         """
         path = Path(path)
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise DataError(f"{path}: cannot read the bone lengths ({exc.strerror or exc})") from None
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DataError(f"{path}: not valid JSON (truncated or corrupt?): {exc}") from None
+        doc = read_json(path, "bone lengths")
         if not isinstance(doc, dict):
             raise DataError(f"{path}: expected a JSON object of bone lengths, got {type(doc).__name__}")
         bones = doc.get("bones", doc if "bones" not in doc else None)

@@ -81,3 +81,16 @@ def read_npz_arrays(path, what: str) -> dict:
     except (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error, UnicodeDecodeError,
             NotImplementedError) as exc:
         raise DataError(f"{path}: cannot read the {what} ({type(exc).__name__}: {exc})") from None
+
+
+def read_json(path, what: str):
+    """The parsed content of a JSON file, or a :class:`DataError` naming the file."""
+    import json
+    from pathlib import Path
+    path = Path(path)
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise DataError(f"{path}: cannot read the {what} ({exc.strerror or exc})") from None
+    except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise DataError(f"{path}: not valid JSON (truncated or corrupt?): {exc}") from None

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..cameras import Cameras
 from ..exceptions import DataError, StOptError
-from ._atomic import atomic_write, read_npz_arrays
+from ._atomic import atomic_write, read_json, read_npz_arrays
 
 if sys.version_info >= (3, 11):
     import tomllib
@@ -267,12 +267,7 @@ def read_projections(path, units: str | None = None) -> Cameras:
         sizes = data["image_sizes"] if "image_sizes" in data else None
         file_units = str(data["units"]) if "units" in data else None
     else:
-        try:
-            doc = json.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise DataError(f"{path}: cannot read the calibration ({exc.strerror or exc})") from None
-        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise DataError(f"{path}: not valid JSON (truncated or corrupt?): {exc}") from None
+        doc = read_json(path, "calibration")
         if isinstance(doc, dict) and "projections" in doc:
             P, names, sizes, file_units = doc["projections"], doc.get("names"), doc.get("image_sizes"), doc.get("units")
         elif isinstance(doc, dict):
