@@ -6,5 +6,7 @@ its own module.
 
 from .base import Solver, available_solvers, get_solver, register, solve, solvers_supporting
 from . import linear, closed_form  # noqa: F401  (registration)
+from . import lagrangian  # noqa: F401  (registration)
+from . import sdp  # noqa: F401  (registration)
 
 __all__ = ["Solver", "available_solvers", "get_solver", "register", "solve", "solvers_supporting"]

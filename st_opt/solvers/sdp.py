@@ -1,0 +1,387 @@
+r"""``sdp``: Shor's semidefinite relaxation of Eq. (8)-(9), through cvxpy.
+
+Lifting :math:`B = b b^T` turns the reduced problem into a linear one in
+:math:`Z = [[B, b], [b^T, 1]]`; dropping :math:`\mathrm{rank}\, Z = 1` leaves the
+convex relaxation
+
+.. math::
+
+    \min_{Z \succeq 0} \; \tfrac12 \mathrm{tr}(A B) - \beta^T b + d
+    \quad \text{s.t.} \quad \mathrm{tr}(B_{jj}) = L_j^2 \;\; (j = 1..J-1), \quad Z_{nn} = 1,
+
+with :math:`B_{jj}` bone j's 3x3 diagonal block and n = 3(J-1). Every feasible b
+of (8)-(9) gives a feasible rank-1 Z of the same cost, so the relaxation's value
+is a lower bound on the global optimum. Where the optimal Z has rank 1 the
+relaxation is *tight*: its b is the global optimum.
+
+Scaling
+-------
+The raw data are badly scaled (A has entries of 1e5 and far up; lengths are in
+mm). Per frame, with :math:`\mu = \mu_{\max}(A)`, :math:`s` the RMS bone length,
+:math:`u = b/s`, :math:`u_0 = b_0/s` and :math:`G = [I, -u_0]`, the solver sees
+
+.. math::
+
+    \min_{Z \succeq 0} \mathrm{tr}(\tilde C Z), \quad
+    \tilde C = \frac{1}{2 c}\, G^T (A/\mu)\, G, \quad
+    \mathrm{tr}(Z_{jj}) = (L_j/s)^2, \quad Z_{nn} = 1,
+
+the same objective centred at :math:`b_0` (since :math:`\beta = A b_0` and
+:math:`d = f_{\min} + \tfrac12 b_0^T A b_0`, the cost is
+:math:`f_{\min} + \tfrac12 \mathrm{tr}(A (B - b b_0^T - b_0 b^T + b_0 b_0^T))`,
+which avoids the cancellation of the large constant d). The divisor c is the
+scaled cost of a feasible point (:math:`b_0` with each bone rescaled to its
+length), floored at 1e-6, so the optimal value is of order one and the solver's
+absolute tolerances become relative ones. Values map back exactly:
+:math:`f = f_{\min} + \mu s^2 c \cdot \mathrm{tr}(\tilde C Z)` and
+:math:`\lambda_j = \mu c \tilde\lambda_j`.
+
+The lower bound
+---------------
+A solver's reported optimum is only accurate to its tolerances, and may lie on
+either side of the true value (with Clarabel's defaults it is typically a few
+1e-8 *above* the objective of the recovered point). ``lower_bound`` is therefore
+not the solver's number: it is recomputed here, in float64, from the solver's
+dual variables, by weak duality, so it is a valid bound up to rounding whatever
+the solver's accuracy. It is the larger of
+
+* :math:`\varphi(\lambda) = \min_b l(b, \lambda)`, the Lagrangian dual function at
+  the multipliers of the trace constraints, where :math:`A + 2\Lambda` is positive
+  definite (a Cholesky factorisation decides), evaluated as
+  :math:`f(b_\lambda) + \sum_j \lambda_j(\|b_{\lambda j}\|^2 - L_j^2)` with
+  :math:`b_\lambda = (A + 2\Lambda)^{-1}\beta`; and
+* the SDP dual objective corrected for an infeasible dual slack:
+  :math:`-\tilde\lambda^T \ell^2 - \tilde\nu + (1 + \sum_j \ell_j^2)\min(0, \sigma_{\min}(\tilde S))`
+  with :math:`\tilde S = \tilde C + \sum_j \tilde\lambda_j E_j + \tilde\nu e_n e_n^T`,
+  valid because every feasible Z has trace :math:`1 + \sum_j \ell_j^2`, and lowered
+  by the rounding of the eigenvalue and of :math:`\tilde C` (without that margin it
+  was measured above the truth's objective on noise-free data, where
+  :math:`\tilde C` is large and the optimum is 0).
+
+:math:`\varphi` is evaluated without cancellation (joint coordinates), so both are
+valid up to the rounding of evaluating an objective, measured below 3e-13 relative.
+
+The second bound matters where the relaxation is not tight (there
+:math:`A + 2\Lambda` is singular at the optimum and :math:`\varphi` is poor). The
+solver's own optimum is returned as ``extras["relaxation_value"]``.
+
+Recovery, tightness and certificate
+-----------------------------------
+The returned solution is the leading eigenvector of Z (signed so that its last
+entry is positive), each bone rescaled to its exact length, mapped to joints with
+the optimal root. ``extras["rank_ratio"]`` is the ratio of Z's second to first
+eigenvalue and ``extras["tight"]`` is ``rank_ratio <= rank_tol`` (default 1e-6:
+tight frames measure 1e-11..1e-7 with both solvers, and Z's leading eigenvalue
+is :math:`1 + \sum_j \ell_j^2 \approx 17`). A frame is ``certified`` (status
+``OPTIMAL``) when it is tight and the recovered feasible point's objective
+exceeds ``lower_bound`` by at most ``gap_tol`` times
+:math:`\max(|f|, f_0)`, with :math:`f_0` the objective of a 1e-3 pixel error in
+every observation. Since both numbers are computed here, the certificate
+does not rest on the solver's accuracy claims.
+
+Cost
+----
+This is the slow, general check, one conic solve per frame. Measured on the
+development machine (2 cores), h36m skeleton (49x49 PSD variable), 4 cameras,
+sigma 10 px, with ``python benchmarks/bench_sdp.py``: about 2.3 s per frame with
+Clarabel (16-20 interior-point iterations, each factorising a dense
+1225-variable block) and about 0.9 s per frame with SCS at ``eps_abs = eps_rel
+= 1e-9`` (1300-2100 iterations). A 5-joint chain (13x13) takes about 0.01 s.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+import warnings
+
+import numpy as np
+
+from ..exceptions import ProblemError, UnsupportedError
+from ..formulations.constraints import BoneLengths
+from ..formulations.objectives import _homogeneous_projections
+from ..result import SolverOutput, Status
+from .base import Solver, register
+
+__all__ = ["ShorRelaxation", "STATUS_MAP"]
+
+#: cvxpy's status strings mapped onto the shared vocabulary. ``SOLVED`` and
+#: ``UNCERTIFIED`` frames are promoted to ``OPTIMAL`` when the certificate holds.
+STATUS_MAP = {
+    "optimal": Status.SOLVED,                    # solved to the solver's tolerances
+    "optimal_inaccurate": Status.UNCERTIFIED,    # reduced accuracy: the (recomputed) bound and the feasible
+                                                 # point are valid, the solver's optimum and rank are not trusted
+    "infeasible": Status.INFEASIBLE,             # cannot happen for positive lengths: flagged as the solver says
+    "infeasible_inaccurate": Status.INFEASIBLE,
+    "unbounded": Status.NUMERICAL_ERROR,         # the relaxation is bounded (A is positive definite): numerics
+    "unbounded_inaccurate": Status.NUMERICAL_ERROR,
+    "infeasible_or_unbounded": Status.FAILED,
+    "user_limit": Status.MAX_ITERATIONS,         # iteration or time limit, last iterate kept when present
+    "solver_error": Status.FAILED,               # the backend failed (cvxpy raises SolverError)
+}
+
+#: cvxpy's names of the backends this method offers, and their default options.
+SOLVERS = {"clarabel": "CLARABEL", "scs": "SCS"}
+SOLVER_DEFAULTS = {
+    "clarabel": {},                                                  # its defaults: 1e-8 gap and feasibility
+    "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 100000},  # first order: tight enough to certify
+}
+
+_OBJECTIVE_SCALE_FLOOR = 1e-6
+
+
+@register
+class ShorRelaxation(Solver):
+    """``sdp``: Shor's semidefinite relaxation, a lower bound and (when tight) the global optimum.
+
+    Options
+    -------
+    solver : {"clarabel", "scs"}, default "clarabel"
+    solver_options : dict, optional
+        Passed to ``cvxpy.Problem.solve`` on top of the defaults (SCS: ``eps_abs = eps_rel = 1e-9``,
+        ``max_iters = 100000``; Clarabel: its own defaults).
+    rank_tol : float, default 1e-6
+        Z is rank 1 (the relaxation tight) when its second eigenvalue is at most this
+        fraction of its first.
+    gap_tol : float, default 1e-6
+        Relative gap between the recovered objective and the lower bound for a certificate.
+    """
+
+    name = "sdp"
+    supported_constraints = (BoneLengths,)
+    requires_bone_lengths = True
+    parallel_frames = False          # one cached cvxpy problem, solved frame after frame
+    defaults = {"solver": "clarabel", "solver_options": None, "rank_tol": 1e-6, "gap_tol": 1e-6}
+
+    def run(self, problem, solver="clarabel", solver_options=None, rank_tol=1e-6, gap_tol=1e-6) -> SolverOutput:
+        key = str(solver).lower()
+        if key not in SOLVERS:
+            raise UnsupportedError(f"solver: expected one of {sorted(SOLVERS)}, got {solver!r}")
+        if solver_options is not None and not isinstance(solver_options, dict):
+            raise ProblemError(f"solver_options: expected a dict of cvxpy solve() options, got "
+                               f"{type(solver_options).__name__}")
+        for name, value in (("rank_tol", rank_tol), ("gap_tol", gap_tol)):
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not 0 < value < 1:
+                raise ProblemError(f"{name}: expected a number in (0, 1), got {value!r}")
+        opts = dict(SOLVER_DEFAULTS[key])
+        opts.update(solver_options or {})
+
+        red = problem.reduced
+        L = problem.bone_lengths
+        F, nb = L.shape
+        n = 3 * nb
+        A = red.A
+        b0 = red.b0.reshape(F, n)
+        mu = np.linalg.eigvalsh(A)[:, -1]
+        s = np.sqrt(np.mean(L**2, axis=1))
+        ell2 = (L / s[:, None]) ** 2
+        feasible = _rescale(red.b0, L, red.b0)                       # b0 with exact lengths
+        relaxation = _relaxation(nb)
+
+        bones = np.full((F, nb, 3), np.nan)
+        lam = np.full((F, nb), np.nan)
+        rank_ratio = np.full(F, np.nan)
+        relax_value = np.full(F, np.nan)
+        sdp_bound = np.full(F, -np.inf)
+        iterations = np.zeros(F, dtype=int)
+        seconds = np.zeros(F)
+        statuses = np.empty(F, dtype=object)
+        native = np.empty(F, dtype=object)
+        for f in range(F):
+            G = np.hstack([np.eye(n), -b0[f, :, None] / s[f]])
+            C = 0.5 * G.T @ (A[f] / mu[f]) @ G
+            C = 0.5 * (C + C.T)
+            z = np.append(feasible[f].ravel() / s[f], 1.0)
+            c = max(float(z @ C @ z), _OBJECTIVE_SCALE_FLOOR)
+            C /= c
+            start = time.perf_counter()
+            sol = relaxation.solve(C, ell2[f], SOLVERS[key], opts)
+            seconds[f] = time.perf_counter() - start
+            native[f] = sol["status"]
+            statuses[f] = STATUS_MAP.get(sol["status"], Status.FAILED)
+            iterations[f] = sol["iterations"]
+            if sol["Z"] is None or (not statuses[f].ok and statuses[f] is not Status.MAX_ITERATIONS):
+                continue
+            Z = sol["Z"]
+            w, V = np.linalg.eigh(0.5 * (Z + Z.T))
+            rank_ratio[f] = max(w[-2], 0.0) / w[-1] if w[-1] > 0 else np.inf
+            v = V[:, -1] * (1.0 if V[-1, -1] >= 0 else -1.0)
+            bones[f] = _rescale(v[:n].reshape(1, nb, 3), L[f:f + 1], red.b0[f:f + 1])[0]
+            scale = mu[f] * s[f] ** 2 * c                               # f - f_min = scale * tr(C Z)
+            relax_value[f] = red.minimum[f] + scale * sol["value"]
+            y, nu = sol["dual_traces"], sol["dual_corner"]
+            if y is not None and nu is not None:
+                lam[f] = mu[f] * c * y
+                sdp_bound[f] = red.minimum[f] + scale * _corrected_dual_objective(C, y, nu, ell2[f])
+
+        phi = _dual_function(red, lam, L)
+        lower = np.fmax(phi, sdp_bound)
+        lower[~np.isfinite(lower)] = np.nan
+        has_point = np.all(np.isfinite(bones), axis=(1, 2))
+        objective = np.full(F, np.nan)
+        joints = np.full((F, problem.n_joints, 3), np.nan)
+        if has_point.any():
+            safe = np.where(has_point[:, None, None], bones, red.b0)
+            objective = np.where(has_point, red.value(safe), np.nan)
+            joints[has_point] = red.joints(safe)[has_point]
+        floor = objective_floor(problem, joints, has_point)
+        with np.errstate(invalid="ignore"):
+            tight = rank_ratio <= rank_tol
+            gap = objective - lower
+            certified = tight & (gap <= gap_tol * np.fmax(np.abs(objective), floor)) & has_point
+        certified &= _determined(problem)
+        lower[~_determined(problem)] = np.nan
+        for f in np.flatnonzero(certified):
+            if statuses[f] in (Status.SOLVED, Status.UNCERTIFIED):
+                statuses[f] = Status.OPTIMAL
+
+        messages = []
+        bad = np.array([not st.ok for st in statuses])
+        if bad.any():
+            kinds = {str(k): int(v) for k, v in zip(*np.unique([str(st) for st in statuses[bad]], return_counts=True))}
+            messages.append(f"method 'sdp': {int(bad.sum())} of {F} frame(s) not solved by {key} ({kinds}); "
+                            f"see Result.status and extras['cvxpy_status']")
+        inaccurate = np.array([st is Status.UNCERTIFIED for st in statuses])
+        if inaccurate.any():
+            messages.append(f"method 'sdp': {int(inaccurate.sum())} of {F} frame(s) solved by {key} to reduced "
+                            f"accuracy only (cvxpy 'optimal_inaccurate'); their lower bound is valid, their "
+                            f"tightness is not trusted (status uncertified)")
+        for m in messages:
+            warnings.warn(m, RuntimeWarning, stacklevel=4)
+        message = "; ".join(messages)
+        return SolverOutput(
+            joints=joints, status=statuses, iterations=iterations, multipliers=lam, kkt_multipliers=True,
+            lower_bound=lower, certified=certified, message=message,
+            extras={"tight": tight, "rank_ratio": rank_ratio, "relaxation_value": relax_value,
+                    "duality_gap": gap, "dual_function": phi, "dual_objective": sdp_bound, "cvxpy_status": native, "solve_seconds": seconds, "solver": key})
+
+
+def _rescale(b: np.ndarray, L: np.ndarray, fallback: np.ndarray) -> np.ndarray:
+    """Bone vectors b (F, J-1, 3) scaled to lengths L; a zero bone takes the direction of ``fallback``."""
+    norm = np.linalg.norm(b, axis=-1, keepdims=True)
+    alt = fallback / np.maximum(np.linalg.norm(fallback, axis=-1, keepdims=True), np.finfo(float).tiny)
+    direction = np.where(norm > 0, b / np.where(norm > 0, norm, 1.0), alt)
+    return direction * L[..., None]
+
+
+def _corrected_dual_objective(C: np.ndarray, y: np.ndarray, nu: float, ell2: np.ndarray) -> float:
+    r"""A lower bound on :math:`\min \mathrm{tr}(\tilde C Z)` over the feasible Z, for any duals (y, nu).
+
+    For feasible Z, :math:`\mathrm{tr}(\tilde C Z) = \mathrm{tr}(\tilde S Z) - y^T \ell^2 - \nu
+    \ge -y^T \ell^2 - \nu + \tau \min(0, \sigma_{\min}(\tilde S))` with :math:`\tau = 1 + \sum \ell^2`
+    the trace of every feasible Z. Rounding is accounted for: the computed smallest eigenvalue is
+    lowered by :math:`(n+1)\,\varepsilon\,\|\tilde S\|` (a backward-stable eigensolver's error), and
+    :math:`\tau (n+1)\,\varepsilon\,\|\tilde C\|` is subtracted for the rounding of :math:`\tilde C`
+    itself; both matter only when :math:`\tilde C` is large (noise-free data, small objective scale).
+    """
+    n1 = C.shape[0]
+    eps = np.finfo(float).eps
+    S = C.copy()
+    S[np.arange(n1 - 1), np.arange(n1 - 1)] += np.repeat(y, 3)
+    S[n1 - 1, n1 - 1] += nu
+    w = np.linalg.eigvalsh(S)
+    tau = 1.0 + float(ell2.sum())
+    sigma_min = w[0] - n1 * eps * max(abs(w[0]), abs(w[-1]))
+    c_norm = float(np.max(np.abs(np.linalg.eigvalsh(C))))
+    dual = -float(ell2 @ y) - nu
+    rounding = 4.0 * eps * (float(np.abs(ell2) @ np.abs(y)) + abs(nu)) + tau * n1 * eps * c_norm
+    return dual + tau * min(0.0, sigma_min) - rounding
+
+
+def _dual_function(red, lam: np.ndarray, L: np.ndarray) -> np.ndarray:
+    """:math:`\\varphi(\\lambda)` per frame where :math:`A + 2\\Lambda \\succ 0`, else -inf; shape (F,)."""
+    F, nb = lam.shape
+    out = np.full(F, -np.inf)
+    ok = np.all(np.isfinite(lam), axis=1)
+    b = np.zeros((F, nb, 3))
+    for f in np.flatnonzero(ok):
+        M = red.A[f] + np.diag(np.repeat(2.0 * lam[f], 3))
+        try:
+            chol = np.linalg.cholesky(M)
+        except np.linalg.LinAlgError:
+            ok[f] = False
+            continue
+        y = np.linalg.solve(chol, red.beta[f].ravel())
+        b[f] = np.linalg.solve(chol.T, y).reshape(nb, 3)
+    if ok.any():
+        value = red.value(b) + np.einsum("fj,fj->f", lam, np.einsum("fja,fja->fj", b, b) - L**2)
+        out[ok] = value[ok]
+    return out
+
+
+def objective_floor(problem, joints: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Per frame, the value of Eq. (4) for an error of 1e-3 pixel in every observation, at ``joints``:
+    the absolute floor of the relative gap test (noise-free data have an optimum near 0)."""
+    X = np.where(valid[:, None, None], joints, problem.reduced.joint_minimisers)
+    depth = _homogeneous_projections(problem.projections, X)[..., 2]
+    return 1e-6 * np.einsum("fcj,fcj->f", problem.confidences, depth * depth)
+
+
+def _determined(problem) -> np.ndarray:
+    """Frames whose joints the data all determine (where the bound is one on Eq. (4) itself)."""
+    if hasattr(problem, "determined_joints"):
+        return problem.determined_joints().all(axis=1)
+    return np.ones(problem.n_frames, dtype=bool)
+
+
+class _Relaxation:
+    """The relaxation for one number of bones, built once with cvxpy parameters (DPP) and reused.
+
+    Parameters are the scaled cost matrix and the scaled squared lengths; the compiled
+    problem is cached by cvxpy per backend, so a new frame only re-fills the parameters.
+    """
+
+    def __init__(self, n_bones: int):
+        import cvxpy as cp
+        n = 3 * n_bones
+        self.Z = cp.Variable((n + 1, n + 1), symmetric=True)
+        self.C = cp.Parameter((n + 1, n + 1), symmetric=True)
+        self.ell2 = cp.Parameter(n_bones, nonneg=True)
+        traces = cp.hstack([cp.trace(self.Z[3 * j:3 * j + 3, 3 * j:3 * j + 3]) for j in range(n_bones)])
+        self.trace_constraint = traces == self.ell2
+        self.corner_constraint = self.Z[n, n] == 1
+        self.problem = cp.Problem(cp.Minimize(cp.trace(self.C @ self.Z)),
+                                  [self.Z >> 0, self.trace_constraint, self.corner_constraint])
+        self.lock = threading.Lock()
+
+    def solve(self, C: np.ndarray, ell2: np.ndarray, solver: str, options: dict) -> dict:
+        import cvxpy as cp
+        with self.lock:
+            self.C.value = C
+            self.ell2.value = ell2
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")       # inaccuracy is reported through the status
+                    # No warm start: cvxpy would reuse the previous frame's backend object, with its
+                    # settings (options would leak between calls) and, for SCS, its iterate (results
+                    # would depend on the order of the frames).
+                    self.problem.solve(solver=solver, warm_start=False, **options)
+                status = self.problem.status
+            except cp.error.SolverError:
+                status = "solver_error"
+            except (TypeError, ValueError) as exc:           # the backend refused an option
+                raise UnsupportedError(f"solver_options: {solver.lower()} refused {options!r}: {exc}") from exc
+            stats = self.problem.solver_stats if status != "solver_error" else None
+            iterations = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+            present = status in ("optimal", "optimal_inaccurate", "user_limit") and self.Z.value is not None
+            trace_dual = self.trace_constraint.dual_value if present else None
+            corner_dual = self.corner_constraint.dual_value if present else None
+            return {
+                "status": status, "iterations": iterations,
+                "Z": np.array(self.Z.value) if present else None,
+                "value": float(self.problem.value) if present else np.nan,
+                "dual_traces": None if trace_dual is None else np.array(trace_dual, dtype=float).ravel(),
+                "dual_corner": None if corner_dual is None else float(np.asarray(corner_dual).ravel()[0]),
+            }
+
+
+_CACHE: dict[int, _Relaxation] = {}
+_CACHE_LOCK = threading.Lock()
+
+
+def _relaxation(n_bones: int) -> _Relaxation:
+    """The cached relaxation for ``n_bones`` bones (built on first use)."""
+    with _CACHE_LOCK:
+        if n_bones not in _CACHE:
+            _CACHE[n_bones] = _Relaxation(n_bones)
+        return _CACHE[n_bones]

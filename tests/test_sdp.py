@@ -1,0 +1,328 @@
+"""sdp: Shor's relaxation gives valid lower bounds, and the global optimum where it is tight.
+
+Independent truths: the official vectors, noise-free virtual data (the truth is the global optimum,
+objective ~0), feasible points from other methods (the official ST output, SLSQP local optima from
+several starts, lagrangian's KKT points, each rescaled to the exact bone lengths), and invariance
+to the units of length.
+
+Tolerances, and why they hold:
+- bound validity: lower_bound <= f(any feasible point) * (1 + 1e-11). The bound is recomputed in
+  float64 from the solver's duals by weak duality, so only rounding separates it from a valid
+  bound: two evaluations of objectives of ~1e10-1e12 agree to ~1e-13 relative (measured <= 2.2e-13).
+  The solver's own optimum would fail this (Clarabel's is measured up to 4e-8 above the recovered
+  objective), so the test can fail.
+- where a frame is certified, its objective is <= every other feasible objective plus its own
+  duality gap, which the certificate bounds by gap_tol = 1e-6 relative (measured <= 5e-9).
+- joints where both sdp and lagrangian hold the global optimum: 1e-2 mm. Clarabel's primal Z is
+  accurate to ~1e-8, its leading eigenvector to a few micrometres (measured <= 3e-3 mm); SCS at
+  eps 1e-9 to ~1e-5 mm.
+- multipliers against lagrangian's: 1e-2 relative (measured <= 2e-4 with Clarabel).
+- units (mm vs m): lower bound 1e-8 relative, joints 1e-2 mm (solver accuracy as above; the
+  objective itself is unit-invariant because the projections absorb the factor 1000).
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import given, settings, strategies as hst
+from scipy.optimize import minimize
+
+import st_opt
+from st_opt import Status
+from st_opt.solvers import sdp as sdp_module
+from conftest import official_cases
+
+BOUND_RTOL = 1e-11
+JOINT_TOL_MM = 1e-2
+
+PARENTS, NAMES, CASES = official_cases()
+#: A handful of official cases with noise and at least 3 cameras (the SDP costs seconds per frame).
+_SETTINGS = ("c=4 half sigma=2.0", "c=3 round sigma=6.0", "c=6 round sigma=20.0", "c=8 round sigma=10.0")
+OFFICIAL_SDP = [next(c for c in CASES if str(c["setting"]) == name) for name in _SETTINGS]
+CHAIN = st_opt.Skeleton([-1, 0, 1, 2, 3], name="chain5")
+
+
+# -- independent feasible points ------------------------------------------------------------------
+def rescaled(bones, lengths):
+    """Bone vectors scaled to the exact lengths: a feasible point of Eq. (9)."""
+    return bones * (lengths / np.linalg.norm(bones, axis=-1))[..., None]
+
+
+def feasible_objective(problem, joints):
+    """Eq. (4) at the joints' bone directions with exact lengths and the optimal root, shape (F,)."""
+    red = problem.reduced
+    b = rescaled(problem.skeleton.bone_vectors(joints), problem.bone_lengths)
+    return problem.objective.value(red.joints(b))
+
+
+def slsqp_objectives(problem, frame, n_random=3, seed=0):
+    """Objectives of SLSQP local optima of Eq. (8)-(9) from b0 and random starts, made exactly feasible."""
+    red = problem.reduced
+    L = problem.bone_lengths[frame]
+    A = red.A[frame]
+    mu = np.linalg.eigvalsh(A)[-1]
+    s = np.sqrt(np.mean(L**2))
+    At, u0, ell2 = A / mu, red.b0[frame].ravel() / s, (L / s) ** 2
+    nb = L.size
+
+    def fun(u):
+        d = u - u0
+        g = At @ d
+        return 0.5 * d @ g, g
+
+    def cons(u):
+        return np.einsum("ja,ja->j", u.reshape(nb, 3), u.reshape(nb, 3)) - ell2
+
+    def cons_jac(u):
+        J = np.zeros((nb, 3 * nb))
+        J[np.repeat(np.arange(nb), 3), np.arange(3 * nb)] = 2.0 * u
+        return J
+
+    rng = np.random.default_rng(seed)
+    starts = [red.b0[frame] / s] + [rng.standard_normal((nb, 3)) for _ in range(n_random)]
+    values = []
+    for start in starts:
+        x0 = rescaled(start[None], (L / s)[None])[0].ravel()
+        res = minimize(fun, x0, jac=True, method="SLSQP",
+                       constraints=[{"type": "eq", "fun": cons, "jac": cons_jac}],
+                       options={"ftol": 1e-15, "maxiter": 1000})
+        b = np.broadcast_to(red.b0, red.b0.shape).copy()
+        b[frame] = rescaled(res.x.reshape(1, nb, 3) * s, L[None])[0]
+        values.append(problem.objective.value(red.joints(b))[frame])
+    return np.array(values)
+
+
+def official_problem(case):
+    skel = st_opt.skeletons.get("h36m-root-first")
+    return st_opt.Problem(skel, case["projections"][None], case["keypoints_2d"][None], case["confidences"][None],
+                          case["bone_lengths"][None])
+
+
+def chain_problem(seed, n_cameras=3, sigma=5.0):
+    """A random 5-joint chain seen by a camera ring, with pixel noise sigma."""
+    rng = np.random.default_rng(seed)
+    L = rng.uniform(150, 400, size=4)
+    dirs = rng.standard_normal((4, 3))
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    X = np.concatenate([np.zeros((1, 3)), np.cumsum(L[:, None] * dirs, axis=0)])
+    X -= X.mean(axis=0)
+    P = st_opt.synthetic.camera_ring(n_cameras, "half")
+    x = st_opt.synthetic.project(P, X) + sigma * rng.standard_normal((n_cameras, 5, 2))
+    return st_opt.Problem(CHAIN, P, x[None], bone_lengths=L[None]), X
+
+
+def hard_chain_problem(trial):
+    """Trial ``trial`` of a fixed random sequence of 2-camera chains with 20-200 px noise.
+
+    Trials 123 and 184 are instances where the relaxation is not tight (found by a search over the
+    first 200 trials: 3 of them are not tight).
+    """
+    rng = np.random.default_rng(0)
+    P = st_opt.synthetic.camera_ring(2, "half")
+    for _ in range(trial + 1):
+        L = rng.uniform(150, 400, size=4)
+        dirs = rng.normal(size=(4, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        X = np.concatenate([np.zeros((1, 3)), np.cumsum(L[:, None] * dirs, axis=0)])
+        X -= X.mean(axis=0)
+        sigma = rng.choice([20, 80, 200])
+        x = st_opt.synthetic.project(P, X) + rng.normal(scale=sigma, size=(2, 5, 2))
+    return st_opt.Problem(CHAIN, P, x[None], bone_lengths=L[None])
+
+
+# -- official vectors --------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def official_runs():
+    runs = []
+    for case in OFFICIAL_SDP:
+        problem = official_problem(case)
+        runs.append((case, problem, st_opt.solve(problem, "sdp"), st_opt.solve(problem, "lagrangian")))
+    return runs
+
+
+def test_official_bound_is_below_every_feasible_point(official_runs):
+    assert len(official_runs) == 4
+    for case, problem, res, lag in official_runs:
+        feasible = [feasible_objective(problem, case["x_st"][None])[0],
+                    feasible_objective(problem, lag.joints)[0],
+                    feasible_objective(problem, case["x_gt"][None])[0],
+                    *slsqp_objectives(problem, 0)]
+        assert np.isfinite(res.lower_bound[0])
+        for f in feasible:
+            assert res.lower_bound[0] <= f * (1 + BOUND_RTOL), (case["setting"], res.lower_bound[0], f)
+        assert res.lower_bound[0] <= res.objective[0] * (1 + BOUND_RTOL)
+
+
+def test_official_tight_and_certified_global_optimum(official_runs):
+    """All four cases are tight; the certified point beats every other feasible point up to its gap."""
+    for case, problem, res, lag in official_runs:
+        assert res.extras["tight"][0] and res.certified[0], case["setting"]
+        assert res.status[0] == Status.OPTIMAL
+        gap = res.extras["duality_gap"][0]
+        assert 0 <= gap <= 1e-6 * abs(res.objective[0]) * (1 + 1e-9)
+        others = [feasible_objective(problem, case["x_st"][None])[0], feasible_objective(problem, lag.joints)[0],
+                  *slsqp_objectives(problem, 0)]
+        assert res.objective[0] <= min(others) + gap + BOUND_RTOL * abs(res.objective[0])
+        assert res.kkt.feasibility[0] < 1e-9                    # rescaled to the exact lengths
+
+
+def test_official_agrees_with_lagrangian_global_points(official_runs):
+    """Where lagrangian's KKT point has A + 2 Lambda > 0 it is the global optimum too."""
+    for case, problem, res, lag in official_runs:
+        assert lag.status[0] == Status.SOLVED and lag.kkt.min_eig[0] > 0, case["setting"]
+        assert np.abs(res.joints - lag.joints).max() < JOINT_TOL_MM
+        rel = np.abs(res.multipliers - lag.multipliers).max() / np.abs(lag.multipliers).max()
+        assert rel < 1e-2, rel
+        # the bound matches lagrangian's (feasible-rescaled) objective to the certificate's accuracy
+        f_lag = feasible_objective(problem, lag.joints)[0]
+        assert abs(f_lag - res.lower_bound[0]) <= 1e-6 * abs(f_lag)
+
+
+# -- noise-free, units, backends -------------------------------------------------------------------
+def test_noise_free_is_tight_at_the_truth(clean_scene):
+    problem = clean_scene.problem().subset(slice(0, 1))
+    res = st_opt.solve(problem, "sdp")
+    assert res.extras["tight"][0]
+    assert np.abs(res.joints - clean_scene.joints[:1]).max() < 1e-3       # measured 1.7e-5 mm
+    # the truth is feasible with objective ~1e-19: the bound must not exceed it
+    truth = problem.objective.value(clean_scene.joints[:1])[0]
+    assert res.lower_bound[0] <= truth + 1e-12
+
+
+@pytest.fixture(scope="module")
+def one_noisy_frame():
+    scene = st_opt.synthetic.scene(n_cameras=4, layout="round", sigma=10.0, n_frames=1, seed=3)
+    return scene, scene.problem(), st_opt.solve(scene.problem(), "sdp")
+
+
+def test_units_of_length_do_not_matter(one_noisy_frame):
+    """Metres instead of mm: A grows by 1e6, lengths shrink by 1e3; the scaling absorbs both."""
+    scene, problem_mm, res_mm = one_noisy_frame
+    P_m = scene.projections @ np.diag([1000.0, 1000.0, 1000.0, 1.0])      # P_m [X/1000; 1] = P [X; 1]
+    problem_m = st_opt.Problem(scene.skeleton, P_m, scene.keypoints, bone_lengths=scene.bone_lengths / 1000.0)
+    res_m = st_opt.solve(problem_m, "sdp")
+    assert res_m.certified[0] and res_mm.certified[0]
+    assert abs(res_m.lower_bound[0] - res_mm.lower_bound[0]) <= 1e-8 * abs(res_mm.lower_bound[0])
+    assert np.abs(1000.0 * res_m.joints - res_mm.joints).max() < JOINT_TOL_MM
+
+
+def test_scs_agrees_with_clarabel(one_noisy_frame):
+    scene, problem, clar = one_noisy_frame
+    scs = st_opt.solve(problem, "sdp", solver="scs")
+    assert scs.extras["solver"] == "scs" and clar.extras["solver"] == "clarabel"
+    assert scs.certified[0] and clar.certified[0]
+    assert abs(scs.lower_bound[0] - clar.lower_bound[0]) <= 1e-8 * abs(clar.objective[0])
+    assert np.abs(scs.joints - clar.joints).max() < JOINT_TOL_MM
+    # each bound is below the other's feasible point
+    assert scs.lower_bound[0] <= clar.objective[0] * (1 + BOUND_RTOL)
+    assert clar.lower_bound[0] <= scs.objective[0] * (1 + BOUND_RTOL)
+
+
+def test_result_contract(one_noisy_frame):
+    scene, problem, res = one_noisy_frame
+    assert res.joints.shape == (1, 17, 3) and np.all(np.isfinite(res.joints))
+    assert res.multipliers.shape == (1, 16) and np.all(np.isfinite(res.multipliers))
+    assert res.iterations[0] > 0
+    assert res.lower_bound.shape == (1,) and np.isfinite(res.lower_bound[0])
+    assert res.certified.dtype == bool
+    for key in ("tight", "rank_ratio", "relaxation_value", "duality_gap", "cvxpy_status", "solve_seconds"):
+        assert np.shape(res.extras[key]) == (1,), key
+    assert res.extras["rank_ratio"][0] <= 1e-6
+    assert res.kkt.multiplier_source == "solver"
+
+
+# -- small skeletons: properties, the non-tight case, failures ---------------------------------------
+@settings(max_examples=12, deadline=None)
+@given(seed=hst.integers(0, 2**31 - 1), n_cameras=hst.sampled_from([2, 3]),
+       sigma=hst.sampled_from([0.0, 5.0, 40.0, 150.0]))
+def test_chain_bound_below_local_optima(seed, n_cameras, sigma):
+    problem, X = chain_problem(seed, n_cameras, sigma)
+    res = st_opt.solve(problem, "sdp")
+    local = slsqp_objectives(problem, 0, n_random=3, seed=seed)
+    truth = feasible_objective(problem, X[None])[0]
+    assert np.isfinite(res.lower_bound[0])
+    assert res.lower_bound[0] <= min(local.min(), truth, res.objective[0]) * (1 + BOUND_RTOL) + 1e-9
+    if res.certified[0]:
+        assert res.objective[0] <= local.min() + res.extras["duality_gap"][0] + BOUND_RTOL * abs(local.min())
+
+
+@pytest.mark.parametrize("trial", [123, 184])
+def test_not_tight_is_reported_and_the_bound_still_holds(trial):
+    problem = hard_chain_problem(trial)
+    res = st_opt.solve(problem, "sdp")
+    assert not res.extras["tight"][0] and res.extras["rank_ratio"][0] > 1e-3
+    assert not res.certified[0] and res.status[0] == Status.SOLVED
+    # here A + 2 Lambda is singular at the optimum: the corrected dual objective carries the bound
+    assert np.isfinite(res.extras["dual_objective"][0])
+    local = slsqp_objectives(problem, 0, n_random=4, seed=trial)
+    assert res.lower_bound[0] <= min(local.min(), res.objective[0]) * (1 + BOUND_RTOL)
+    assert res.extras["duality_gap"][0] > 1e-6 * res.objective[0]        # a real gap, not rounding
+
+
+def test_iteration_limit_is_flagged_and_the_bound_still_holds():
+    problem, X = chain_problem(1, 3, 5.0)
+    with pytest.warns(RuntimeWarning, match=r"1 of 1 frame\(s\) not solved by clarabel"):
+        res = st_opt.solve(problem, "sdp", solver_options={"max_iter": 1})
+    assert res.status[0] == Status.MAX_ITERATIONS and not res.success
+    assert res.extras["cvxpy_status"][0] == "user_limit"
+    assert not res.certified[0]
+    assert res.lower_bound[0] <= feasible_objective(problem, X[None])[0]
+
+
+def test_reduced_accuracy_is_flagged():
+    problem, X = chain_problem(1, 3, 5.0)
+    with pytest.warns(RuntimeWarning, match="reduced accuracy"):
+        res = st_opt.solve(problem, "sdp", solver="scs", solver_options={"max_iters": 5})
+    assert res.extras["cvxpy_status"][0] == "optimal_inaccurate"
+    assert res.status[0] == Status.UNCERTIFIED and not res.certified[0]
+    assert res.lower_bound[0] <= feasible_objective(problem, X[None])[0]
+
+
+def test_backend_failure_gives_nan_and_failed():
+    """A real Clarabel failure (a negative regularisation makes its factorisation fail)."""
+    problem, _ = chain_problem(1, 3, 5.0)
+    with pytest.warns(RuntimeWarning) as record:
+        res = st_opt.solve(problem, "sdp", solver_options={"static_regularization_constant": -1.0})
+    messages = [str(w.message) for w in record]
+    assert any("1 of 1 frame(s) not solved by clarabel" in m for m in messages)
+    assert any("no finite solution" in m for m in messages)         # and solve() flags the NaN frame
+    assert res.extras["cvxpy_status"][0] == "solver_error"
+    assert res.status[0] == Status.FAILED and not res.success
+    assert np.all(np.isnan(res.joints)) and np.isnan(res.lower_bound[0]) and not res.certified[0]
+
+
+def test_problem_is_built_once_per_structure_and_is_dpp():
+    problem, _ = chain_problem(2, 3, 5.0)
+    st_opt.solve(problem, "sdp")
+    first = sdp_module._CACHE[4]
+    st_opt.solve(chain_problem(3, 2, 5.0)[0], "sdp")
+    assert sdp_module._CACHE[4] is first
+    assert first.problem.is_dcp(dpp=True)
+
+
+def test_bad_options_raise():
+    problem, _ = chain_problem(2, 3, 5.0)
+    with pytest.raises(st_opt.UnsupportedError, match="clarabel.*scs"):
+        st_opt.solve(problem, "sdp", solver="mosek")
+    with pytest.raises(st_opt.UnsupportedError, match="solver_options"):
+        st_opt.solve(problem, "sdp", solver_options={"no_such_setting": 1})
+    with pytest.raises(st_opt.ProblemError, match="rank_tol"):
+        st_opt.solve(problem, "sdp", rank_tol=2.0)
+    with pytest.raises(st_opt.UnsupportedError, match="unknown option"):
+        st_opt.solve(problem, "sdp", tolerance=1e-3)
+    no_lengths = st_opt.Problem(problem.skeleton, problem.projections, problem.keypoints)
+    with pytest.raises(st_opt.UnsupportedError, match="bone lengths"):
+        st_opt.solve(no_lengths, "sdp")
+
+
+def test_status_map_covers_cvxpy_statuses():
+    import cvxpy.settings as s
+    for name in (s.OPTIMAL, s.OPTIMAL_INACCURATE, s.INFEASIBLE, s.INFEASIBLE_INACCURATE, s.UNBOUNDED,
+                 s.UNBOUNDED_INACCURATE, s.INFEASIBLE_OR_UNBOUNDED, s.USER_LIMIT, s.SOLVER_ERROR):
+        assert isinstance(sdp_module.STATUS_MAP[name], Status)
+    assert sdp_module.STATUS_MAP[s.OPTIMAL] is Status.SOLVED
+    assert sdp_module.STATUS_MAP[s.INFEASIBLE] is Status.INFEASIBLE
+    assert sdp_module.STATUS_MAP[s.SOLVER_ERROR] is Status.FAILED
