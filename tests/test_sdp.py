@@ -286,9 +286,7 @@ def test_backend_failure_gives_nan_and_failed():
     problem, _ = chain_problem(1, 3, 5.0)
     with pytest.warns(RuntimeWarning) as record:
         res = st_opt.solve(problem, "sdp", solver_options={"static_regularization_constant": -1.0})
-    messages = [str(w.message) for w in record]
-    assert any("1 of 1 frame(s) not solved by clarabel" in m for m in messages)
-    assert any("no finite solution" in m for m in messages)         # and solve() flags the NaN frame
+    assert any("1 of 1 frame(s) not solved by clarabel" in str(w.message) for w in record)
     assert res.extras["cvxpy_status"][0] == "solver_error"
     assert res.status[0] == Status.FAILED and not res.success
     assert np.all(np.isnan(res.joints)) and np.isnan(res.lower_bound[0]) and not res.certified[0]

@@ -145,6 +145,24 @@ class ShorRelaxation(Solver):
         fraction of its first.
     gap_tol : float, default 1e-6
         Relative gap between the recovered objective and the lower bound for a certificate.
+
+    Extras (per frame, shape (F,))
+    ------------------------------
+    tight : bool
+        Whether Z is numerically rank 1 (``rank_ratio <= rank_tol``).
+    rank_ratio : float
+        Second over first eigenvalue of Z (NaN where the solver returned no Z).
+    relaxation_value : float
+        The solver's optimum mapped back to Eq. (8): accurate to its tolerances only, not a bound.
+    dual_function, dual_objective : float
+        The two bounds of the module notes (``-inf`` where :math:`A + 2\\Lambda` is not positive
+        definite, NaN where the solver returned no duals); ``lower_bound`` is the larger.
+    duality_gap : float
+        Objective of the recovered point minus ``lower_bound``.
+    cvxpy_status : str
+        cvxpy's status string, before mapping.
+    solve_seconds : float
+        Wall-clock seconds of the conic solve (parameter update included).
     """
 
     name = "sdp"
@@ -253,7 +271,9 @@ class ShorRelaxation(Solver):
             joints=joints, status=statuses, iterations=iterations, multipliers=lam, kkt_multipliers=True,
             lower_bound=lower, certified=certified, message=message,
             extras={"tight": tight, "rank_ratio": rank_ratio, "relaxation_value": relax_value,
-                    "duality_gap": gap, "dual_function": phi, "dual_objective": sdp_bound, "cvxpy_status": native, "solve_seconds": seconds, "solver": key})
+                    "dual_function": np.where(np.isnan(lam).any(axis=1), np.nan, phi),
+                    "dual_objective": np.where(np.isfinite(sdp_bound), sdp_bound, np.nan),
+                    "duality_gap": gap, "cvxpy_status": native, "solve_seconds": seconds, "solver": key})
 
 
 def _rescale(b: np.ndarray, L: np.ndarray, fallback: np.ndarray) -> np.ndarray:
