@@ -9,10 +9,11 @@ Tolerances, and why they hold:
 - bound validity: lower_bound <= f(any feasible point) * (1 + 1e-11). The bound is recomputed in
   float64 from the solver's duals by weak duality, so only rounding separates it from a valid
   bound: two evaluations of objectives of ~1e10-1e12 agree to ~1e-13 relative (measured <= 2.2e-13).
-  The solver's own optimum would fail this (Clarabel's is measured up to 4e-8 above the recovered
-  objective), so the test can fail.
+  The solver's own optimum would fail this (Clarabel's is measured up to 6e-8 relative above the
+  recovered objective), and so did the corrected dual objective before it accounted for rounding
+  (noise-free chains), so the test can fail.
 - where a frame is certified, its objective is <= every other feasible objective plus its own
-  duality gap, which the certificate bounds by gap_tol = 1e-6 relative (measured <= 5e-9).
+  duality gap, which the certificate bounds by gap_tol = 1e-6 relative (measured <= 6e-9).
 - joints where both sdp and lagrangian hold the global optimum: 1e-2 mm. Clarabel's primal Z is
   accurate to ~1e-8, its leading eigenvector to a few micrometres (measured <= 3e-3 mm); SCS at
   eps 1e-9 to ~1e-5 mm.
@@ -22,8 +23,6 @@ Tolerances, and why they hold:
 """
 
 from __future__ import annotations
-
-import warnings
 
 import numpy as np
 import pytest
@@ -244,6 +243,7 @@ def test_chain_bound_below_local_optima(seed, n_cameras, sigma):
     local = slsqp_objectives(problem, 0, n_random=3, seed=seed)
     truth = feasible_objective(problem, X[None])[0]
     assert np.isfinite(res.lower_bound[0])
+    # + 1e-9: noise-free chains have f ~ 1e-19, where only an absolute rounding allowance makes sense
     assert res.lower_bound[0] <= min(local.min(), truth, res.objective[0]) * (1 + BOUND_RTOL) + 1e-9
     if res.certified[0]:
         assert res.objective[0] <= local.min() + res.extras["duality_gap"][0] + BOUND_RTOL * abs(local.min())

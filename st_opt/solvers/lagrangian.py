@@ -43,8 +43,14 @@ coupling between bones and the spread of the eigenvalues of A (condition
 numbers near 135 for the h36m skeleton) make larger values slow or unstable.
 On virtual data (4 cameras, sigma 2-20 px) and the official vectors, 0.05-0.1
 converge in the fewest iterations and 0.5 can fail. The method converges
-linearly, at a rate set by the condition number of A: a few thousand
-iterations per frame (see the tests' docstrings for measured counts).
+linearly, at a rate set by the condition number of A. Measured iterations to
+convergence (4 cameras on a circle, 100 frames per setting, seed 7): median 2398
+/ max 3158 at sigma 2 px, 2516 / 4482 at 10 px, 2344 / 8695 at 20 px; 1816-3873
+on the official vectors with noise (0 on the noise-free ones, whose :math:`b_0`
+is already feasible). That is 10-20 ms per frame on the 2-core development
+machine (measured while it was shared with other work): a baseline, not a
+production method. Badly conditioned frames converge far more slowly and may
+stop at ``max_iterations`` (flagged, with a warning).
 
 Start and stopping
 ------------------
