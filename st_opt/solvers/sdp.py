@@ -81,12 +81,25 @@ does not rest on the solver's accuracy claims.
 
 Cost
 ----
-This is the slow, general check, one conic solve per frame. Measured on the
-development machine (2 cores), h36m skeleton (49x49 PSD variable), 4 cameras,
-sigma 10 px, with ``python benchmarks/bench_sdp.py``: about 2.3 s per frame with
-Clarabel (16-20 interior-point iterations, each factorising a dense
-1225-variable block) and about 0.9 s per frame with SCS at ``eps_abs = eps_rel
-= 1e-9`` (1300-2100 iterations). A 5-joint chain (13x13) takes about 0.01 s.
+This is the slow, general check: one conic solve per frame, frames in a loop.
+For the h36m skeleton (a 49x49 PSD variable; 14-21 Clarabel iterations, each
+factorising a dense block of 1225 variables; 1300-3800 SCS iterations), 4
+cameras, sigma 10 px, 8 frames after a warm-up call, measured on the 2-core
+development machine while another process kept it partly busy (load about 3):
+2.9 s per frame wall clock with Clarabel (3.8 s of CPU over its threads) and
+1.1 s with SCS; under heavier load (about 5) 4-5.6 s and 1.5-1.7 s. The first
+call for a number of bones also builds the cvxpy problem (measured 1.2-2.0 s, once). A
+5-joint chain (13x13) takes about 0.02 s per frame. Command::
+
+    python -c "import time, st_opt; p = st_opt.synthetic.scene(4, 'round', 10.0, 8, seed=1).problem(); \
+    st_opt.solve(p.subset(slice(0, 1)), 'sdp'); t = time.perf_counter(); \
+    st_opt.solve(p, 'sdp', solver='clarabel'); print((time.perf_counter() - t) / 8, 's/frame')"
+
+How often it is tight, 4 cameras on a circle: every frame at sigma 2, 10 and
+20 px with Clarabel (20 frames each, seed 7); with SCS 50/50, 50/50 and 49/50
+(seed 11). The frame that is not tight (sigma 20, frame 3) has rank ratio
+1.3e-3, a relative gap of 5e-4, and there lagrangian's KKT point has an
+indefinite :math:`A + 2\Lambda`: both solvers agree on it.
 """
 
 from __future__ import annotations
