@@ -15,7 +15,7 @@ Tolerances, and why they hold:
 - where a frame is certified, its objective is <= every other feasible objective plus its own
   duality gap, which the certificate bounds by gap_tol = 1e-6 relative (measured <= 6e-9).
 - joints where both sdp and lagrangian hold the global optimum: 1e-2 mm. Clarabel's primal Z is
-  accurate to ~1e-8, its leading eigenvector to a few micrometres (measured <= 3e-3 mm); SCS at
+  accurate to ~1e-8, its leading eigenvector to a few micrometres (measured <= 5.4e-3 mm); SCS at
   eps 1e-9 to ~1e-5 mm.
 - multipliers against lagrangian's: 1e-2 relative (measured <= 2e-4 with Clarabel).
 - units (mm vs m): lower bound 1e-8 relative, joints 1e-2 mm (solver accuracy as above; the
