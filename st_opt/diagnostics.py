@@ -20,13 +20,26 @@ from .formulations.objectives import pixel_residuals
 from .formulations.constraints import BoneLengths
 from .result import KKT
 
-__all__ = ["objective_value", "reprojection_error", "kkt", "least_squares_multipliers"]
+__all__ = ["objective_floor", "objective_value", "reprojection_error", "kkt", "least_squares_multipliers"]
 
 
 def _located(joints: np.ndarray):
     """Joints with NaN replaced by 0, and the (F, J) mask of the finite ones."""
     finite = np.all(np.isfinite(joints), axis=-1)
     return np.where(finite[..., None], joints, 0.0), finite
+
+
+def objective_floor(problem, joints: np.ndarray | None = None) -> np.ndarray:
+    """Per frame, the value of Eq. (4) for an error of 1e-3 pixel in every observation, at ``joints``
+    (default: the per-joint least-squares points; frames of NaN joints fall back to those): the
+    absolute floor of relative objective tolerances, since noise-free data have an optimum near 0."""
+    from .formulations.objectives import _homogeneous_projections
+    X = problem.reduced.joint_minimisers
+    if joints is not None:
+        finite = np.all(np.isfinite(joints), axis=(1, 2))
+        X = np.where(finite[:, None, None], joints, X)
+    depth = _homogeneous_projections(problem.projections, X)[..., 2]
+    return 1e-6 * np.einsum("fcj,fcj->f", problem.confidences, depth * depth)
 
 
 def objective_value(problem, joints: np.ndarray) -> np.ndarray:

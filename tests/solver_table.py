@@ -12,6 +12,8 @@ SOLVERS = {
     "ls": dict(options={}, recovery_mm=1e-6, exact=None, frames=20),
     "st": dict(options={"n_steps": 3}, recovery_mm=1e-6, exact=None, frames=20),
     "newton": dict(options={}, recovery_mm=1e-6, exact=dict(stationarity=1e-8, feasibility_mm=1e-6), frames=20),
+    "lagrangian": dict(options={}, recovery_mm=1e-6, exact=dict(stationarity=2e-8, feasibility_mm=1e-6), frames=20),
+    "sdp": dict(options={}, recovery_mm=1e-3, exact=None, frames=2),
     "ipopt": dict(options={}, recovery_mm=1e-6, exact=dict(stationarity=1e-8, feasibility_mm=1e-6), frames=10),
     "sqp": dict(options={}, recovery_mm=1e-6, exact=dict(stationarity=1e-8, feasibility_mm=1e-6), frames=10),
 }

@@ -20,7 +20,7 @@ import pytest
 import st_opt
 from st_opt import Status
 from conftest import official_cases
-from st_opt.solvers.dual_newton import objective_floor
+from st_opt.diagnostics import objective_floor
 
 PARENTS, NAMES, CASES = official_cases()
 EXACT = {"ipopt": {}, "newton": {}}

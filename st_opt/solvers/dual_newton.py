@@ -44,6 +44,7 @@ import warnings
 import numpy as np
 
 from ..exceptions import ProblemError
+from ..diagnostics import objective_floor
 from ..formulations.constraints import BoneLengths
 from ..formulations.reduced import TreeFactorization
 from ..result import SolverOutput, Status
@@ -121,14 +122,6 @@ class DualNewton(Solver):
             warnings.warn(message, RuntimeWarning, stacklevel=4)
         return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=lam,
                             lower_bound=lower, certified=certified, extras=extras)
-
-
-def objective_floor(problem) -> np.ndarray:
-    """Per frame, the value of Eq. (4) for an error of 1e-3 pixel in every observation: the absolute
-    floor of relative objective tolerances (noise-free data have an optimum near 0)."""
-    from ..formulations.objectives import _homogeneous_projections
-    depth = _homogeneous_projections(problem.projections, problem.reduced.joint_minimisers)[..., 2]
-    return 1e-6 * np.einsum("fcj,fcj->f", problem.confidences, depth * depth)
 
 
 def _primal(red, fac, frames):
