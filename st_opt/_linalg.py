@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["inv3"]
+__all__ = ["inv3", "det3"]
 
 
 def inv3(M: np.ndarray, with_det: bool = False):
@@ -28,3 +28,10 @@ def inv3(M: np.ndarray, with_det: bool = False):
     with np.errstate(divide="ignore", invalid="ignore"):
         inv = adj / det[..., None, None]
     return (inv, det) if with_det else inv
+
+
+def det3(M: np.ndarray) -> np.ndarray:
+    """Determinants of a stack of 3x3 matrices, shape (...)."""
+    return (M[..., 0, 0] * (M[..., 1, 1] * M[..., 2, 2] - M[..., 1, 2] * M[..., 2, 1])
+            - M[..., 0, 1] * (M[..., 1, 0] * M[..., 2, 2] - M[..., 1, 2] * M[..., 2, 0])
+            + M[..., 0, 2] * (M[..., 1, 0] * M[..., 2, 1] - M[..., 1, 1] * M[..., 2, 0]))

@@ -185,7 +185,13 @@ class Problem:
 
     def view_counts(self) -> np.ndarray:
         """Number of views that observe each joint (confidence > 0), shape (F, J)."""
-        return np.count_nonzero(self.confidences > 0, axis=1)
+        return self._view_counts
+
+    @cached_property
+    def _view_counts(self) -> np.ndarray:
+        counts = np.count_nonzero(self.confidences > 0, axis=1)
+        counts.setflags(write=False)
+        return counts
 
     #: Below this ``joint_conditioning()`` (about an eigenvalue ratio of 1e-4: rays within ~0.6 deg
     #: of parallel), a joint that two or more views see is still not determined by the data.
@@ -199,9 +205,13 @@ class Problem:
         parallel (for example a joint on the line between two opposite cameras). 0 for joints
         fewer than two views see.
         """
-        from .._linalg import inv3
+        return self._conditioning
+
+    @cached_property
+    def _conditioning(self) -> np.ndarray:
+        from .._linalg import det3
         H = self.objective.hessian_blocks
-        _, det = inv3(H, with_det=True)
+        det = det3(H)
         mean = np.einsum("fjaa->fj", H) / 3.0
         with np.errstate(invalid="ignore", divide="ignore"):
             ratio = np.where(mean > 0, det / mean**3, 0.0)
