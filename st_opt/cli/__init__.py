@@ -17,7 +17,7 @@ from ..exceptions import StOptError
 __all__ = ["main", "build_parser"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS = ["demo"]
+SUBCOMMANDS = ["demo", "virtual", "bench"]
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,172 @@
+"""Figures of the virtual study (paper Fig. 6 and the gap to the exact optimum), drawn from result rows.
+
+Every function takes the rows of :func:`~st_opt.experiments.study.run_study` (or of a
+results.csv read back with :func:`~st_opt.experiments.study.read_csv`) and writes one PNG.
+They use matplotlib's object API with the Agg canvas (no display, no global pyplot state).
+Singular settings (cameras collinear with the subject) are drawn like the others and marked.
+"""
+
+from __future__ import annotations
+
+import math
+
+
+__all__ = ["mpjpe_figure", "outperform_figure", "gap_figure", "pick"]
+
+
+def _figure(nrows, ncols, width=10.0, height=7.0):
+    from matplotlib.figure import Figure
+    fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
+    axes = fig.subplots(nrows, ncols, squeeze=False)
+    return fig, axes
+
+
+def pick(values, preferred):
+    """``preferred`` if it is among ``values``, else the middle value."""
+    values = sorted(set(values))
+    return preferred if preferred in values else values[len(values) // 2]
+
+
+def _finite(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _series(rows, method, x_key, fixed):
+    pts = sorted((r[x_key], r) for r in rows if r["method"] == method and all(r[k] == v for k, v in fixed.items()))
+    return [p[0] for p in pts], [p[1] for p in pts]
+
+
+def _methods(rows):
+    return list(dict.fromkeys(r["method"] for r in rows))
+
+
+_PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab:brown", "tab:pink", "tab:gray",
+            "tab:olive", "tab:cyan")
+_ORDER = ("dlt", "ls", "st1", "st2", "st3", "st5", "st9", "newton", "ipopt", "sdp")
+
+
+def _style(method):
+    """The same colour and marker for a method in every figure."""
+    k = _ORDER.index(method) if method in _ORDER else len(_ORDER) + sum(map(ord, method))
+    style = {"color": _PALETTE[k % len(_PALETTE)]}
+    if method.startswith("st") and method[2:].isdigit():
+        style.update(marker="o", linestyle="-")
+    else:
+        style.update(marker="s", linestyle="--")
+    return style
+
+
+def _mark_singular(ax, rows, x_key, xs):
+    sing = sorted({r[x_key] for r in rows if r.get("singular") is True and r[x_key] in xs})
+    for x in sing:
+        ax.axvspan(x - 0.4, x + 0.4, color="0.85", zorder=0)
+        ax.annotate("singular:\ncollinear\ncameras", (x, 0.0), xycoords=("data", "axes fraction"),
+                    xytext=(-24, 4), textcoords="offset points", fontsize=7, va="bottom")
+
+
+def _grid_figure(rows, path, value, ylabel, cameras, sigma, lengths, log, hline=None, title=""):
+    rows = [r for r in rows if r["lengths"] == lengths and r["frames"]]
+    layouts = list(dict.fromkeys(r["layout"] for r in rows))
+    cameras = pick([r["cameras"] for r in rows], cameras)
+    sigma = pick([r["sigma"] for r in rows], sigma)
+    fig, axes = _figure(len(layouts), 2)
+    for i, layout in enumerate(layouts):
+        sel = [r for r in rows if r["layout"] == layout]
+        for j, (x_key, fixed, xlabel) in enumerate(((("sigma", {"cameras": cameras}, "noise sigma (px)")),
+                                                     (("cameras", {"sigma": sigma}, "cameras c")))):
+            ax = axes[i, j]
+            if log:
+                ax.set_yscale("log")
+            xs_all = set()
+            series = {}
+            for m in _methods(sel):
+                xs, rs = _series(sel, m, x_key, {"layout": layout, **fixed})
+                ys = [value(r) for r in rs]
+                series[m] = [(x, y) for x, y in zip(xs, ys) if _finite(y) and (y > 0 or not log)]
+            # Diverged runs (SCA in the singular layout reaches 1e20 mm) would flatten every other
+            # curve: cap the axis at 5x the largest baseline value and draw those points on the cap.
+            base = [y for m, pts in series.items() if m in ("dlt", "ls") for _, y in pts]
+            cap = 5.0 * max(base) if log and base else None
+            if cap is not None and not any(y > cap for pts in series.values() for _, y in pts):
+                cap = None
+            for k, (m, pts) in enumerate(series.items()):
+                if not pts:
+                    continue
+                style = _style(m)
+                line, = ax.plot(*zip(*[(x, min(y, cap) if cap else y) for x, y in pts]), label=m, **style)
+                xs_all.update(x for x, _ in pts)
+                over = [(x, y) for x, y in pts if cap and y > cap]
+                for n, (x, y) in enumerate(over):
+                    ax.plot([x], [cap], marker="^", color=line.get_color(), markersize=9, linestyle="none")
+                    ax.annotate(f"{m}: {y:.0e}", (x, cap), xytext=(6, -10 - 9 * (k % 4)), textcoords="offset points",
+                                fontsize=7, color=line.get_color())
+            if cap:
+                ax.set_ylim(top=cap * 1.3)
+            if x_key == "cameras":
+                _mark_singular(ax, [r for r in sel if r["sigma"] == sigma], "cameras", xs_all)
+            elif any(r.get("singular") is True for r in sel if r["cameras"] == cameras):
+                ax.text(0.02, 0.98, "singular: collinear cameras", transform=ax.transAxes, fontsize=8, va="top")
+            if hline is not None:
+                ax.axhline(hline, color="k", linewidth=0.8, linestyle=":")
+            fixed_text = f"c = {cameras}" if x_key == "sigma" else f"sigma = {sigma:g} px"
+            ax.set_title(f"{layout} layout, {fixed_text}", fontsize=10)
+            ax.set_xlabel(xlabel)
+            ax.set_ylabel(ylabel)
+            ax.grid(True, which="both", alpha=0.3)
+    axes[0, -1].legend(fontsize=8, loc="best")
+    if title:
+        fig.suptitle(title, fontsize=11)
+    fig.savefig(path)
+    return path
+
+
+def mpjpe_figure(rows, path, cameras: int = 4, sigma: float = 10.0, lengths: str = "gt"):
+    """MPJPE (mm, log scale) against sigma at fixed c and against c at fixed sigma, per layout (Fig. 6)."""
+    return _grid_figure(rows, path, lambda r: r["mpjpe_abs"], "MPJPE (mm)", cameras, sigma, lengths, log=True,
+                        title=f"Virtual study: MPJPE (lengths: {lengths})")
+
+
+def outperform_figure(rows, path, cameras: int = 4, sigma: float = 10.0, lengths: str = "gt"):
+    """Share of frames (%) in which each method is not worse than dlt, laid out as :func:`mpjpe_figure`;
+    the dotted line is the paper's 82%."""
+    rows = [r for r in rows if r["method"] != "dlt"]
+    return _grid_figure(rows, path, lambda r: 100.0 * r["outperform_rate"], "frames not worse than dlt (%)",
+                        cameras, sigma, lengths, log=False, hline=82.0,
+                        title=f"Virtual study: share of frames not worse than dlt (lengths: {lengths})")
+
+
+def gap_figure(rows, path, sigma: float = 10.0, lengths: str = "gt"):
+    """ST/SCA against the exact optimum as a function of the number of SCA steps, one line per camera
+    count at fixed sigma: median distance to the exact solution (mm) and median |relative objective gap|."""
+    rows = [r for r in rows if r["lengths"] == lengths and r["frames"] and r.get("n_steps") not in (None, "")
+            and _finite(r.get("distance_to_exact"))]
+    if not rows:
+        return None
+    sigma = pick([r["sigma"] for r in rows], sigma)
+    layouts = list(dict.fromkeys(r["layout"] for r in rows))
+    fig, axes = _figure(len(layouts), 2)
+    for i, layout in enumerate(layouts):
+        sel = [r for r in rows if r["layout"] == layout and r["sigma"] == sigma]
+        for c in sorted({r["cameras"] for r in sel}):
+            rs = sorted((r for r in sel if r["cameras"] == c), key=lambda r: r["n_steps"])
+            singular = any(r.get("singular") is True for r in rs)
+            label = f"c = {c}" + (" (singular)" if singular else "")
+            style = {"marker": "o", "linestyle": ":" if singular else "-"}
+            for j, value in enumerate((lambda r: r["distance_to_exact"], lambda r: abs(r["gap_to_exact"]))):
+                pts = [(r["n_steps"], value(r)) for r in rs if _finite(value(r)) and value(r) > 0]
+                if pts:
+                    axes[i, j].plot(*zip(*pts), label=label, **style)
+        for j, ylabel in enumerate(("median distance to exact (mm)", "median |f - f*| / |f*|")):
+            ax = axes[i, j]
+            ax.set_yscale("log")
+            ax.set_xlabel("SCA steps (n_steps)")
+            ax.set_ylabel(ylabel)
+            ax.set_title(f"{layout} layout, sigma = {sigma:g} px", fontsize=10)
+            ax.grid(True, which="both", alpha=0.3)
+            steps = sorted({r["n_steps"] for r in sel})
+            if steps:
+                ax.set_xticks(steps)
+    axes[0, -1].legend(fontsize=8, loc="best")
+    fig.suptitle(f"ST/SCA against the certified exact optimum (newton; lengths: {lengths})", fontsize=11)
+    fig.savefig(path)
+    return path
