@@ -83,14 +83,7 @@ def run(args) -> int:
     study.write_csv(rows, out / "results.csv")
     fig_c = figures.pick(cameras, args.fig_cameras)
     fig_s = figures.pick(sigmas, args.fig_sigma)
-    written = [out / "results.csv"]
-    for mode in lengths:
-        suffix = "" if mode == lengths[0] else f"_{mode}"
-        written.append(figures.mpjpe_figure(rows, out / f"fig6_mpjpe{suffix}.png", fig_c, fig_s, mode))
-        written.append(figures.outperform_figure(rows, out / f"fig6_outperform{suffix}.png", fig_c, fig_s, mode))
-        gap = figures.gap_figure(rows, out / f"gap_vs_steps{suffix}.png", fig_s, mode)
-        if gap is not None:
-            written.append(gap)
+    written = [out / "results.csv"] + figures.draw_all(rows, out, fig_c, fig_s)
     table = study.bone_metrics_markdown(rows, fig_c, fig_s)
     (out / "bone_metrics.md").write_text(table + "\n")
     _write_bone_csv(study.bone_metrics_rows(rows, fig_c, fig_s), out / "bone_metrics.csv")

@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 
 
-__all__ = ["mpjpe_figure", "outperform_figure", "gap_figure", "pick"]
+__all__ = ["mpjpe_figure", "outperform_figure", "gap_figure", "draw_all", "pick"]
 
 
 def _figure(nrows, ncols, width=10.0, height=7.0):
@@ -19,6 +19,19 @@ def _figure(nrows, ncols, width=10.0, height=7.0):
     fig = Figure(figsize=(width, height), dpi=100, layout="constrained")
     axes = fig.subplots(nrows, ncols, squeeze=False)
     return fig, axes
+
+
+def _save(fig, path):
+    """Write a PNG with an adaptive 128-colour palette: line plots survive it, and the file is
+    about a quarter of the RGBA one (these figures are committed under docs/)."""
+    import io
+    from PIL import Image          # a dependency of matplotlib
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png")
+    buf.seek(0)
+    with Image.open(buf) as im:
+        im.convert("RGB").convert("P", palette=Image.Palette.ADAPTIVE, colors=128).save(path, optimize=True)
+    return path
 
 
 def pick(values, preferred):
@@ -116,8 +129,7 @@ def _grid_figure(rows, path, value, ylabel, cameras, sigma, lengths, log, hline=
     axes[0, -1].legend(fontsize=8, loc="best")
     if title:
         fig.suptitle(title, fontsize=11)
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
 
 
 def mpjpe_figure(rows, path, cameras: int = 4, sigma: float = 10.0, lengths: str = "gt"):
@@ -168,5 +180,26 @@ def gap_figure(rows, path, sigma: float = 10.0, lengths: str = "gt"):
                 ax.set_xticks(steps)
     axes[0, -1].legend(fontsize=8, loc="best")
     fig.suptitle(f"ST/SCA against the certified exact optimum (newton; lengths: {lengths})", fontsize=11)
-    fig.savefig(path)
-    return path
+    return _save(fig, path)
+
+
+def draw_all(rows, directory, cameras: int = 4, sigma: float = 10.0) -> list:
+    """Every figure of ``st-opt virtual`` into ``directory``; the first lengths mode's files carry
+    no suffix, the others ``_<mode>``. Returns the paths written.
+
+    To redraw a finished study: ``draw_all(study.read_csv("DIR/results.csv"), "DIR")``.
+    """
+    from pathlib import Path
+    directory = Path(directory)
+    modes = list(dict.fromkeys(r["lengths"] for r in rows))
+    cameras = pick([r["cameras"] for r in rows], cameras)
+    sigma = pick([r["sigma"] for r in rows], sigma)
+    written = []
+    for mode in modes:
+        suffix = "" if mode == modes[0] else f"_{mode}"
+        written.append(mpjpe_figure(rows, directory / f"fig6_mpjpe{suffix}.png", cameras, sigma, mode))
+        written.append(outperform_figure(rows, directory / f"fig6_outperform{suffix}.png", cameras, sigma, mode))
+        gap = gap_figure(rows, directory / f"gap_vs_steps{suffix}.png", sigma, mode)
+        if gap is not None:
+            written.append(gap)
+    return written

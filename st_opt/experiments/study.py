@@ -17,7 +17,7 @@ Bone lengths
 ``"gt"``: each frame's true lengths (mirrored poses swap left and right).
 ``"estimated"`` (the paper's "*" rows): lengths from a simulated static trial of the same
 subject seen by the same cameras under the same noise: ``static_frames`` frames of one
-standing pose of the bundled subject, each with fresh noise, triangulated with ``dlt``;
+pose of the bundled subject held still, each with fresh noise, triangulated with ``dlt``;
 the per-bone median over the frames, then each mirrored pair of bones replaced by its mean.
 The trial draws from its own seed stream (a child of the setting's seed), so it does not
 change the study frames.
@@ -62,12 +62,12 @@ from .. import metrics, skeletons, synthetic
 from ..exceptions import ProblemError
 from ..formulations.problem import Problem
 from ..solvers import get_solver, solve
-from .distributed import ChunkFailure, check_executor, frame_chunks, map_chunks
+from .distributed import check_executor, frame_chunks, map_chunks
 from .virtual import _LAYOUT_IDS, setting_seed
 
 __all__ = ["DEFAULTS", "COLUMNS", "MethodSpec", "method_specs", "setting_data", "static_trial_lengths",
            "collinear_cameras", "check_grid", "ChunkTask", "run_chunk", "Study", "run_study", "summarize", "write_csv",
-           "read_csv", "compact_table", "bone_metrics_rows"]
+           "read_csv", "compact_table", "bone_metrics_rows", "bone_metrics_markdown"]
 
 #: Defaults of the full study (``st-opt virtual`` without options).
 DEFAULTS = {
@@ -560,15 +560,16 @@ def _st_labels(rows):
                    (None, "")}, key=lambda m: int(m[2:]))
 
 
-def compact_table(rows, sigma: float | None = None, lengths: str = "gt") -> str:
+def compact_table(rows, sigma: float | None = None, lengths: str = "gt", methods=None, rate_methods=None) -> str:
     """A markdown table per (layout, cameras): MPJPE (mm) of each method at one ``sigma`` and,
-    for each st label, the *smallest* outperform rate over all sigmas; singular settings marked."""
+    for each st label, the *smallest* outperform rate over all sigmas; singular settings marked.
+    ``methods`` / ``rate_methods`` select the labels of the two groups of columns (default: all)."""
     rows = [r for r in rows if r["lengths"] == lengths]
     sigmas = sorted({r["sigma"] for r in rows})
     if sigma is None or sigma not in sigmas:
         sigma = sigmas[len(sigmas) // 2]
-    methods = list(dict.fromkeys(r["method"] for r in rows))
-    st = _st_labels(rows)
+    methods = list(dict.fromkeys(r["method"] for r in rows)) if methods is None else list(methods)
+    st = _st_labels(rows) if rate_methods is None else list(rate_methods)
     header = ["layout", "c"] + [f"{m} @{sigma:g}px" for m in methods] + [f"min rate {m}" for m in st] + ["singular"]
     body = []
     for layout in dict.fromkeys(r["layout"] for r in rows):
@@ -650,8 +651,7 @@ def summarize(rows, failures=()) -> str:
                          f"objective > {1 + DIVERGED_GAP:g}x the exact optimum, at the step count where it rises); "
                          f"elsewhere the largest rise is {small:.2%}")
             if rising:
-                shown = ", ".join(f"{l} c={c} sigma={s:g}" for l, c, s in rising[:12])
-                lines.append(f"    {shown}{' ...' if len(rising) > 12 else ''}")
+                lines.append("    " + ", ".join(f"{l} c={c} sigma={s:g}" for l, c, s in rising))
     singular = sorted({(r["layout"], r["cameras"]) for r in rows if r.get("singular") is True})
     for layout, c in singular:
         rs = [r for r in rows if r["layout"] == layout and r["cameras"] == c and r["frames"]]
