@@ -53,7 +53,7 @@ def gap_study(cameras=(3, 4, 8), sigmas=(2.0, 10.0, 20.0), n_steps=(1, 3, 9), n_
                 warnings.simplefilter("ignore")
                 exact = solve(problem, "newton")
             for n in n_steps:
-                st = solve(problem, "st", n_steps=int(n))
+                st = solve(problem, "st", n_steps=int(n), fallback="none")   # ST/SCA itself, as the paper
                 dist = np.linalg.norm(st.joints - exact.joints, axis=-1).max(axis=-1)
                 gap = (st.objective - exact.objective) / np.abs(exact.objective)
                 rows.append({"cameras": int(c), "sigma": float(sigma), "n_steps": int(n), "frames": int(n_frames),

@@ -60,7 +60,9 @@ def evaluate_setting(layout: str, n_cameras: int, sigma: float, n_frames: int = 
     runs = []
     for method in methods:
         for steps in (n_steps if method == "st" else (None,)):
-            res = solve(problem, method, **({} if steps is None else {"n_steps": int(steps)}))
+            # st as the paper runs it (no fallback to newton): the study shows SCA's own behaviour
+            opts = {} if steps is None else {"n_steps": int(steps), "fallback": "none"}
+            res = solve(problem, method, **opts)
             runs.append((_method_label(method, steps), res))
     per_frame = {label: metrics.per_frame_mpjpe(res.joints, truth) for label, res in runs}
     reference = per_frame.get("dlt")
