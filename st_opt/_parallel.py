@@ -3,7 +3,10 @@
 numpy releases the GIL inside its array loops, BLAS and LAPACK calls, so the
 vectorised solvers run blocks of frames on several threads in one process.
 The number of threads defaults to the machine's cores (at most 8) and can be
-set with the ``ST_OPT_THREADS`` environment variable or per call.
+set with the ``ST_OPT_THREADS`` environment variable or per call. While blocks
+run on several threads, BLAS is limited to one thread each (threadpoolctl):
+otherwise every small matrix product would also start BLAS threads, and the two
+levels would fight over the same cores.
 """
 
 from __future__ import annotations
@@ -47,11 +50,13 @@ def thread_map(fn, items, threads: int):
     items = list(items)
     if threads <= 1 or len(items) <= 1 or threading.current_thread().name.startswith("st_opt"):
         return [fn(x) for x in items]
+    from threadpoolctl import threadpool_limits
     with _LOCK:
         pool = _POOLS.get(threads)
         if pool is None:
             pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="st_opt")
-    return list(pool.map(fn, items))
+    with threadpool_limits(1, user_api="blas"):
+        return list(pool.map(fn, items))
 
 
 def frame_blocks(n_frames: int, threads: int, min_block: int = 256) -> list[slice]:

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .formulations.objectives import pixel_residuals
 from .formulations.constraints import BoneLengths
 from .result import KKT
 
@@ -48,19 +47,28 @@ def objective_value(problem, joints: np.ndarray) -> np.ndarray:
     Joints that are NaN (not determined, see ``Result.joint_status``) contribute
     nothing; a frame with no finite joint gives NaN.
     """
-    X, finite = _located(joints)
-    r = problem.objective.residuals(X)
-    terms = problem.confidences * np.einsum("fcjr,fcjr->fcj", r, r) * finite[:, None, :]
-    return np.where(finite.any(axis=1), terms.sum(axis=(1, 2)), np.nan)
+    return objective_and_reprojection(problem, joints)[0]
 
 
 def reprojection_error(problem, joints: np.ndarray) -> np.ndarray:
     """Mean pixel distance over observed keypoints (confidence > 0) of finite joints, per frame, shape (F,)."""
+    return objective_and_reprojection(problem, joints)[1]
+
+
+def objective_and_reprojection(problem, joints: np.ndarray):
+    """Both of the above from one projection of the joints: ``(objective, reprojection_error)``."""
+    from .formulations.objectives import _homogeneous_projections
     X, finite = _located(joints)
-    d = pixel_residuals(problem.projections, problem.keypoints, X)
+    h = _homogeneous_projections(problem.projections, X)                    # (F, C, J, 3)
+    x = problem.keypoints
+    w = problem.confidences * finite[:, None, :]
+    r = x * h[..., 2:3] - h[..., :2]                                        # algebraic residuals, Eq. (4)
+    objective = np.where(finite.any(axis=1), np.einsum("fcj,fcjr,fcjr->f", w, r, r), np.nan)
     seen = (problem.confidences > 0) & finite[:, None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(seen, d, 0.0).sum(axis=(1, 2)) / seen.sum(axis=(1, 2))
+        d = np.sqrt(np.einsum("fcjr,fcjr->fcj", r, r)) / np.abs(h[..., 2])  # pixels: |r| / depth
+        reproj = np.where(seen, d, 0.0).sum(axis=(1, 2)) / seen.sum(axis=(1, 2))
+    return objective, reproj
 
 
 def least_squares_multipliers(b: np.ndarray, grad: np.ndarray) -> np.ndarray:

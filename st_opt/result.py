@@ -54,10 +54,15 @@ class Status(str, Enum):
 
         (``np.full`` and ``np.where`` would turn these str-based members into plain strings.)
         """
-        items = [values] * n if n is not None else list(np.atleast_1d(np.asarray(values, dtype=object)))
-        out = np.empty(len(items), dtype=object)
-        out[:] = [Status(v) for v in items]
-        return out
+        if n is not None:
+            out = np.empty(n, dtype=object)
+            out[:] = Status(values)
+            return out
+        names = np.atleast_1d(np.asarray(values, dtype=object)).astype(str)
+        kinds, where = np.unique(names, return_inverse=True)
+        members = np.empty(len(kinds), dtype=object)
+        members[:] = [Status(k) for k in kinds]
+        return members[where.ravel()]
 
 
 _OK = {Status.SOLVED, Status.OPTIMAL, Status.UNCERTIFIED, Status.PARTIAL}

@@ -186,8 +186,7 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
                       f"frame(s) are seen by fewer than two views (first: joint {problem.skeleton.names[j]!r}, "
                       f"frame {f}); see Result.joint_status", RuntimeWarning, stacklevel=3)
     with np.errstate(invalid="ignore"):
-        objective = diagnostics.objective_value(problem, joints)
-        reproj = diagnostics.reprojection_error(problem, joints)
+        objective, reproj = diagnostics.objective_and_reprojection(problem, joints)
         kkt = diagnostics.kkt(problem, joints, out.multipliers if out.kkt_multipliers else None,
                               shared=out.extras.get("shared_lengths"))
     lower = np.full(F, np.nan) if out.lower_bound is None else np.asarray(out.lower_bound, dtype=float)
