@@ -4,9 +4,9 @@ numpy releases the GIL inside its array loops, BLAS and LAPACK calls, so the
 vectorised solvers run blocks of frames on several threads in one process.
 The number of threads defaults to the machine's cores (at most 8) and can be
 set with the ``ST_OPT_THREADS`` environment variable or per call. While blocks
-run on several threads, BLAS is limited to one thread each (threadpoolctl):
-otherwise every small matrix product would also start BLAS threads, and the two
-levels would fight over the same cores.
+run, BLAS is limited to one thread (threadpoolctl): otherwise every small matrix
+product would also start BLAS threads, the two levels would fight over the same
+cores, and results would depend on the thread count in their last bits.
 """
 
 from __future__ import annotations
@@ -47,15 +47,17 @@ def check_threads(threads) -> int:
 
 def thread_map(fn, items, threads: int):
     """``[fn(x) for x in items]``, on up to ``threads`` threads, in order; exceptions propagate."""
-    items = list(items)
-    if threads <= 1 or len(items) <= 1 or threading.current_thread().name.startswith("st_opt"):
-        return [fn(x) for x in items]
     from threadpoolctl import threadpool_limits
-    with _LOCK:
-        pool = _POOLS.get(threads)
-        if pool is None:
-            pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="st_opt")
-    with threadpool_limits(1, user_api="blas"):
+    items = list(items)
+    if threading.current_thread().name.startswith("st_opt"):      # already inside a block
+        return [fn(x) for x in items]
+    with threadpool_limits(1, user_api="blas"):                     # the same arithmetic for any thread count
+        if threads <= 1 or len(items) <= 1:
+            return [fn(x) for x in items]
+        with _LOCK:
+            pool = _POOLS.get(threads)
+            if pool is None:
+                pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="st_opt")
         return list(pool.map(fn, items))
 
 

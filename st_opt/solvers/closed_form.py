@@ -57,10 +57,10 @@ def solve_small_systems(M: np.ndarray, r: np.ndarray) -> np.ndarray:
     n = M.shape[-1]
     y = np.empty_like(r)
     for i in range(n):                                   # C y = r
-        y[:, i] = (r[:, i] - np.einsum("fj,fj->f", C[:, i, :i], y[:, :i])) / C[:, i, i]
+        y[:, i] = (r[:, i] - (C[:, i, :i] * y[:, :i]).sum(axis=1)) / C[:, i, i]
     x = np.empty_like(r)
     for i in range(n - 1, -1, -1):                       # C^T x = y
-        x[:, i] = (y[:, i] - np.einsum("fj,fj->f", C[:, i + 1:, i], x[:, i + 1:])) / C[:, i, i]
+        x[:, i] = (y[:, i] - (C[:, i + 1:, i] * x[:, i + 1:]).sum(axis=1)) / C[:, i, i]
     return x
 
 
