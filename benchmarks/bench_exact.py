@@ -25,13 +25,10 @@ import st_opt  # noqa: E402
 from dense_reference import dense_st_frame  # noqa: E402
 
 
-def timed(fn, repeats):
-    out = []
-    for _ in range(repeats):
-        t = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - t)
-    return statistics.median(out)
+def timed(fn):
+    t = time.perf_counter()
+    fn()
+    return time.perf_counter() - t
 
 
 def main(argv=None):
@@ -39,30 +36,37 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--ipopt-frames", type=int, default=100)
     ap.add_argument("--sigma", type=float, default=4.0)
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", type=int, default=5)
     args = ap.parse_args(argv)
     scene = st_opt.synthetic.scene(4, "round", args.sigma, args.frames, seed=0)
     skel, P, x, L = scene.skeleton, scene.projections, scene.keypoints, scene.bone_lengths
-    F = args.frames
+    F, n = args.frames, args.ipopt_frames
     mk = lambda sl=slice(None): st_opt.Problem(skel, P, x[sl], bone_lengths=L[sl])
     warnings.simplefilter("ignore")
-    st = timed(lambda: st_opt.solve(mk(), "st", n_steps=3), args.repeats) / F
-    newton = timed(lambda: st_opt.solve(mk(), "newton"), args.repeats) / F
-    res = st_opt.solve(mk(), "newton")
-    n = args.ipopt_frames
     t = time.perf_counter()
     st_opt.solve(mk(slice(0, 1)), "ipopt")
     first = time.perf_counter() - t
-    ipopt = timed(lambda: st_opt.solve(mk(slice(0, n)), "ipopt"), args.repeats) / n
+    st_opt.solve(mk(slice(0, 10)), "newton")                                    # warm-up
     w = np.ones(x.shape[:-1])
-    dense = timed(lambda: [dense_st_frame(skel.parents, P, x[f], w[f], L[f], 3) for f in range(n)], args.repeats) / n
-    print(f"{F} frames (ipopt and dense baseline: {n}), 4 cameras, sigma {args.sigma:g} px; "
-          f"newton certified {res.certified.mean():.1%} of frames")
-    print(f"st (3 steps), batched      {st * 1e6:9.1f} us/frame")
-    print(f"newton, batched            {newton * 1e6:9.1f} us/frame   ratio to st: {newton / st:5.2f}x (target <= 2)")
-    print(f"dense per-frame st         {dense * 1e6:9.1f} us/frame")
-    print(f"ipopt, per frame           {ipopt * 1e6:9.1f} us/frame   ratio to dense st: {ipopt / dense:5.2f}x "
-          f"(target <= 3); first call with compilation {first * 1e3:.0f} ms")
+    # Each repeat times every method in turn, so each ratio compares timings taken moments apart.
+    times = {k: [] for k in ("st", "newton", "ipopt", "dense")}
+    for _ in range(args.repeats):
+        times["st"].append(timed(lambda: st_opt.solve(mk(), "st", n_steps=3)) / F)
+        times["newton"].append(timed(lambda: st_opt.solve(mk(), "newton")) / F)
+        times["ipopt"].append(timed(lambda: st_opt.solve(mk(slice(0, n)), "ipopt")) / n)
+        times["dense"].append(timed(lambda: [dense_st_frame(skel.parents, P, x[f], w[f], L[f], 3)
+                                             for f in range(n)]) / n)
+    med = statistics.median
+    ratio = lambda a, b: med([p / q for p, q in zip(times[a], times[b])])
+    res = st_opt.solve(mk(), "newton")
+    print(f"{F} frames (ipopt and dense baseline: {n}), 4 cameras, sigma {args.sigma:g} px; newton certified "
+          f"{res.certified.mean():.1%} of frames; medians of {args.repeats} repeats (whole solve() calls)")
+    print(f"st (3 steps), batched      {med(times['st']) * 1e6:9.1f} us/frame")
+    print(f"newton, batched            {med(times['newton']) * 1e6:9.1f} us/frame   ratio to st: "
+          f"{ratio('newton', 'st'):5.2f}x (target <= 2)")
+    print(f"dense per-frame st         {med(times['dense']) * 1e6:9.1f} us/frame")
+    print(f"ipopt, per frame           {med(times['ipopt']) * 1e6:9.1f} us/frame   ratio to dense st: "
+          f"{ratio('ipopt', 'dense'):5.2f}x (target <= 3); first call with compilation {first * 1e3:.0f} ms")
 
 
 if __name__ == "__main__":

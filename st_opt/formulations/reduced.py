@@ -265,14 +265,14 @@ class TreeFactorization:
         D[..., [0, 1, 2], [0, 1, 2]] += shift[..., None]
         self.Dinv = np.empty_like(D)
         self._minors_ok = np.ones(F, dtype=bool)
-        parents = skel.parents
-        for i in skel.order[::-1]:                               # leaves first
-            Di = D[i]
-            self.Dinv[i], det = inv3(Di, with_det=True)
-            self._minors_ok &= (Di[:, 0, 0] > 0) & (Di[:, 0, 0] * Di[:, 1, 1] - Di[:, 0, 1] * Di[:, 1, 0] > 0) & (det > 0)
-            if i != skel.root:
-                li = self.lam_joint[i][:, None, None]
-                D[parents[i]] -= (li * li) * self.Dinv[i]
+        for level in _levels(skel)[::-1]:                        # deepest joints first, a level at a time
+            Di = D[level.joints]
+            self.Dinv[level.joints], det = inv3(Di, with_det=True)
+            self._minors_ok &= np.all((Di[..., 0, 0] > 0) & (Di[..., 0, 0] * Di[..., 1, 1] - Di[..., 0, 1] * Di[..., 1, 0] > 0)
+                                      & (det > 0), axis=0)
+            if level.parents.size:
+                li = self.lam_joint[level.joints][..., None, None]
+                level.subtract_into(D, (li * li) * self.Dinv[level.joints])
         self.pivots = D
 
     def subset(self, index) -> "TreeFactorization":
@@ -299,21 +299,24 @@ class TreeFactorization:
 
     def _forward(self, R):
         """:math:`L^{-1} R` of the factorisation :math:`M = L D L^T`, joint-major (J, F, 3, k)."""
-        parents = self.skeleton.parents
         r = np.ascontiguousarray(np.swapaxes(R, 0, 1))         # (J, F, 3, k), a copy
-        for i in self.skeleton.order[::-1][:-1]:                 # fold children into parents
-            r[parents[i]] += self.lam_joint[i][:, None, None] * np.matmul(self.Dinv[i], r[i])
+        for level in _levels(self.skeleton)[::-1]:               # fold children into parents
+            if level.parents.size:
+                js = level.joints
+                level.subtract_into(r, -self.lam_joint[js][..., None, None] * np.matmul(self.Dinv[js], r[js]))
         return r
 
     def solve(self, R: np.ndarray) -> np.ndarray:
         """Solve :math:`M X = R` for R of shape (F, J, 3, k); returns X of the same shape."""
         skel = self.skeleton
-        parents = skel.parents
         r = self._forward(R)
         X = np.empty_like(r)
-        X[skel.root] = np.matmul(self.Dinv[skel.root], r[skel.root])
-        for i in skel.order[1:]:                                 # back substitution, root first
-            X[i] = np.matmul(self.Dinv[i], r[i] + self.lam_joint[i][:, None, None] * X[parents[i]])
+        for level in _levels(skel):                              # back substitution, root first
+            js = level.joints
+            rhs = r[js]
+            if level.parents.size:
+                rhs = rhs + self.lam_joint[js][..., None, None] * X[skel.parents[js]]
+            X[js] = np.matmul(self.Dinv[js], rhs)
         return np.swapaxes(X, 0, 1)
 
     def quadratic_form(self, R: np.ndarray) -> np.ndarray:
@@ -327,3 +330,43 @@ class TreeFactorization:
         Zf = Z.transpose(1, 0, 2, 3).reshape(F, 3 * J, k)
         Wf = W.transpose(1, 0, 2, 3).reshape(F, 3 * J, k)
         return np.matmul(Zf.transpose(0, 2, 1), Wf)
+
+
+class _Level:
+    """Joints at one depth of the tree, and how to add their contributions into their parents."""
+
+    def __init__(self, joints, parents):
+        self.joints = np.asarray(joints, dtype=np.intp)
+        self.parents = np.asarray(parents, dtype=np.intp)
+        self.targets, where = (np.unique(self.parents, return_inverse=True) if self.parents.size
+                               else (self.parents, self.parents))
+        self._scatter = None
+        if self.parents.size and self.targets.size < self.parents.size:    # siblings share a parent
+            self._scatter = np.zeros((self.targets.size, self.parents.size))
+            self._scatter[where.ravel(), np.arange(self.parents.size)] = 1.0
+
+    def subtract_into(self, A, values):
+        """``A[parent] -= value`` for every joint of the level (summing over siblings)."""
+        if self._scatter is None:
+            A[self.parents] -= values
+        else:
+            n = values.shape[0]
+            A[self.targets] -= (self._scatter @ values.reshape(n, -1)).reshape((-1,) + values.shape[1:])
+
+
+_LEVEL_CACHE: dict = {}
+
+
+def _levels(skeleton) -> list:
+    """The tree's joints by depth, root level first (cached per skeleton)."""
+    key = skeleton._key()
+    if key not in _LEVEL_CACHE:
+        depth = np.zeros(skeleton.n_joints, dtype=int)
+        for j in skeleton.order[1:]:
+            depth[j] = depth[skeleton.parents[j]] + 1
+        levels = []
+        for d in range(depth.max() + 1):
+            js = np.flatnonzero(depth == d)
+            levels.append(_Level(js, skeleton.parents[js] if d else []))
+        _LEVEL_CACHE[key] = levels
+    return _LEVEL_CACHE[key]

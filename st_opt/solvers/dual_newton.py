@@ -140,7 +140,7 @@ def _dual_value(red, frames, lam, b, X, L2):
 
 
 #: Frames per block: small enough that the per-iteration arrays stay in cache.
-_CHUNK = 256
+_CHUNK = 1024
 
 #: An accepted step this small (after halving) means the iterates are pinned against the boundary
 #: of the positive-definite set: the hard case.
