@@ -156,3 +156,14 @@ def test_progress_bar_goes_to_its_stream_only_after_the_delay():
         bar.update(i + 1)
     bar.close()
     assert "reading [" in loud.getvalue() and "10/10" in loud.getvalue() and loud.getvalue().endswith("\n")
+
+
+def test_triangulate_on_dask_workers_gives_the_serial_result(small, tmp_path):
+    """--workers 2 solves chunks of frames on a local Dask cluster: the same numbers as serially."""
+    serial, chunked = tmp_path / "serial.npz", tmp_path / "chunked.npz"
+    base = ["triangulate", "--calibration", QCA, "--keypoints", small / "balancing", "--skeleton", "body25b",
+            "--bone-lengths-from", small / "static", "--method", "st"]
+    assert main([str(a) for a in base + ["--output", serial]]) == 0
+    assert main([str(a) for a in base + ["--output", chunked, "--workers", "2", "--chunk-frames", "3"]]) == 0
+    a, b = io.read_npz(serial), io.read_npz(chunked)
+    assert np.array_equal(a.joints, b.joints, equal_nan=True)

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 
 from ..exceptions import DataError
@@ -25,7 +27,15 @@ def run(args) -> int:
     skel = rec.skeleton
     lengths = resolve_bone_lengths(args, rec, output)
     problem = rec.problem(lengths)
-    result = solve_with_progress(problem, args.method, **options)
+    if args.workers is not None or args.scheduler is not None:
+        from ..experiments.distributed import solve_chunked
+        result = solve_chunked(problem, args.method, chunk_frames=args.chunk_frames, workers=args.workers,
+                               scheduler=args.scheduler, **options)
+        for failure in result.extras.get("chunk_failures", []):
+            print(f"st-opt: warning: chunk {failure.label} failed ({failure.error}); its frames are NaN, "
+                  f"status 'failed'", file=sys.stderr)
+    else:
+        result = solve_with_progress(problem, args.method, **options)
     error, ncams = joint_errors(problem, result.joints)
     extras = {"reprojection_error": result.reprojection_error, "method": args.method}
     if getattr(result, "joint_status", None) is not None:
@@ -53,4 +63,11 @@ def register(sub) -> None:
     p.add_argument("--rate", type=float, default=60.0, help="frame rate written to .trc files (default 60)")
     p.add_argument("--axes", choices=("opensim", "calibration"), default="opensim",
                    help=".trc axes: opensim (Y up, from a Z-up calibration, as Pose2Sim) or calibration")
+    ex = p.add_mutually_exclusive_group()
+    ex.add_argument("--workers", type=int, default=None, metavar="K",
+                    help="solve chunks of frames on a local Dask cluster of K worker processes (default: serial)")
+    ex.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                    help="solve chunks of frames on a running Dask cluster (e.g. tcp://host:8786)")
+    p.add_argument("--chunk-frames", type=int, default=2000, metavar="N",
+                   help="frames per chunk with --workers or --scheduler (default 2000)")
     p.set_defaults(func=run)
