@@ -30,6 +30,8 @@ TIMED = (
     ("ipopt", "ipopt", {}, False),
     ("sdp", "sdp", {}, False),
 )
+#: Seconds per frame: sdp is timed on at most this many frames and repeats.
+SDP_FRAMES, SDP_REPEATS = 2, 2
 
 
 def _positive(name, value):
@@ -57,13 +59,16 @@ def timing_rows(frames: int = 1000, slow_frames: int = 20, repeats: int = 5, cam
         if method not in available:
             continue
         n = frames if batched else min(frames, slow_frames)
+        reps = repeats
+        if method == "sdp":                       # about 1-3 s per frame: a couple of frames suffice
+            n, reps = min(n, SDP_FRAMES), min(repeats, SDP_REPEATS)
         make = lambda: Problem(scene.skeleton, scene.projections, scene.keypoints[:n],
                                bone_lengths=scene.bone_lengths[:n])
         times = []
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             solve(make().subset(slice(0, 1)), method, threads=threads, **options)       # warm-up, not counted
-            for _ in range(repeats):
+            for _ in range(reps):
                 problem = make()
                 t = time.perf_counter()
                 res = solve(problem, method, threads=threads, **options)
