@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 
 from .exceptions import ProblemError
 
-__all__ = ["default_threads", "thread_map", "frame_blocks"]
+__all__ = ["default_threads", "thread_map", "frame_blocks", "single_threaded_blas"]
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 _LOCK = threading.Lock()
@@ -47,18 +47,31 @@ def check_threads(threads) -> int:
 
 def thread_map(fn, items, threads: int):
     """``[fn(x) for x in items]``, on up to ``threads`` threads, in order; exceptions propagate."""
-    from threadpoolctl import threadpool_limits
     items = list(items)
-    if threading.current_thread().name.startswith("st_opt"):      # already inside a block
+    if threads <= 1 or len(items) <= 1 or threading.current_thread().name.startswith("st_opt"):
         return [fn(x) for x in items]
-    with threadpool_limits(1, user_api="blas"):                     # the same arithmetic for any thread count
-        if threads <= 1 or len(items) <= 1:
-            return [fn(x) for x in items]
-        with _LOCK:
-            pool = _POOLS.get(threads)
-            if pool is None:
-                pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="st_opt")
-        return list(pool.map(fn, items))
+    with _LOCK:
+        pool = _POOLS.get(threads)
+        if pool is None:
+            pool = _POOLS[threads] = ThreadPoolExecutor(threads, thread_name_prefix="st_opt")
+    return list(pool.map(fn, items))
+
+
+_CONTROLLER = None
+
+
+def single_threaded_blas():
+    """A context in which BLAS uses one thread (threadpoolctl; its libraries are inspected once).
+
+    Entered once per :func:`st_opt.solve`, so that the arithmetic, and the results to the last
+    bit, are the same for any number of threads and blocks.
+    """
+    global _CONTROLLER
+    from threadpoolctl import ThreadpoolController
+    with _LOCK:
+        if _CONTROLLER is None:
+            _CONTROLLER = ThreadpoolController()
+    return _CONTROLLER.limit(limits=1, user_api="blas")
 
 
 def frame_blocks(n_frames: int, threads: int, min_block: int = 256) -> list[slice]:

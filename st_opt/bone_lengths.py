@@ -121,8 +121,14 @@ class NamedBoneLengths:
             lengths = {str(k): float(v) for k, v in bones.items()}
         except (TypeError, ValueError):
             raise DataError(f"{path}: every bone length should be a number") from None
-        return cls(lengths, str(doc.get("units", "")), str(doc.get("skeleton", "")), dict(doc.get("parents", {})),
-                   dict(doc.get("source", {})))
+        extra = {}
+        for key in ("parents", "source"):
+            value = doc.get(key, {})
+            if not isinstance(value, dict):
+                raise DataError(f"{path}: {key!r} should be a JSON object, got {type(value).__name__}")
+            extra[key] = value
+        return cls(lengths, str(doc.get("units", "")), str(doc.get("skeleton", "")), extra["parents"],
+                   extra["source"])
 
 
 def save(lengths: NamedBoneLengths, path) -> Path:

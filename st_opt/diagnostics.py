@@ -119,7 +119,12 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shar
     def stationarity():
         b, grad = gradient()
         r = grad + 2.0 * lam()[..., None] * b
-        return np.max(np.abs(r), axis=(1, 2)) / _gradient_scale(problem, grad)
+        scale = _gradient_scale(problem, grad)
+        # The reduced gradient assumes the optimal root; check the root too (a solver could return
+        # good bones at a wrong place): d f / d root = 2 sum_i H_i (X_i - X_hat_i) = 0.
+        red = problem.reduced
+        root = 2.0 * np.einsum("fjab,fjb->fa", red.H, joints - red.joint_minimisers)
+        return np.maximum(np.max(np.abs(r), axis=(1, 2)), np.max(np.abs(root), axis=1)) / scale
 
     compute = {"stationarity": stationarity, "multipliers": lam,
                "min_eig": lambda: min_eigenvalue(problem.reduced.A, lam())}
@@ -141,11 +146,12 @@ def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = No
     """
     F, J = joints.shape[:2]
     hard = [c for c in problem.constraints if not c.soft]
-    violations = {repr(c): c.violation(joints, shared) for c in problem.constraints if not c.soft}
+    names = _constraint_names(hard)
+    violations = {name: c.violation(joints, shared) for name, c in zip(names, hard)}
     if problem.bone_length_constraint is not None:
-        feas = violations[repr(problem.bone_length_constraint)]
+        feas = problem.bone_length_constraint.violation(joints, shared)
     else:
-        eq = [violations[repr(c)] for c in hard if c.equality]
+        eq = [violations[name] for name, c in zip(names, hard) if c.equality]
         feas = np.max(eq, axis=0) if eq else np.zeros(F)
     state = {}
 
@@ -202,6 +208,18 @@ def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = No
               "solver" if multipliers is not None else "least_squares")
     out.violations = violations
     return out
+
+
+def _constraint_names(constraints) -> list[str]:
+    """Names of constraints that depend on their structure only (the same for every block of
+    frames), numbered when a structure repeats."""
+    names = []
+    for c in constraints:
+        name = repr(c)
+        if name in names:
+            name = f"{name} #{sum(n.startswith(name) for n in names) + 1}"
+        names.append(name)
+    return names
 
 
 def _unconstrained_stationarity(problem, joints):

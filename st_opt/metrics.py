@@ -36,6 +36,8 @@ def per_frame_mpjpe(estimate, truth, root: int | None = None) -> np.ndarray:
     """
     X, Y = _pair(estimate, truth)
     if root is not None:
+        if isinstance(root, bool) or not isinstance(root, (int, np.integer)) or not 0 <= root < X.shape[1]:
+            raise ProblemError(f"root: expected a joint index in [0, {X.shape[1] - 1}], got {root!r}")
         X = X - X[:, root:root + 1]
         Y = Y - Y[:, root:root + 1]
     return np.linalg.norm(X - Y, axis=-1).mean(axis=-1)

@@ -213,7 +213,8 @@ class Result:
     solver : str
     iterations : ndarray (F,) of int
     solve_time : float
-        Wall-clock seconds of the whole call (all frames).
+        Wall-clock seconds of the solver's own work for all frames (building the problem's
+        reduced form and the shared diagnostics are not included).
     multipliers : ndarray (F, m) or None
         The solver's constraint multipliers (for ``st``, the lambda of its last step).
     kkt : KKT
@@ -222,7 +223,8 @@ class Result:
     certified : ndarray (F,) of bool
         True where the solution is proven globally optimal.
     joint_status : ndarray (F, J) of str
-        Per joint, a :class:`JointStatus` value: ``"observed"``, ``"one_view"`` or ``"unseen"``.
+        Per joint, a :class:`JointStatus` value: ``"observed"``, ``"one_view"``, ``"unseen"`` or
+        ``"ill_conditioned"``.
     message : str
     extras : dict
         Method-specific outputs.

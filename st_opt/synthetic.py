@@ -59,6 +59,8 @@ def camera_ring(n_cameras: int, layout: str = "round", distance: float = 2000.0,
     if layout not in _LAYOUTS:
         raise ProblemError(f"layout: expected one of {sorted(_LAYOUTS)}, got {layout!r}")
     K = as_float_array(K, "K")
+    if K.shape != (3, 3):
+        raise ProblemError(f"K: expected a (3, 3) intrinsic matrix, got shape {K.shape}")
     theta = np.arange(n_cameras) * _LAYOUTS[layout] / n_cameras
     c, s = np.cos(theta), np.sin(theta)
     R = np.zeros((n_cameras, 3, 3))

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from ..exceptions import StOptError
@@ -51,4 +52,10 @@ def main(argv=None) -> int:
     except KeyboardInterrupt:
         print("st-opt: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:       # a bug, not bad input: still one line, and the way to the details
+        if os.environ.get("ST_OPT_DEBUG"):
+            raise
+        print(f"st-opt: internal error: {type(exc).__name__}: {exc} (please report it; ST_OPT_DEBUG=1 shows "
+              f"the traceback)", file=sys.stderr)
+        return 1
 

@@ -26,7 +26,7 @@ def run(args) -> int:
 
 def register(sub) -> None:
     p = sub.add_parser("bench", help="timing table: per-frame time of each method relative to dlt (Table 5)",
-                       description="Time dlt, st (3 and 9 steps), newton, ipopt and sdp (when registered) on "
+                       description="Time dlt, st (3 and 9 steps), newton, ipopt and sdp on "
                        "virtual data in one run and print per-frame times and their ratios to dlt.")
     p.add_argument("--frames", type=int, default=1000, help="frames of the batched methods (default 1000)")
     p.add_argument("--slow-frames", type=int, default=20,

@@ -22,7 +22,7 @@ def run(args) -> int:
                args.units)
     lengths = resolve_bone_lengths(args, rec, output)
     rows = compare_methods(rec.problem(lengths), methods, reference=args.reference)
-    per_frame = rows.per_frame_rows()
+    per_frame = [dict(r, units=rec.units) for r in rows.per_frame_rows()]    # distances and lengths
     fields = list(per_frame[0])
     with atomic_write(output, "w", newline="") as fh:
         writer = csv.DictWriter(fh, fieldnames=fields)

@@ -85,13 +85,14 @@ def run(args) -> int:
     fig_s = figures.pick(sigmas, args.fig_sigma)
     written = [out / "results.csv"] + figures.draw_all(rows, out, fig_c, fig_s)
     table = study.bone_metrics_markdown(rows, fig_c, fig_s)
-    (out / "bone_metrics.md").write_text(table + "\n")
+    _write_text(out / "bone_metrics.md", table + "\n")
     _write_bone_csv(study.bone_metrics_rows(rows, fig_c, fig_s), out / "bone_metrics.csv")
     written += [out / "bone_metrics.md", out / "bone_metrics.csv"]
     findings = study.summarize(rows, res.failures)
     command = _command(args)
     compact = "\n\n".join(f"lengths = {mode}\n\n" + study.compact_table(rows, fig_s, mode) for mode in lengths)
-    (out / "summary.md").write_text(
+    _write_text(
+        out / "summary.md",
         f"# Virtual study\n\nCommand: `{command}`\n\nRan {where} in {res.elapsed:.0f} s.\n\n"
         f"## Findings\n\n```\n{findings}\n```\n\n## MPJPE (mm) at sigma = {fig_s:g} px and the smallest share "
         f"of frames not worse than dlt over sigma\n\n{compact}\n\n## {table}\n")
@@ -120,9 +121,17 @@ def _command(args) -> str:
     return " ".join(parts)
 
 
+def _write_text(path, text):
+    from ..io._atomic import atomic_write
+    with atomic_write(path, "w", encoding="utf-8") as fh:
+        fh.write(text)
+
+
 def _write_bone_csv(items, path):
+    """Bone metrics of the study (mm; pib a share), written atomically."""
     import csv
-    with open(path, "w", newline="") as fh:
+    from ..io._atomic import atomic_write
+    with atomic_write(path, "w", newline="") as fh:
         w = csv.writer(fh)
         keys = ["layout", "method", "mpjpe_abs", "mpjpe_rel", "mpble", "mbls", "pib"]
         w.writerow(keys)
@@ -141,8 +150,8 @@ def register(sub) -> None:
     p.add_argument("--sigmas", default=",".join(f"{s:g}" for s in D["sigmas"]),
                    help="comma list of pixel noise levels (default 2,4,...,20)")
     p.add_argument("--methods", default=",".join(D["methods"]),
-                   help=f"comma list of registered methods (default {','.join(D['methods'])}; ipopt, sdp... "
-                        f"when registered)")
+                   help=f"comma list of registered methods (default {','.join(D['methods'])}; any of "
+                        f"st_opt.available_solvers(), e.g. ipopt, sqp, sdp)")
     p.add_argument("--n-steps", default=",".join(map(str, D["n_steps"])),
                    help=f"SCA steps of st, comma list (default {','.join(map(str, D['n_steps']))})")
     p.add_argument("--lengths", default=",".join(D["lengths"]),

@@ -314,6 +314,11 @@ def solve_chunked(problem, method: str = "st", *, chunk_frames: int = 2000, work
     solver = get_solver(method)
     solver.check(problem)
     opts = solver.options(options)
+    coupled = [type(c).__name__ for c in problem.constraints if c.shared_size()]
+    if coupled:
+        from ..exceptions import UnsupportedError
+        raise UnsupportedError(f"solve_chunked: {coupled[0]} couples every frame of the problem, so its frames "
+                               f"cannot be solved in independent chunks; use st_opt.solve on the whole sequence")
     slices = frame_chunks(problem.n_frames, chunk_frames)
     parts = [problem.subset(s) for s in slices]
     labels = [f"frames {s.start}-{s.stop - 1}" for s in slices]

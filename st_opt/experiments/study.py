@@ -256,6 +256,7 @@ def _per_frame(skel, res, truth):
         "error_rel": metrics.per_frame_mpjpe(joints, truth, root=skel.root),
         "lengths": skel.bone_lengths(joints),
         "ok": res.frame_ok & np.all(np.isfinite(joints), axis=(1, 2)),
+        "finite": np.all(np.isfinite(joints), axis=(1, 2)),
         "objective": np.asarray(res.objective, dtype=float),
     }
 
@@ -327,16 +328,20 @@ def _nan_stat(fn, values):
 
 
 def _row_measures(run: dict, true_lengths: np.ndarray, dlt_error: np.ndarray, certified, constrained: bool) -> dict:
+    # Accuracy is measured over every frame with an answer (finite joints), flagged or not, so that a
+    # flag (ill_conditioned, numerical_error...) never hides a bad frame from the averages; the share
+    # of frames with a usable status is reported separately as "solved".
     ok = run["ok"]
-    err = run["error"][ok]
-    est = run["lengths"][ok]
-    L = true_lengths[ok]
-    n = int(ok.sum())
+    has = run.get("finite", ok)
+    err = run["error"][has]
+    est = run["lengths"][has]
+    L = true_lengths[has]
+    n = int(has.sum())
     row = {
         "mpjpe_abs": float(err.mean()) if n else float("nan"),
         "mpjpe_median": float(np.median(err)) if n else float("nan"),
-        "mpjpe_rel": float(run["error_rel"][ok].mean()) if n else float("nan"),
-        # The definitions of st_opt.metrics.mpble / mbls / pib, over the usable frames:
+        "mpjpe_rel": float(run["error_rel"][has].mean()) if n else float("nan"),
+        # The definitions of st_opt.metrics.mpble / mbls / pib, over the frames with an answer:
         "mpble": float(np.abs(est - L).mean()) if n else float("nan"),
         "mbls": float(np.sqrt((est - L).var(axis=0).mean())) if n else float("nan"),
         "pib": float(np.mean((est / L >= 0.8) & (est / L <= 1.2))) if n else float("nan"),
@@ -345,7 +350,7 @@ def _row_measures(run: dict, true_lengths: np.ndarray, dlt_error: np.ndarray, ce
     }
     if constrained and "gap" in run:
         gap = run["gap"]
-        usable = ok & np.isfinite(gap)
+        usable = has & np.isfinite(gap)
         row["gap_to_exact"] = _nan_stat(np.median, gap[usable])
         row["distance_to_exact"] = _nan_stat(np.median, run["distance"][usable])
         row["diverged_share"] = float(np.mean(~usable | (np.where(usable, gap, 0.0) > DIVERGED_GAP)))
@@ -511,8 +516,10 @@ def _cell(value) -> str:
 
 
 def write_csv(rows, path) -> None:
-    """Write study rows to ``path`` (columns :data:`COLUMNS`; floats at full precision; mm and pixels)."""
-    with open(path, "w", newline="") as fh:
+    """Write study rows to ``path`` atomically (columns :data:`COLUMNS`; floats at full precision;
+    lengths in mm, noise in pixels)."""
+    from ..io._atomic import atomic_write
+    with atomic_write(path, "w", newline="") as fh:
         w = csv.writer(fh)
         w.writerow(COLUMNS)
         for row in rows:

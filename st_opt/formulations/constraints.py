@@ -197,7 +197,7 @@ class BoneLengths(Constraint):
         return 1.0 / self.lengths**2
 
     def __repr__(self) -> str:
-        return f"BoneLengths({'unbound' if self.lengths is None else self.lengths.shape})"
+        return "BoneLengths()"        # no data in the name: it keys per-constraint diagnostics
 
 
 class Symmetry(Constraint):
@@ -511,9 +511,10 @@ class BoneLengthPrior(Constraint):
         check_finite(mu, "lengths")
         if np.any(mu <= 0):
             raise ProblemError(f"lengths: expected strictly positive prior lengths, got {float(mu.min())}")
-        sigma = np.broadcast_to(as_float_array(self._raw[1], "sigma"), (nb,)) if np.ndim(self._raw[1]) <= 1 else None
-        if sigma is None or sigma.shape != (nb,):
-            raise ProblemError(f"sigma: expected a number or shape ({nb},), got {np.shape(self._raw[1])}")
+        sigma = as_float_array(self._raw[1], "sigma")
+        if sigma.shape not in ((), (1,), (nb,)):
+            raise ProblemError(f"sigma: expected a number or shape ({nb},), got {sigma.shape}")
+        sigma = np.broadcast_to(sigma.ravel() if sigma.ndim else sigma, (nb,))
         check_finite(sigma, "sigma")
         if np.any(sigma <= 0):
             raise ProblemError(f"sigma: expected strictly positive standard deviations, got {float(sigma.min())}")

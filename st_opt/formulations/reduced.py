@@ -213,9 +213,11 @@ def _regularise(H, g, determined, weight):
         scale = np.where(n_det > 0, (trace * det).sum(axis=1) / n_det, trace.mean(axis=1))
     scale = np.where(scale > 0, scale, 1.0)
     mu = weight * scale                                                   # (F,)
-    X = np.zeros((F, J, 3))
-    ok = determined
-    X[ok] = -np.linalg.solve(H[ok], g[ok][..., None])[..., 0]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        X = -np.einsum("fjab,fjb->fja", inv3(H), g)                   # singular blocks give non-finite points
+    usable = determined & np.all(np.isfinite(X), axis=-1)
+    X = np.where(usable[..., None], X, 0.0)
+    det, n_det = usable.astype(float), usable.sum(axis=1)
     with np.errstate(invalid="ignore", divide="ignore"):
         c = np.where(n_det[:, None] > 0, np.einsum("fj,fja->fa", det, X) / n_det[:, None], 0.0)
     under = ~determined

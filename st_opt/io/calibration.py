@@ -276,12 +276,16 @@ def read_projections(path, units: str | None = None) -> Cameras:
             P = doc
     if not _numeric(P) or np.ndim(P) != 3 or np.shape(P)[1:] != (3, 4):
         raise DataError(f"{path}: expected projection matrices of shape (C, 3, 4), got shape {np.shape(P)}")
+    if sizes is not None and not _numeric(sizes):
+        raise DataError(f"{path}: 'image_sizes' should be numbers (C, 2), got {np.shape(sizes)}")
     try:
         return Cameras.from_projections(np.asarray(P, dtype=float), names=names,
                                         image_sizes=None if sizes is None else np.asarray(sizes, dtype=float),
                                         units=units or file_units or "mm")
     except StOptError as exc:
         raise DataError(f"{path}: invalid projection matrices ({exc})") from None
+    except (TypeError, ValueError) as exc:
+        raise DataError(f"{path}: invalid calibration content ({exc})") from None
 
 
 def write_projections(cameras: Cameras, path) -> Path:

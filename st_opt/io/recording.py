@@ -138,9 +138,13 @@ def load_recording(calibration, keypoints, skeleton, min_confidence: float = 0.0
         raise DataError(f"{kp.source or 'keypoints'}: holds {kp.n_keypoints} keypoints per person; the skeleton "
                         f"{skel.name or ''!s} expects {expected}")
     w = np.where(w >= min_confidence, w, 0.0) if min_confidence > 0 else w.copy()
+    if cams.image_sizes is not None:        # a detection outside its image is a missing observation
+        with np.errstate(invalid="ignore"):
+            inside = np.all((xy >= 0) & (xy <= cams.image_sizes[None, :, None, :]), axis=-1)
+        w = np.where(inside, w, 0.0)
     und = cams.undistort(xy)
-    seen = w > 0
-    und = np.where(seen[..., None] & np.all(np.isfinite(und), axis=-1, keepdims=True), und, 0.0)
-    w = np.where(np.all(np.isfinite(und), axis=-1), w, 0.0)
+    usable = np.all(np.isfinite(und), axis=-1)           # OpenCV could undistort the point
+    w = np.where(usable, w, 0.0)
+    und = np.where(((w > 0) & usable)[..., None], und, 0.0)
     return Recording(cameras=cams, skeleton=skel, keypoints=und, confidences=w, frames=np.asarray(kp.frames),
                      raw=kp)

@@ -125,13 +125,14 @@ def read_npz(path) -> Poses:
 
 
 # -- CSV (aniposelib) -----------------------------------------------------------------------
-def write_csv(path, joints, joint_names, error=None, ncams=None, frames=None, status=None) -> Path:
+def write_csv(path, joints, joint_names, error=None, ncams=None, frames=None, status=None, units=None) -> Path:
     """Write 3D results as CSV in the aniposelib layout (atomically).
 
     Columns, per joint in order: ``{joint}_x, {joint}_y, {joint}_z`` (calibration units),
     ``{joint}_error`` (mean reprojection error over the views that see the joint, pixels) and
     ``{joint}_ncams`` (views with confidence > 0); then ``fnum`` (frame number) and, when given,
-    ``status``. Missing values are written as ``nan``.
+    ``status`` and ``units`` (the length unit of the coordinates, on every row). Missing values
+    are written as ``nan``.
 
     Parameters
     ----------
@@ -141,6 +142,8 @@ def write_csv(path, joints, joint_names, error=None, ncams=None, frames=None, st
     ncams : array_like, shape (F, J), optional
     frames : array_like, shape (F,), optional
     status : sequence (F,), optional
+    units : str, optional
+        The calibration's length unit, recorded in a ``units`` column.
     """
     X, names = _check_joints(joints, joint_names)
     F, J = X.shape[:2]
@@ -153,6 +156,8 @@ def write_csv(path, joints, joint_names, error=None, ncams=None, frames=None, st
         st = [str(s) for s in status]
         if len(st) != F:
             raise ProblemError(f"status: expected {F} entries (one per frame), got {len(st)}")
+    if units is not None:
+        header.append("units")
     buf = _io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(header)
@@ -163,6 +168,8 @@ def write_csv(path, joints, joint_names, error=None, ncams=None, frames=None, st
         row.append(str(int(fnum[f])))
         if status is not None:
             row.append(st[f])
+        if units is not None:
+            row.append(str(units))
         writer.writerow(row)
     with atomic_write(path, "w", newline="") as handle:
         handle.write(buf.getvalue())
@@ -229,8 +236,9 @@ def write_trc(path, joints, joint_names, rate: float = 60.0, units: str = "mm", 
     X, names = _check_joints(joints, joint_names)
     if units not in _TO_METRES:
         raise ProblemError(f"units: expected one of {sorted(_TO_METRES)} to convert to metres, got {units!r}")
-    if not (np.isfinite(rate) and rate > 0):
-        raise ProblemError(f"rate: expected a positive frame rate, got {rate!r}")
+    if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)) or \
+            not (np.isfinite(rate) and rate > 0):
+        raise ProblemError(f"rate: expected a positive frame rate (a number), got {rate!r}")
     F, J = X.shape[:2]
     numbers = _frames(frames, F) if frames is not None else np.arange(1, F + 1)
     Y = to_trc_axes(X, axes) * _TO_METRES[units]
@@ -262,7 +270,7 @@ def write_result(path, skeleton, joints, status=None, bone_lengths=None, units: 
             extras["ncams"] = ncams
         return write_npz(path, joints, names, status, bone_lengths, units, frames, **extras)
     if suffix == ".csv":
-        return write_csv(path, joints, names, error, ncams, frames, status)
+        return write_csv(path, joints, names, error, ncams, frames, status, units=units)
     if suffix == ".trc":
         return write_trc(path, joints, names, rate=rate, units=units, axes=axes,
                          frames=None if frames is None else np.asarray(frames) + 1)

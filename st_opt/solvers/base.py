@@ -9,8 +9,8 @@ from typing import Any, ClassVar
 import numpy as np
 
 from .. import diagnostics
-from .._parallel import check_threads, frame_blocks, thread_map
-from ..exceptions import SolverNotFound, UnsupportedError
+from .._parallel import check_threads, frame_blocks, single_threaded_blas, thread_map
+from ..exceptions import SolverError, SolverNotFound, UnsupportedError
 from ..formulations.constraints import BoneLengths
 from ..result import JointStatus, Result, SolverOutput, Status
 
@@ -132,10 +132,11 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
         return solve_robust(problem, method, threshold=None if robust is True else robust, threads=threads, **opts)
     blocks = frame_blocks(problem.n_frames, n_threads) if solver.parallel_frames else [slice(0, problem.n_frames)]
     parts = [problem] if len(blocks) == 1 else [problem.subset(b) for b in blocks]
-    start = time.perf_counter()
-    outs = thread_map(lambda p: solver.run(p, **opts), parts, n_threads)
-    elapsed = time.perf_counter() - start
-    results = thread_map(lambda po: diagnose(po[0], solver.name, po[1]), list(zip(parts, outs)), n_threads)
+    with single_threaded_blas():
+        start = time.perf_counter()
+        outs = thread_map(lambda p: solver.run(p, **opts), parts, n_threads)
+        elapsed = time.perf_counter() - start
+        results = thread_map(lambda po: diagnose(po[0], solver.name, po[1]), list(zip(parts, outs)), n_threads)
     res = results[0] if len(results) == 1 else Result.concatenate(results)
     res.solve_time = elapsed
     return res if problem.batched else res.squeezed()
@@ -154,7 +155,7 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
     joints = np.array(out.joints, dtype=float)
     status = Status.array(out.status)
     if status.shape != (F,):
-        status = Status.array(status[0], F)
+        raise SolverError(f"method {name!r}: returned {status.shape[0]} statuses for {F} frames")
     counts = problem.view_counts()
     determined = counts >= 2
     ill = determined & (problem.joint_conditioning() < problem.ILL_CONDITIONED)

@@ -104,6 +104,9 @@ class StructuralTriangulation(Solver):
     parallel_frames = True
     defaults = {"n_steps": 3, "interpolation": "length", "fallback": "newton"}
 
+    #: Whether :meth:`run` warns about diverged frames (off when another solver uses ST as a start).
+    warn = True
+
     def run(self, problem, n_steps=3, interpolation="length", fallback="newton") -> SolverOutput:
         if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
             raise ProblemError(f"n_steps: expected an integer >= 1, got {n_steps!r}")
@@ -128,8 +131,8 @@ class StructuralTriangulation(Solver):
             (problem.joint_conditioning() < problem.ILL_CONDITIONED).any(axis=1)
         diverged |= singular & problem.determined_joints().any(axis=1)
         status = Status.array(np.where(diverged, Status.NUMERICAL_ERROR.value, Status.SOLVED.value))
-        multipliers = lam[-1]
-        extras = {"step_multipliers": lam.transpose(1, 0, 2), "step_feasibility": violation.T,
+        multipliers = lam[-1].copy()
+        extras = {"step_multipliers": lam.transpose(1, 0, 2).copy(), "step_feasibility": violation.T,
                   "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool)}
         message = ""
         if diverged.any():
@@ -148,7 +151,8 @@ class StructuralTriangulation(Solver):
                 status[idx] = Status.array(out.status)
                 extras["fallback"][idx] = True
                 message += "; re-solved with newton (extras['fallback'])"
-            warnings.warn(message, RuntimeWarning, stacklevel=4)
+            if self.warn:
+                warnings.warn(message, RuntimeWarning, stacklevel=4)
         return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
                             multipliers=multipliers, kkt_multipliers=False, message=message, extras=extras)
 

@@ -118,6 +118,7 @@ class DualNewton(Solver):
                 fallback_status = Status.array(out.status)
                 status[idx] = Status.array([Status.UNCERTIFIED if s.ok else s for s in fallback_status])
                 extras["fallback"][idx] = True
+                extras["duality_gap"][idx] = np.nan           # the gap was Newton's point's, not ipopt's
                 message += "; finished with ipopt (status 'uncertified')"
             warnings.warn(message, RuntimeWarning, stacklevel=4)
         return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=lam,

@@ -110,9 +110,9 @@ def warm_start_point(problem, method: str = "st"):
     if method == "st" and lengths is not None:
         from ..formulations.problem import Problem
         fixed = Problem(problem.skeleton, problem.projections, problem.keypoints, problem.confidences, lengths)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")           # a diverged start is still a start
-            X = StructuralTriangulation().run(fixed, n_steps=3, fallback="none").joints
+        st = StructuralTriangulation()
+        st.warn = False                                # a diverged start is still a start
+        X = st.run(fixed, n_steps=3, fallback="none").joints
     bad = ~np.all(np.isfinite(X), axis=(1, 2))
     X[bad] = red.joint_minimisers[bad]
     return X, shared
