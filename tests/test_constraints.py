@@ -208,3 +208,14 @@ def test_joint_angle_limits_are_validated():
         JointAngle(*KNEE, min_deg=120, max_deg=100)
     with pytest.raises(ProblemError, match="max_deg"):
         JointAngle(*KNEE, max_deg=float("nan"))
+
+
+def test_unequal_blocks_with_general_constraints():
+    """Blocks of frames of different sizes (threads) join their per-constraint diagnostics."""
+    scene = st_opt.synthetic.scene(4, "round", 4.0, 1000, seed=2)
+    p = _problem(scene, constraints=[JointAngle(*KNEE, max_deg=175), JointAngle(*KNEE, min_deg=5)])
+    one = st_opt.solve(p, "ls", threads=1)
+    many = st_opt.solve(p, "ls", threads=3)
+    assert list(one.kkt.violations) == list(many.kkt.violations) and len(one.kkt.violations) == 3
+    for k in one.kkt.violations:
+        assert np.array_equal(one.kkt.violations[k], many.kkt.violations[k])

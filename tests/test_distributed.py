@@ -123,3 +123,12 @@ def test_frame_chunks_cover_every_frame_once():
     assert frame_chunks(0, 3) == []
     with pytest.raises(st_opt.ProblemError, match="chunk_frames"):
         frame_chunks(7, 0)
+
+
+def test_solve_chunked_refuses_frames_coupled_by_shared_lengths():
+    from st_opt.constraints import SharedLengths
+    from st_opt.experiments.distributed import solve_chunked
+    scene = st_opt.synthetic.scene(4, "round", 4.0, 6, seed=1)
+    p = st_opt.Problem(scene.skeleton, scene.projections, scene.keypoints, constraints=[SharedLengths()])
+    with pytest.raises(st_opt.UnsupportedError, match="SharedLengths couples every frame"):
+        solve_chunked(p, "ipopt", chunk_frames=2)

@@ -67,6 +67,8 @@ def virtual_results():
 def test_virtual_exact_agreement(virtual_results):
     for problem, ip, nw in virtual_results:
         cert = nw.certified
+        # Up to 20 px the gap study certifies 94-100% of frames (python -m st_opt.experiments.gap);
+        # below 90% here would mean certificates are being lost, not that the data got harder.
         assert cert.mean() > 0.9
         assert np.abs(ip.joints[cert] - nw.joints[cert]).max() <= 1e-4
         for res, frames in ((ip, np.ones(problem.n_frames, bool)), (nw, cert)):

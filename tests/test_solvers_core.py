@@ -83,9 +83,7 @@ def test_rigid_transform_equivariance(noisy_scene, rotvec, shift):
     back[:3, :3], back[:3, 3] = R.T, -R.T @ t
     P2 = P @ back
     skel = noisy_scene.skeleton
-    for method, opts in METHODS + [("dlt", {"normalize": False})]:
-        if opts.get("normalize") is False:
-            continue        # the raw homogeneous DLT is not invariant to moving the origin (known bias)
+    for method, opts in METHODS:       # (the raw DLT, normalize=False, is not: see the next test)
         a = st_opt.solve(st_opt.Problem(skel, P, x, bone_lengths=L), method, **opts)
         b = st_opt.solve(st_opt.Problem(skel, P2, x, bone_lengths=L), method, **opts)
         expected = a.joints @ R.T + t
@@ -167,7 +165,7 @@ def test_result_contract(noisy_scene, method):
         assert np.shape(getattr(res, name)) == (F,), name
     assert res.joint_status.shape == (F, J) and np.all(res.joint_status == "observed")
     assert np.all(np.isfinite(res.objective)) and np.all(res.objective >= 0)
-    assert np.all(res.reprojection_error < 50)
+    assert np.all(res.reprojection_error < 50)     # 6 px noise: a sound solution is ~7-10 px, a broken one far off
     assert all(isinstance(s, Status) for s in res.status)
     assert res.solve_time > 0 and res.success
     assert res.certified.dtype == bool
@@ -200,5 +198,20 @@ def test_every_solver_recovers_noise_free_data(clean_scene, method):
 def test_reprojection_error_of_the_truth_is_the_noise(noisy_scene):
     from st_opt.diagnostics import reprojection_error
     err = reprojection_error(noisy_scene.problem(), noisy_scene.joints)
-    # For 2D Gaussian noise the mean distance is sigma * sqrt(pi / 2).
+    # For 2D Gaussian noise the mean distance is sigma * sqrt(pi / 2). The mean over the 2040
+    # observations has a sampling spread of about 1.2%, so 5% is about four standard deviations.
     assert np.mean(err) == pytest.approx(6.0 * np.sqrt(np.pi / 2), rel=0.05)
+
+
+def test_st_fallback_keeps_the_sca_steps_in_extras():
+    """Frames re-solved by newton report newton's multipliers; the SCA steps in extras stay SCA's."""
+    scene = st_opt.synthetic.scene(2, "round", 8.0, 40, seed=3)          # opposite cameras: SCA diverges
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        raw = st_opt.solve(scene.problem(), "st", n_steps=9, fallback="none")
+        fixed = st_opt.solve(scene.problem(), "st", n_steps=9)
+    assert fixed.extras["fallback"].any()
+    assert np.array_equal(raw.extras["step_multipliers"], fixed.extras["step_multipliers"])
+    done = fixed.extras["fallback"]
+    assert not np.array_equal(fixed.multipliers[done], raw.multipliers[done])
