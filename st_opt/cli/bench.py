@@ -6,6 +6,8 @@ import os
 import platform
 import sys
 
+from ..experiments.timing import SDP_FRAMES, SDP_REPEATS
+
 
 def run(args) -> int:
     from ..experiments.timing import format_timing, timing_rows
@@ -19,7 +21,8 @@ def run(args) -> int:
     print(f"Per-frame time on this machine ({platform.processor() or platform.machine()}, {os.cpu_count()} cores, "
           f"threads={'default' if threads is None else threads}): {args.cameras} cameras ({args.layout}), "
           f"sigma {args.sigma:g} px, 17 joints; median of {args.repeats} runs after one warm-up call; batched "
-          f"methods on {args.frames} frames, ipopt/sdp on {min(args.frames, args.slow_frames)}")
+          f"methods on {args.frames} frames, ipopt on {min(args.frames, args.slow_frames)}, sdp on "
+          f"{min(args.frames, args.slow_frames, SDP_FRAMES)} ({min(args.repeats, SDP_REPEATS)} runs)")
     print(format_timing(rows))
     return 0
 
