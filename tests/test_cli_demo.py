@@ -101,7 +101,10 @@ def test_fresh_install_runs_the_demo_offline_without_shared(tmp_path):
     # (its editable st_opt finder is not activated: .pth files of an added path are not processed)
     Path(site, "deps.pth").write_text(sysconfig.get_paths()["purelib"] + "\n")
     env = {"PATH": f"{venv / 'bin'}:/usr/bin:/bin", "HOME": str(tmp_path), "MPLCONFIGDIR": str(tmp_path / "mpl")}
-    install = subprocess.run([str(python), "-m", "pip", "install", "--no-deps", "--no-index", "-q", str(wheel)],
+    # --ignore-installed: where st_opt is itself installed in the current environment (as in CI),
+    # pip would otherwise see it through deps.pth and install nothing
+    install = subprocess.run([str(python), "-m", "pip", "install", "--no-deps", "--no-index", "--ignore-installed",
+                              "-q", str(wheel)],
                              capture_output=True, text=True, env=env)
     assert install.returncode == 0, install.stderr
     where = subprocess.run([str(python), "-c", "import st_opt; print(st_opt.__file__)"], capture_output=True,
