@@ -23,13 +23,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import st_opt  # noqa: E402
+from _timing import timed  # noqa: E402
 from dense_reference import dense_st_frame  # noqa: E402
-
-
-def timed(fn):
-    t = time.perf_counter()
-    fn()
-    return time.perf_counter() - t
 
 
 def main(argv=None):

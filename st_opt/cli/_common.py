@@ -81,6 +81,13 @@ def add_input_arguments(p, keypoints_help: str = "folder of per-camera OpenPose 
                         "TOML and mm for projections; Qualisys files are mm)")
 
 
+def add_cluster_arguments(p, workers_help: str, scheduler_help: str):
+    """``--workers K | --scheduler ADDRESS`` (mutually exclusive; neither: serial)."""
+    ex = p.add_mutually_exclusive_group()
+    ex.add_argument("--workers", type=int, default=None, metavar="K", help=workers_help)
+    ex.add_argument("--scheduler", default=None, metavar="ADDRESS", help=scheduler_help)
+
+
 def add_bone_length_arguments(p):
     lengths = p.add_mutually_exclusive_group()
     lengths.add_argument("--bone-lengths", metavar="FILE", help="JSON of named bone lengths (calibration units)")

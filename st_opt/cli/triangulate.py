@@ -51,7 +51,7 @@ def run(args) -> int:
 
 
 def register(sub) -> None:
-    from ._common import add_bone_length_arguments, add_input_arguments
+    from ._common import add_bone_length_arguments, add_cluster_arguments, add_input_arguments
     p = sub.add_parser("triangulate", help="solve a recording with one method and write the 3D joints",
                        description="Read a calibration and 2D keypoints, solve every frame with one method, write "
                                    ".npz, .csv (aniposelib) or .trc (OpenSim, metres) and print a summary.")
@@ -63,11 +63,8 @@ def register(sub) -> None:
     p.add_argument("--rate", type=float, default=60.0, help="frame rate written to .trc files (default 60)")
     p.add_argument("--axes", choices=("opensim", "calibration"), default="opensim",
                    help=".trc axes: opensim (Y up, from a Z-up calibration, as Pose2Sim) or calibration")
-    ex = p.add_mutually_exclusive_group()
-    ex.add_argument("--workers", type=int, default=None, metavar="K",
-                    help="solve chunks of frames on a local Dask cluster of K worker processes (default: serial)")
-    ex.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="solve chunks of frames on a running Dask cluster (e.g. tcp://host:8786)")
+    add_cluster_arguments(p, "solve chunks of frames on a local Dask cluster of K worker processes (default: serial)",
+                          "solve chunks of frames on a running Dask cluster (e.g. tcp://host:8786)")
     p.add_argument("--chunk-frames", type=int, default=2000, metavar="N",
                    help="frames per chunk with --workers or --scheduler (default 2000)")
     p.set_defaults(func=run)

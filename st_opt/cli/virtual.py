@@ -141,6 +141,7 @@ def _write_bone_csv(items, path):
 
 def register(sub) -> None:
     from ..experiments.study import DEFAULTS as D
+    from ._common import add_cluster_arguments
     p = sub.add_parser("virtual", help="the virtual-camera study (paper Sec. 4.1/4.3), serially or on Dask",
                        description="Run the paper's virtual-camera study on the bundled real poses: every "
                        "(layout, cameras, sigma) x method x SCA steps; write results.csv, figures and tables.")
@@ -160,11 +161,8 @@ def register(sub) -> None:
     p.add_argument("--frames", type=int, default=D["frames"], help=f"frames per setting (default {D['frames']})")
     p.add_argument("--seed", type=int, default=D["seed"], help="seed of the study (default 0)")
     p.add_argument("--output", default="virtual-study", help="output directory (default ./virtual-study)")
-    ex = p.add_mutually_exclusive_group()
-    ex.add_argument("--workers", type=int, default=None, metavar="K",
-                    help="start a local Dask cluster of K worker processes (one thread each)")
-    ex.add_argument("--scheduler", default=None, metavar="ADDRESS",
-                    help="use the running Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786)")
+    add_cluster_arguments(p, "start a local Dask cluster of K worker processes (one thread each)",
+                          "use the running Dask scheduler at ADDRESS (e.g. tcp://10.0.0.5:8786)")
     p.add_argument("--connect-timeout", type=float, default=30.0, metavar="SECONDS",
                    help="how long to wait for --scheduler (default 30)")
     p.add_argument("--chunk-frames", type=int, default=D["chunk_frames"],
