@@ -20,9 +20,10 @@ import warnings
 
 import numpy as np
 
-from .. import synthetic
+from .. import skeletons
+from ..formulations.problem import Problem
 from ..solvers import solve
-from .virtual import setting_seed
+from .virtual import setting_data
 
 __all__ = ["gap_study"]
 
@@ -41,12 +42,7 @@ def gap_study(cameras=(3, 4, 8), sigmas=(2.0, 10.0, 20.0), n_steps=(1, 3, 9), n_
     rows = []
     for c in cameras:
         for sigma in sigmas:
-            rng = np.random.default_rng(setting_seed(seed, layout, c, sigma))
-            P = synthetic.camera_ring(int(c), layout)
-            truth = synthetic.sample_poses(n_frames, rng)
-            x = synthetic.add_noise(synthetic.project(P, truth), float(sigma), rng)
-            from .. import skeletons
-            from ..formulations.problem import Problem
+            P, truth, x = setting_data(layout, int(c), float(sigma), n_frames, seed)
             skel = skeletons.get("h36m")
             problem = Problem(skel, P, x, bone_lengths=skel.bone_lengths(truth))
             with warnings.catch_warnings():

@@ -63,7 +63,7 @@ from ..exceptions import ProblemError
 from ..formulations.problem import Problem
 from ..solvers import get_solver, solve
 from .distributed import check_executor, frame_chunks, map_chunks
-from .virtual import _LAYOUT_IDS, setting_seed
+from .virtual import _LAYOUT_IDS, setting_data, setting_seed
 
 __all__ = ["DEFAULTS", "COLUMNS", "MethodSpec", "method_specs", "setting_data", "static_trial_lengths",
            "collinear_cameras", "check_grid", "ChunkTask", "run_chunk", "Study", "run_study", "summarize", "write_csv",
@@ -144,22 +144,6 @@ def method_specs(methods: Sequence[str], n_steps: Sequence[int] = (3,)) -> list[
 
 def _skeleton():
     return skeletons.get("h36m")
-
-
-def setting_data(layout: str, n_cameras: int, sigma: float, n_frames: int, seed: int):
-    """The data of one setting, drawn as :func:`~st_opt.experiments.virtual.evaluate_setting` draws them.
-
-    Returns
-    -------
-    projections : ndarray (C, 3, 4)
-    truth : ndarray (F, J, 3), mm
-    keypoints : ndarray (F, C, J, 2), pixels
-    """
-    rng = np.random.default_rng(setting_seed(seed, layout, n_cameras, sigma))
-    P = synthetic.camera_ring(n_cameras, layout)
-    truth = synthetic.sample_poses(n_frames, rng)
-    keypoints = synthetic.add_noise(synthetic.project(P, truth), sigma, rng)
-    return P, truth, keypoints
 
 
 def static_trial_lengths(layout: str, n_cameras: int, sigma: float, seed: int, n_frames: int = 50,

@@ -12,7 +12,7 @@ import numpy as np
 from .. import metrics, synthetic
 from ..solvers import solve
 
-__all__ = ["setting_seed", "evaluate_setting", "format_table"]
+__all__ = ["setting_seed", "setting_data", "evaluate_setting", "format_table"]
 
 _LAYOUT_IDS = {"round": 1, "half": 2}
 
@@ -20,6 +20,22 @@ _LAYOUT_IDS = {"round": 1, "half": 2}
 def setting_seed(seed: int, layout: str, n_cameras: int, sigma: float) -> np.random.SeedSequence:
     """The seed sequence of one setting (independent of every other setting)."""
     return np.random.SeedSequence([int(seed), _LAYOUT_IDS[layout], int(n_cameras), int(round(float(sigma) * 1000))])
+
+
+def setting_data(layout: str, n_cameras: int, sigma: float, n_frames: int, seed: int):
+    """The data of one setting, drawn from its own seed (:func:`setting_seed`).
+
+    Returns
+    -------
+    projections : ndarray (C, 3, 4)
+    truth : ndarray (F, J, 3), mm
+    keypoints : ndarray (F, C, J, 2), pixels
+    """
+    rng = np.random.default_rng(setting_seed(seed, layout, n_cameras, sigma))
+    P = synthetic.camera_ring(n_cameras, layout)
+    truth = synthetic.sample_poses(n_frames, rng)
+    keypoints = synthetic.add_noise(synthetic.project(P, truth), sigma, rng)
+    return P, truth, keypoints
 
 
 def _method_label(method: str, n_steps: int | None) -> str:
@@ -49,10 +65,7 @@ def evaluate_setting(layout: str, n_cameras: int, sigma: float, n_frames: int = 
         mpjpe_rel, mpble, mbls, pib, outperform_rate`` (share of frames whose MPJPE is not
         worse than dlt's), ``solved`` (share of frames with a usable status). Lengths in mm.
     """
-    rng = np.random.default_rng(setting_seed(seed, layout, n_cameras, sigma))
-    P = synthetic.camera_ring(n_cameras, layout)
-    truth = synthetic.sample_poses(n_frames, rng)
-    keypoints = synthetic.add_noise(synthetic.project(P, truth), sigma, rng)
+    P, truth, keypoints = setting_data(layout, n_cameras, sigma, n_frames, seed)
     scene = synthetic.VirtualScene(skeleton=_h36m(), projections=P, joints=truth,
                                    bone_lengths=_h36m().bone_lengths(truth), keypoints=keypoints, sigma=float(sigma))
     problem = scene.problem()

@@ -86,13 +86,13 @@ def get_solver(method: str) -> Solver:
     return _REGISTRY[key]()
 
 
-def solvers_supporting(kinds: tuple[type, ...], with_lengths: bool = False) -> list[str]:
+def solvers_supporting(kinds: tuple[type, ...]) -> list[str]:
     """Methods able to handle every constraint class in ``kinds``."""
     out = []
     for name, cls in sorted(_REGISTRY.items()):
         if cls.ignores_constraints and kinds:
             continue
-        if all(issubclass(k, cls.supported_constraints) for k in kinds) and (with_lengths or not cls.requires_bone_lengths):
+        if all(issubclass(k, cls.supported_constraints) for k in kinds) and not cls.requires_bone_lengths:
             out.append(name)
     return out
 
