@@ -29,6 +29,10 @@ class Status(str, Enum):
     #: Some joint's views are nearly parallel (e.g. two opposite cameras): the data barely determine
     #: the frame. The solution is returned but is not to be trusted; see ``Result.joint_status``.
     ILL_CONDITIONED = "ill_conditioned"
+    #: The method reported success, but the shared diagnostics measured a residual beyond what it
+    #: declares (its ``kkt_tolerance``, or for ``st`` its ``max_violation``): the point is returned,
+    #: flagged, and not to be trusted as a solution.
+    INACCURATE = "inaccurate"
     #: The iteration limit was reached before convergence; the last iterate is returned.
     MAX_ITERATIONS = "max_iterations"
     #: The solver found the constraints infeasible.
@@ -191,6 +195,9 @@ class SolverOutput:
     certified: np.ndarray | None = None     # (F,) bool
     message: str = ""
     extras: dict[str, Any] = field(default_factory=dict)
+    #: Warnings about some of the frames (:class:`st_opt._warnings.Notice`): a solver never warns
+    #: itself (it may run on a worker thread); ``solve`` merges the notices of every block and warns once.
+    notices: list = field(default_factory=list)
 
 
 @dataclass

@@ -86,7 +86,7 @@ def test_joint_seen_by_one_view_is_named_and_flagged(data):
     w[1:, 10] = 0.0                       # RWrist only in camera 0
     problem = _make(data, confidences=w)
     for method in ("st", "ls", "dlt"):
-        with pytest.warns(RuntimeWarning, match=r"fewer than two views \(first: joint 'RWrist', frame 0\)"):
+        with pytest.warns(RuntimeWarning, match=r"fewer than two views \(first: joint 'RWrist', frame 0;"):
             res = st_opt.solve(problem, method)
         assert res.status == "partial" and res.joint_status[10] == "one_view"
         assert list(res.joint_status).count("observed") == 16

@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from ..cameras import Cameras, check_camera_count
+from .._warnings import warn
 from ..exceptions import DataError
 from ._atomic import atomic_write, read_npz_arrays
 
@@ -202,15 +203,15 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
         for c in range(C):
             arr = people[f][c]
             if arr is not None and arr.shape[0] and arr.shape[1] != K:
-                warnings.warn(f"{per_camera[c][int(frames[f])]}: people with {arr.shape[1]} keypoints, expected {K}; "
-                              f"frame {int(frames[f])} of this view is treated as missing", DataWarning, stacklevel=2)
+                warn(f"{per_camera[c][int(frames[f])]}: people with {arr.shape[1]} keypoints, expected {K}; "
+                              f"frame {int(frames[f])} of this view is treated as missing", DataWarning)
                 arr = people[f][c] = None
             n_people[f, c] = -1 if arr is None else arr.shape[0]
     xy, conf, subject = select_subject(people, K, cameras, association_threshold, association_min_confidence)
     many = np.flatnonzero((n_people > 1).any(axis=1))
     if cameras is None and many.size:
-        warnings.warn(f"{root}: {many.size} frame(s) hold several people in a view and no calibration was given; "
-                      f"the most confident person of each view was taken", DataWarning, stacklevel=2)
+        warn(f"{root}: {many.size} frame(s) hold several people in a view and no calibration was given; "
+                      f"the most confident person of each view was taken", DataWarning)
     return Keypoints(keypoints=xy, confidences=conf, camera_names=tuple(d.name for d in dirs), frames=frames,
                      n_people=n_people, subject=subject, source=str(root))
 
@@ -229,8 +230,8 @@ def _read_openpose_file(path: Path, K: int | None):
         if rows and len({r.shape[0] for r in rows}) > 1:
             raise ValueError("people with different keypoint counts")
     except (OSError, UnicodeDecodeError, json.JSONDecodeError, KeyError, TypeError, ValueError) as exc:
-        warnings.warn(f"{path}: unreadable OpenPose frame file ({type(exc).__name__}: {exc}); "
-                      f"its observations are treated as missing", DataWarning, stacklevel=3)
+        warn(f"{path}: unreadable OpenPose frame file ({type(exc).__name__}: {exc}); "
+                      f"its observations are treated as missing", DataWarning)
         return None
     if not rows:
         return np.zeros((0, K or 0, 3))

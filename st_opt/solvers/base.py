@@ -3,12 +3,12 @@
 from __future__ import annotations
 
 import time
-import warnings
 from typing import Any, ClassVar
 
 import numpy as np
 
 from .. import diagnostics
+from .._warnings import Notice, emit
 from .._parallel import check_threads, frame_blocks, single_threaded_blas, thread_map
 from ..exceptions import SolverError, SolverNotFound, UnsupportedError
 from ..formulations.constraints import BoneLengths
@@ -136,13 +136,20 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
         start = time.perf_counter()
         outs = thread_map(lambda p: solver.run(p, **opts), parts, n_threads)
         elapsed = time.perf_counter() - start
-        results = thread_map(lambda po: diagnose(po[0], solver.name, po[1]), list(zip(parts, outs)), n_threads)
+        diagnosed = thread_map(lambda po: diagnose(po[0], solver.name, po[1], with_notices=True),
+                               list(zip(parts, outs)), n_threads)
+    results = [r for r, _ in diagnosed]
+    # Warnings are emitted here, on the caller's thread, once for the whole call (true totals).
+    notices = []
+    for block, out, (_, diag_notices) in zip(blocks, outs, diagnosed):
+        notices += [n.shifted(block.start) for n in list(out.notices) + diag_notices]
+    emit(notices, problem.n_frames)
     res = results[0] if len(results) == 1 else Result.concatenate(results)
     res.solve_time = elapsed
     return res if problem.batched else res.squeezed()
 
 
-def diagnose(problem, name: str, out: SolverOutput) -> Result:
+def diagnose(problem, name: str, out: SolverOutput, with_notices: bool = False):
     """Wrap a solver's raw output with the shared diagnostics (batched form).
 
     Frames are flagged here, the same way for every solver: a frame with no joint
@@ -150,6 +157,10 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
     not all finite is ``NUMERICAL_ERROR``; both become NaN. A usable frame with
     under-observed joints becomes ``PARTIAL``, one with a joint whose views are nearly
     parallel ``ILL_CONDITIONED`` (see ``Result.joint_status``).
+
+    Returns the :class:`Result`; with ``with_notices``, ``(result, notices)``: the warnings
+    about its frames, for the caller to merge and emit (see :mod:`st_opt._warnings`).
+    Without it, the notices (the solver's and these) are emitted here.
     """
     F = problem.n_frames
     joints = np.array(out.joints, dtype=float)
@@ -172,27 +183,37 @@ def diagnose(problem, name: str, out: SolverOutput) -> Result:
     status[partial] = Status.PARTIAL
     ill_frames = ill.any(axis=1) & ~degenerate & ~broken & ok
     status[ill_frames] = Status.ILL_CONDITIONED
-    if (broken | degenerate).any():
-        warnings.warn(f"method {name!r}: {int((broken | degenerate).sum())} frame(s) have no usable solution "
-                      f"({int(degenerate.sum())} with no joint seen by two views); they are NaN and flagged "
-                      f"in Result.status", RuntimeWarning, stacklevel=3)
+    notices = []
+    if degenerate.any():
+        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no joint seen by two views (frames "
+                              f"{{frames}}); they are NaN and flagged 'degenerate'", np.flatnonzero(degenerate)))
+    if broken.any():
+        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no usable solution (frames {{frames}}); "
+                              f"they are NaN and flagged in Result.status", np.flatnonzero(broken)))
+    names = problem.skeleton.names
     if ill_frames.any():
-        f, j = (int(v) for v in np.argwhere(ill & ill_frames[:, None])[0])
-        warnings.warn(f"method {name!r}: {int(ill_frames.sum())} frame(s) have joints whose views are nearly "
-                      f"parallel (first: joint {problem.skeleton.names[j]!r}, frame {f}); they are flagged "
-                      f"'ill_conditioned'", RuntimeWarning, stacklevel=3)
+        rows = np.flatnonzero(ill_frames)
+        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have joints whose views are nearly parallel "
+                              f"(first: joint {{first}}, frame {{first_frame}}; frames {{frames}}); they are flagged "
+                              f"'ill_conditioned', see Result.joint_status", rows,
+                              labels=[repr(names[int(np.argmax(ill[f]))]) for f in rows]))
     if partial.any():
-        f, j = (int(v) for v in np.argwhere(~determined & partial[:, None])[0])
-        warnings.warn(f"method {name!r}: {int((~determined[partial]).sum())} joint(s) in {int(partial.sum())} "
-                      f"frame(s) are seen by fewer than two views (first: joint {problem.skeleton.names[j]!r}, "
-                      f"frame {f}); see Result.joint_status", RuntimeWarning, stacklevel=3)
+        rows = np.flatnonzero(partial)
+        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have joints seen by fewer than two views "
+                              f"(first: joint {{first}}, frame {{first_frame}}; frames {{frames}}); they are flagged "
+                              f"'partial', see Result.joint_status", rows,
+                              labels=[repr(names[int(np.argmax(~determined[f]))]) for f in rows]))
     with np.errstate(invalid="ignore"):
         objective, reproj = diagnostics.objective_and_reprojection(problem, joints)
         kkt = diagnostics.kkt(problem, joints, out.multipliers if out.kkt_multipliers else None,
                               shared=out.extras.get("shared_lengths"))
     lower = np.full(F, np.nan) if out.lower_bound is None else np.asarray(out.lower_bound, dtype=float)
     cert = np.zeros(F, dtype=bool) if out.certified is None else np.asarray(out.certified, dtype=bool)
-    return Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
-                  iterations=np.broadcast_to(np.asarray(out.iterations, dtype=int), (F,)).copy(),
-                  solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
-                  certified=cert, joint_status=joint_status, message=out.message, extras=dict(out.extras))
+    result = Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
+                    iterations=np.broadcast_to(np.asarray(out.iterations, dtype=int), (F,)).copy(),
+                    solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
+                    certified=cert, joint_status=joint_status, message=out.message, extras=dict(out.extras))
+    if with_notices:
+        return result, notices
+    emit(list(out.notices) + notices, F)
+    return result

@@ -29,14 +29,13 @@ approximation :math:`T^{(i-1)}` (not :math:`T^{(0)} = A^{-1}`). The first T is
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from ..exceptions import ProblemError
 from ..formulations.constraints import BoneLengths
+from .._warnings import Notice
 from ..result import SolverOutput, Status
-from .base import Solver, register
+from .base import Solver, get_solver, register
 
 __all__ = ["StructuralTriangulation"]
 
@@ -104,9 +103,6 @@ class StructuralTriangulation(Solver):
     parallel_frames = True
     defaults = {"n_steps": 3, "interpolation": "length", "fallback": "newton"}
 
-    #: Whether :meth:`run` warns about diverged frames (off when another solver uses ST as a start).
-    warn = True
-
     def run(self, problem, n_steps=3, interpolation="length", fallback="newton") -> SolverOutput:
         if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
             raise ProblemError(f"n_steps: expected an integer >= 1, got {n_steps!r}")
@@ -135,26 +131,34 @@ class StructuralTriangulation(Solver):
         extras = {"step_multipliers": lam.transpose(1, 0, 2).copy(), "step_feasibility": violation.T,
                   "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool)}
         message = ""
+        notices = []
         if diverged.any():
             idx = np.flatnonzero(diverged)
             parts = []
+            then = ("re-solved with newton (extras['fallback'])" if fallback == "newton"
+                    else "flagged 'numerical_error' (fallback='none')")
             if (diverged & ~singular).any():
                 parts.append(f"SCA diverged in {int((diverged & ~singular).sum())} frame(s)")
+                notices.append(Notice(f"st: SCA diverged in {{count}} frame(s) (frames {{frames}}); {then}",
+                                      np.flatnonzero(diverged & ~singular)))
             if (diverged & singular).any():
                 parts.append(f"A is (nearly) singular in {int((diverged & singular).sum())} frame(s) "
                              f"(under-observed or ill-conditioned joints)")
+                notices.append(Notice(f"st: A is (nearly) singular in {{count}} frame(s) (under-observed or "
+                                      f"ill-conditioned joints; frames {{frames}}); {then}",
+                                      np.flatnonzero(diverged & singular)))
             message = "st: " + " and ".join(parts)
             if fallback == "newton":
-                from .dual_newton import DualNewton
-                out = DualNewton().run(problem.subset(idx), **DualNewton.defaults)
+                out = get_solver("newton")
+                out = out.run(problem.subset(idx), **out.defaults)
                 joints[idx], multipliers[idx] = out.joints, out.multipliers
                 status[idx] = Status.array(out.status)
                 extras["fallback"][idx] = True
+                notices += [n.remapped(idx) for n in out.notices]
                 message += "; re-solved with newton (extras['fallback'])"
-            if self.warn:
-                warnings.warn(message, RuntimeWarning, stacklevel=4)
         return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
-                            multipliers=multipliers, kkt_multipliers=False, message=message, extras=extras)
+                            multipliers=multipliers, kkt_multipliers=False, message=message, extras=extras,
+                            notices=notices)
 
 
 def _diverged(violation: np.ndarray) -> np.ndarray:

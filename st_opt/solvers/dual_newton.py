@@ -39,16 +39,15 @@ problem, not Eq. (4), so they get no certificate and no lower bound.
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from ..exceptions import ProblemError
 from ..diagnostics import objective_floor
 from ..formulations.constraints import BoneLengths
 from ..formulations.reduced import TreeFactorization
+from .._warnings import Notice
 from ..result import SolverOutput, Status
-from .base import Solver, register
+from .base import Solver, get_solver, register
 
 __all__ = ["DualNewton"]
 
@@ -105,13 +104,20 @@ class DualNewton(Solver):
         extras = {"dual_value": phi, "duality_gap": f_feasible - phi, "fallback": np.zeros(F, dtype=bool)}
 
         hard = ~converged
+        notices = []
         if hard.any():
-            message = (f"newton: {int(stuck.sum())} frame(s) in the hard case and "
-                       f"{int((hard & ~stuck).sum())} at the iteration limit: no certificate")
+            then = "finished with ipopt (status 'uncertified')" if fallback == "ipopt" else "no certificate"
+            if stuck.any():
+                notices.append(Notice(f"newton: {{count}} frame(s) in the hard case (frames {{frames}}): {then}",
+                                      np.flatnonzero(stuck)))
+            if (hard & ~stuck).any():
+                notices.append(Notice(f"newton: {{count}} frame(s) at the iteration limit (frames {{frames}}): {then}",
+                                      np.flatnonzero(hard & ~stuck)))
             if fallback == "ipopt":
-                from .ipopt import IpoptSolver
                 idx = np.flatnonzero(hard)
-                out = IpoptSolver().run(problem.subset(idx), **IpoptSolver.defaults)
+                solver = get_solver("ipopt")
+                out = solver.run(problem.subset(idx), **solver.defaults)
+                notices += [n.remapped(idx) for n in out.notices]
                 joints[idx] = out.joints
                 lam[idx] = out.multipliers
                 iterations[idx] += out.iterations
@@ -119,10 +125,10 @@ class DualNewton(Solver):
                 status[idx] = Status.array([Status.UNCERTIFIED if s.ok else s for s in fallback_status])
                 extras["fallback"][idx] = True
                 extras["duality_gap"][idx] = np.nan           # the gap was Newton's point's, not ipopt's
-                message += "; finished with ipopt (status 'uncertified')"
-            warnings.warn(message, RuntimeWarning, stacklevel=4)
+        message = "; ".join(n.text() for n in notices if n.message.startswith("newton"))
         return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=lam,
-                            lower_bound=lower, certified=certified, extras=extras)
+                            lower_bound=lower, certified=certified, extras=extras, message=message,
+                            notices=notices)
 
 
 def _primal(red, fac, frames):

@@ -28,14 +28,14 @@ reused for every frame and call. Each frame is warm-started from ``st``.
 from __future__ import annotations
 
 import threading
-import warnings
 
 import numpy as np
 
 from ..exceptions import ProblemError, SolverError
 from ..formulations.constraints import Constraint
+from .._warnings import Notice
 from ..result import SolverOutput, Status
-from .base import Solver, register
+from .base import Solver, get_solver, register
 
 __all__ = ["IpoptSolver", "STATUS_MAP"]
 
@@ -98,7 +98,6 @@ class IpoptSolver(Solver):
 
 def warm_start_point(problem, method: str = "st"):
     """Starting joints (F, J, 3) and shared variables: ST (3 steps) where lengths are known, else LS."""
-    from .closed_form import StructuralTriangulation
     red = problem.reduced
     X = red.joint_minimisers.copy()
     n_shared = sum(c.shared_size() for c in problem.constraints)
@@ -110,9 +109,7 @@ def warm_start_point(problem, method: str = "st"):
     if method == "st" and lengths is not None:
         from ..formulations.problem import Problem
         fixed = Problem(problem.skeleton, problem.projections, problem.keypoints, problem.confidences, lengths)
-        st = StructuralTriangulation()
-        st.warn = False                                # a diverged start is still a start
-        X = st.run(fixed, n_steps=3, fallback="none").joints
+        X = get_solver("st").run(fixed, n_steps=3, fallback="none").joints   # a diverged start is still a start
     bad = ~np.all(np.isfinite(X), axis=(1, 2))
     X[bad] = red.joint_minimisers[bad]
     return X, shared
@@ -320,13 +317,14 @@ def _output(nlp, problem, joints, status, iterations, scaled, fscales, native, s
     multipliers = nlp.fun.multipliers(problem, scaled, joints, shared, fscales)
     status = Status.array(status)
     failed = np.array([not s.ok for s in status])
+    notices = []
     if failed.any():
-        warnings.warn(f"ipopt: {int(failed.sum())} frame(s) did not converge "
-                      f"({sorted(set(native[failed]))}); their last iterate is returned and flagged",
-                      RuntimeWarning, stacklevel=5)
+        notices.append(Notice(f"ipopt: {{count}} of {{total}} frame(s) did not converge ({sorted(set(native[failed]))}; "
+                              f"frames {{frames}}); their last iterate is returned and flagged",
+                              np.flatnonzero(failed)))
     extras = {"ipopt_status": native}
     if shared is not None:
         extras["shared_lengths"] = shared
     return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=multipliers,
                         kkt_multipliers=nlp.objective == "algebraic" and multipliers is not None,
-                        extras=extras)
+                        extras=extras, notices=notices)

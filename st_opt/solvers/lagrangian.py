@@ -80,12 +80,11 @@ tells whether the KKT point it found is the global optimum
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from ..exceptions import ProblemError
 from ..formulations.constraints import BoneLengths
+from .._warnings import Notice
 from ..result import SolverOutput, Status
 from .base import Solver, register
 
@@ -158,7 +157,7 @@ class LagrangianIteration(Solver):
                 float(feasibility_tol), float(primal_step), float(dual_step))
 
         status = np.array([_CODES[c] for c in code], dtype=object)
-        messages = []
+        messages, notices = [], []
         for c, what in ((1, f"did not converge within max_iterations={int(max_iterations)}; their last iterate "
                             f"is returned with status max_iterations"),
                         (2, "stopped on non-finite iterates; their last finite iterate is returned with status "
@@ -166,11 +165,11 @@ class LagrangianIteration(Solver):
             n_bad = int(np.count_nonzero(code == c))
             if n_bad:
                 messages.append(f"method 'lagrangian': {n_bad} of {F} frame(s) {what}")
-        for m in messages:
-            warnings.warn(m, RuntimeWarning, stacklevel=4)
+                notices.append(Notice(f"method 'lagrangian': {{count}} of {{total}} frame(s) {what} (frames {{frames}})",
+                                      np.flatnonzero(code == c)))
         return SolverOutput(joints=red.joints(bones), status=status, iterations=iterations, multipliers=lam,
                             kkt_multipliers=True, message="; ".join(messages),
-                            extras={"start": start})
+                            extras={"start": start}, notices=notices)
 
 
 _CODES = {0: Status.SOLVED, 1: Status.MAX_ITERATIONS, 2: Status.NUMERICAL_ERROR}

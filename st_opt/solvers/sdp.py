@@ -113,6 +113,7 @@ import numpy as np
 from ..exceptions import ProblemError, UnsupportedError
 from ..formulations.constraints import BoneLengths
 from ..diagnostics import objective_floor
+from .._warnings import Notice
 from ..result import SolverOutput, Status
 from .base import Solver, register
 
@@ -267,23 +268,22 @@ class ShorRelaxation(Solver):
             if statuses[f] in (Status.SOLVED, Status.UNCERTIFIED):
                 statuses[f] = Status.OPTIMAL
 
-        messages = []
+        notices = []
         bad = np.array([not st.ok for st in statuses])
         if bad.any():
-            kinds = {str(k): int(v) for k, v in zip(*np.unique([str(st) for st in statuses[bad]], return_counts=True))}
-            messages.append(f"method 'sdp': {int(bad.sum())} of {F} frame(s) not solved by {key} ({kinds}); "
-                            f"see Result.status and extras['cvxpy_status']")
+            for kind in sorted({str(st) for st in statuses[bad]}):
+                notices.append(Notice(f"method 'sdp': {{count}} of {{total}} frame(s) not solved by {key} (status {kind}; frames "
+                                      f"{{frames}}); see Result.status and extras['cvxpy_status']",
+                                      np.flatnonzero([str(st) == kind for st in statuses])))
         inaccurate = np.array([st is Status.UNCERTIFIED for st in statuses])
         if inaccurate.any():
-            messages.append(f"method 'sdp': {int(inaccurate.sum())} of {F} frame(s) solved by {key} to reduced "
-                            f"accuracy only (cvxpy 'optimal_inaccurate'); their lower bound is valid, their "
-                            f"tightness is not trusted (status uncertified)")
-        for m in messages:
-            warnings.warn(m, RuntimeWarning, stacklevel=4)
-        message = "; ".join(messages)
+            notices.append(Notice(f"method 'sdp': {{count}} of {{total}} frame(s) solved by {key} to reduced accuracy only (cvxpy "
+                                  f"'optimal_inaccurate'; frames {{frames}}); their lower bound is valid, their "
+                                  f"tightness is not trusted (status uncertified)", np.flatnonzero(inaccurate)))
+        message = "; ".join(n.text() for n in notices)
         return SolverOutput(
             joints=joints, status=statuses, iterations=iterations, multipliers=lam, kkt_multipliers=True,
-            lower_bound=lower, certified=certified, message=message,
+            lower_bound=lower, certified=certified, message=message, notices=notices,
             extras={"tight": tight, "rank_ratio": rank_ratio, "relaxation_value": relax_value,
                     "dual_function": np.where(np.isnan(lam).any(axis=1), np.nan, phi),
                     "dual_objective": np.where(np.isfinite(sdp_bound), sdp_bound, np.nan),

@@ -95,13 +95,12 @@ The iterations reported are the QPs solved (second-order corrections are counted
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import scipy.sparse as sp
 
 from ..exceptions import ProblemError
 from ..formulations.constraints import (BoneLengthPrior, BoneLengths, JointAngle, SharedLengths, Symmetry)
+from .._warnings import Notice
 from ..result import SolverOutput, Status
 from .base import Solver, register
 
@@ -660,13 +659,14 @@ class _Frames:
             y_warm[moved] = y_true[go][ok]
             active = moved
         bad = np.array([not s.ok for s in status]) & ~degenerate
+        notices = []
         if bad.any():
-            warnings.warn(f"sqp: {int(bad.sum())} of {F} frame(s) did not converge ({sorted(set(native[bad]))}); "
-                          f"their last iterate is returned and flagged", RuntimeWarning, stacklevel=4)
+            notices.append(Notice(f"sqp: {{count}} of {{total}} frame(s) did not converge ({sorted(set(native[bad]))}; frames "
+                                  f"{{frames}}); their last iterate is returned and flagged", np.flatnonzero(bad)))
         extras = {"sqp_status": native, "qp_iterations": qp_iterations, "second_order_corrections": soc_steps,
                   "augmented_iterations": augmented, "damped_iterations": damped}
         return SolverOutput(joints=X, status=status, iterations=iterations, multipliers=mu if m else None,
-                            kkt_multipliers=True, extras=extras)
+                            kkt_multipliers=True, extras=extras, notices=notices)
 
     def _merit(self, Xt, frames, nu):
         """Objective (scaled) and weighted l1 violation per frame, and the residuals."""
@@ -839,14 +839,15 @@ class _Sequence:
             X, sh = new
             mu = mu + alpha * (y_true * (fs * r) - mu)
             y_warm = y_true
+        notices = []
         if not st.ok:
-            warnings.warn(f"sqp: the sequence of {F} frames did not converge ({native}); its last iterate is "
-                          f"returned and every frame flagged", RuntimeWarning, stacklevel=4)
+            notices.append(Notice(f"sqp: the sequence of {{count}} frames did not converge ({native}); its last "
+                                  f"iterate is returned and every frame flagged", np.arange(F)))
         extras = {"sqp_status": np.full(F, native, dtype=object), "qp_iterations": np.full(F, qp_it),
                   "second_order_corrections": np.full(F, soc_steps), "augmented_iterations": np.full(F, augmented),
                   "damped_iterations": np.full(F, damped), "shared_lengths": sh}
         return SolverOutput(joints=X, status=Status.array(st, F), iterations=np.full(F, it), multipliers=mu,
-                            kkt_multipliers=True, extras=extras)
+                            kkt_multipliers=True, extras=extras, notices=notices)
 
 
 def _regularise_sequence(P, Pss, A, As, aug):
