@@ -13,19 +13,20 @@ from . import skeletons
 from .exceptions import (DataError, DegenerateError, ProblemError, SolverError, SolverNotFound, StOptError,
                          UnsupportedError)
 from .formulations import BoneLengthPrior, BoneLengths, JointAngle, Problem, SharedLengths, Symmetry
-from . import constraints  # noqa: F401
-from .result import KKT, Result, Status
+from . import constraints, objectives  # noqa: F401
+from .result import KKT, Result, SolverOutput, Status
 from .skeleton import Skeleton
-from .solvers import available_solvers, solve
+from .solvers import Solver, available_solvers, register
+from .drivers import Comparison, compare, solve
 from . import metrics, synthetic  # noqa: E402
-from .diagnostics import Comparison, compare  # noqa: E402
 from . import bone_lengths, cameras, detectors, io  # noqa: E402  (real recordings: files, cameras, detectors)
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Skeleton", "skeletons", "Problem", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior",
-    "constraints", "solve", "available_solvers", "Result", "Status", "KKT", "metrics", "synthetic", "compare",
+    "constraints", "objectives", "solve", "available_solvers", "register", "Solver", "SolverOutput", "Result",
+    "Status", "KKT", "metrics", "synthetic", "compare",
     "Comparison", "io", "cameras", "detectors", "bone_lengths", "StOptError", "ProblemError", "DegenerateError",
     "DataError", "SolverNotFound",
     "SolverError", "UnsupportedError",

@@ -171,7 +171,7 @@ def from_static(skeleton: Skeleton, projections, keypoints, confidences=None, un
         If no frame gives a finite length for some bone.
     """
     from .formulations import Problem
-    from .solvers import solve
+    from .drivers import solve
     problem = Problem(skeleton, projections, keypoints, confidences)
     if not problem.batched:
         problem = problem.subset(slice(None))

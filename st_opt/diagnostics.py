@@ -1,6 +1,8 @@
 r"""Diagnostics computed from a problem and a solution, the same way for every solver.
 
-For the bone-length problem in reduced form (Eq. 8-9) the KKT conditions are
+These are pure functions of ``(problem, joints, multipliers)``: they never call a
+solver. For the bone-length problem with the algebraic objective, in reduced form
+(Eq. 8-9), the KKT conditions are
 
 .. math::
 
@@ -10,6 +12,20 @@ where :math:`\nabla f(b) = A b - \beta` and :math:`B(b)\lambda` stacks
 :math:`\lambda_j b_j`. Because each multiplier acts on one bone only, the
 least-squares multipliers are closed-form:
 :math:`\lambda_j = -\, b_j^T \nabla_j f / (2 \|b_j\|^2)`.
+
+Any other problem (other constraints, objectives, soft terms) is measured in joint
+coordinates from the derived gradients and Jacobians of its terms
+(:func:`general_kkt`).
+
+Two measures are unit-free and serve the safety net of :func:`st_opt.solve` (a frame
+whose measures exceed its solver's declared ``kkt_tolerance`` is never reported solved):
+
+* ``stationarity``: :math:`\|\nabla f + J_c^T \mu\|_\infty` relative to the larger of
+  :math:`\|\nabla f\|_\infty` and the objective's own gradient scale (:func:`gradient_scale`), so
+  that it means the same with active constraints, in free directions and on noise-free data;
+* ``relative_feasibility``: the largest first-order distance to a violated constraint,
+  :math:`\max_i \mathrm{excess}_i / \|\nabla c_i\|_2`, in units of the frame's length scale
+  (the median bone length).
 """
 
 from __future__ import annotations
@@ -17,9 +33,12 @@ from __future__ import annotations
 import numpy as np
 
 from .formulations.constraints import BoneLengths
+from .formulations.objectives import Algebraic
 from .result import KKT
 
-__all__ = ["objective_floor", "objective_value", "reprojection_error", "kkt", "least_squares_multipliers"]
+__all__ = ["objective_floor", "objective_value", "reprojection_error", "objective_and_reprojection", "kkt",
+           "general_kkt", "least_squares_multipliers", "bone_length_multipliers", "behind_cameras",
+           "length_scale", "gradient_scale", "min_eigenvalue"]
 
 
 def _located(joints: np.ndarray):
@@ -42,16 +61,17 @@ def objective_floor(problem, joints: np.ndarray | None = None) -> np.ndarray:
 
 
 def objective_value(problem, joints: np.ndarray) -> np.ndarray:
-    """The algebraic objective of Eq. (4) per frame, shape (F,).
+    """The problem's objective per frame, shape (F,): Eq. (4) by default, plus its soft terms.
 
-    Joints that are NaN (not determined, see ``Result.joint_status``) contribute
-    nothing; a frame with no finite joint gives NaN.
+    For Eq. (4), joints that are NaN (not determined, see ``Result.joint_status``) contribute
+    nothing and a frame with no finite joint gives NaN; other objective terms are NaN wherever a
+    joint is.
     """
     return objective_and_reprojection(problem, joints)[0]
 
 
 def reprojection_error(problem, joints: np.ndarray) -> np.ndarray:
-    """Mean pixel distance over observed keypoints (confidence > 0) of finite joints, per frame, shape (F,)."""
+    """Mean pixel error over the observed keypoints (confidence > 0) of finite joints, per frame, shape (F,)."""
     return objective_and_reprojection(problem, joints)[1]
 
 
@@ -61,9 +81,14 @@ def objective_and_reprojection(problem, joints: np.ndarray):
     X, finite = _located(joints)
     h = _homogeneous_projections(problem.projections, X)                    # (F, C, J, 3)
     x = problem.keypoints
-    w = problem.confidences * finite[:, None, :]
     r = x * h[..., 2:3] - h[..., :2]                                        # algebraic residuals, Eq. (4)
-    objective = np.where(finite.any(axis=1), np.einsum("fcj,fcjr,fcjr->f", w, r, r), np.nan)
+    if isinstance(problem.objective, Algebraic):
+        w = problem.confidences * finite[:, None, :]
+        objective = np.where(finite.any(axis=1), np.einsum("fcj,fcjr,fcjr->f", w, r, r), np.nan)
+    else:
+        objective = _finite_term_values(problem.objective, joints)
+    for term in problem.soft_terms:
+        objective = objective + _finite_term_values(term, joints)
     seen = (problem.confidences > 0) & finite[:, None, :]
     with np.errstate(invalid="ignore", divide="ignore"):
         d = np.sqrt(np.einsum("fcjr,fcjr->fcj", r, r)) / np.abs(h[..., 2])  # pixels: |r| / depth
@@ -71,85 +96,172 @@ def objective_and_reprojection(problem, joints: np.ndarray):
     return objective, reproj
 
 
-def least_squares_multipliers(b: np.ndarray, grad: np.ndarray) -> np.ndarray:
-    """Multipliers minimising ``||grad + 2 B(b) lambda||``, shape (F, J-1)."""
+def _finite_term_values(term, joints):
+    """A term's values, NaN in frames with a non-finite joint."""
+    ok = np.all(np.isfinite(joints), axis=(1, 2))
+    with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+        values = term.value(np.where(ok[:, None, None], joints, 0.0))
+    return np.where(ok, values, np.nan)
+
+
+def length_scale(problem, joints: np.ndarray | None = None) -> np.ndarray:
+    """Per frame, the median given bone length, or (without fixed lengths) the median bone length of
+    ``joints``; 1 where neither is finite and positive. Shape (F,), calibration units."""
+    L = problem.bone_lengths
+    if L is None:
+        with np.errstate(invalid="ignore"):
+            L = problem.skeleton.bone_lengths(joints) if joints is not None else np.full((problem.n_frames, 1), np.nan)
+    with np.errstate(invalid="ignore"):
+        ell = np.nanmedian(np.where(np.isfinite(L), L, np.nan), axis=1) if np.isfinite(L).any() else \
+            np.full(L.shape[0], np.nan)
+    return np.where(np.isfinite(ell) & (ell > 0), ell, 1.0)
+
+
+def bone_length_multipliers(b: np.ndarray, grad: np.ndarray) -> np.ndarray:
+    """The least-squares multipliers of the bone constraints alone, closed form: shape (F, J-1).
+
+    Minimise :math:`\\|\\nabla f + 2 B(b) \\lambda\\|` over :math:`\\lambda`; each multiplier acts on one
+    bone, so the normal equations are diagonal (the module notes).
+    """
     with np.errstate(invalid="ignore", divide="ignore"):
         return -np.einsum("fja,fja->fj", b, grad) / (2.0 * np.einsum("fja,fja->fj", b, b))
 
 
+def least_squares_multipliers(gradient: np.ndarray, jacobian: np.ndarray, active: np.ndarray,
+                              sign: np.ndarray | None = None) -> np.ndarray:
+    """Multipliers minimising :math:`\\|\\nabla f + J^T \\mu\\|_2` over the active rows.
+
+    Parameters
+    ----------
+    gradient : ndarray (F, n)
+    jacobian : ndarray (F, m, n)
+    active : ndarray (F, m) of bool
+        Rows that may carry a multiplier (equalities, inequalities at a bound); the others get 0.
+    sign : ndarray (F, m), optional
+        +1 where a multiplier must be >= 0 (an upper bound held), -1 where it must be <= 0 (a lower
+        bound), 0 where it is free; multipliers of the wrong sign are set to 0.
+
+    Returns
+    -------
+    ndarray (F, m)
+
+    Notes
+    -----
+    Rows are scaled to unit norm first (constraints differ by many decades), and a tiny ridge
+    keeps the normal equations solvable when rows are dependent.
+    """
+    F, m = active.shape
+    if m == 0:
+        return np.zeros((F, 0))
+    norms = np.linalg.norm(jacobian, axis=-1)
+    norms = np.where(active & (norms > 0), norms, 1.0)
+    Ja = jacobian * (active / norms)[..., None]
+    G = np.matmul(Ja, Ja.transpose(0, 2, 1))
+    G[:, np.arange(m), np.arange(m)] += np.where(active, 1e-14, 1.0)
+    mu = -np.linalg.solve(G, np.matmul(Ja, gradient[..., None]))[..., 0] * active / norms
+    if sign is not None:
+        mu = np.where(sign * mu < 0, 0.0, mu)
+    return mu
+
+
+def behind_cameras(problem, joints: np.ndarray) -> np.ndarray:
+    """Per frame, camera and joint: the camera observes the joint (confidence > 0) but the joint lies
+    behind it (negative depth). Shape (F, C, J) bool; False for non-finite joints.
+
+    The depth is :math:`\\mathrm{sign}(\\det M_k)\\,(P_k \\tilde X)_3` with :math:`M_k` the left 3x3 block of
+    :math:`P_k`, which does not depend on the (arbitrary) sign of the projection matrix.
+    """
+    from .formulations.objectives import _homogeneous_projections
+    X, finite = _located(joints)
+    depth = _homogeneous_projections(problem.projections, X)[..., 2]            # (F, C, J)
+    orient = np.sign(np.linalg.det(problem.projections[..., :3]))              # (F, C)
+    return (problem.confidences > 0) & finite[:, None, :] & (depth * orient[..., None] < 0)
+
+
 def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shared=None) -> KKT:
-    """KKT residuals of a solution of a problem with bone-length equalities.
+    """KKT residuals of a solution.
 
     Parameters
     ----------
     problem : Problem
     joints : ndarray, shape (F, J, 3)
-    multipliers : ndarray, shape (F, J-1), optional
-        The solver's multipliers of :math:`\\|b_j\\|^2 - L_j^2`; when None they are
+    multipliers : ndarray, shape (F, m), optional
+        The solver's multipliers of the stacked constraint residuals; when None they are
         estimated by least squares.
+    shared : ndarray, optional
+        Values of the shared variables (``SharedLengths``).
 
     Returns
     -------
     KKT
-        ``feasibility`` now; ``stationarity``, ``min_eig`` (the smallest eigenvalue of
-        :math:`A + 2\\Lambda`) and the least-squares multipliers on first access.
+        ``feasibility`` and ``relative_feasibility`` now; ``stationarity``, ``min_eig`` (bone-length
+        problems: the smallest eigenvalue of :math:`A + 2\\Lambda`) and the multipliers on first access.
     """
-    if any(type(c) is not BoneLengths for c in problem.constraints):
+    only_bones = all(type(c) is BoneLengths for c in problem.constraints)
+    if not (only_bones and isinstance(problem.objective, Algebraic) and not problem.soft_terms):
         return general_kkt(problem, joints, multipliers, shared)
     constraint = problem.bone_length_constraint
     if constraint is None:
-        feas = np.zeros(problem.n_frames)
-        return KKT(feas, {"stationarity": lambda: _unconstrained_stationarity(problem, joints)}, "none")
+        zeros = np.zeros(problem.n_frames)
+        return KKT(zeros, {"stationarity": lambda: _unconstrained_stationarity(problem, joints)}, "none",
+                   relative_feasibility=zeros)
     feas = constraint.violation(joints)
+    b = problem.skeleton.bone_vectors(joints)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sq = np.einsum("fja,fja->fj", b, b)
+        distance = np.abs(sq - constraint.lengths ** 2) / (2.0 * np.sqrt(2.0 * sq))   # |c| / |grad c|_2
+        rel = np.max(distance, axis=1) / length_scale(problem)
     state = {}
 
     def gradient():
         if "grad" not in state:
-            b = problem.skeleton.bone_vectors(joints)
-            state["b"], state["grad"] = b, problem.reduced.gradient(b)
-        return state["b"], state["grad"]
+            state["grad"] = problem.reduced.gradient(b)
+        return state["grad"]
 
     def lam():
         if multipliers is not None:
             return multipliers
         if "lam" not in state:
-            state["lam"] = least_squares_multipliers(*gradient())
+            state["lam"] = bone_length_multipliers(b, gradient())
         return state["lam"]
 
     def stationarity():
-        b, grad = gradient()
+        grad = gradient()
         r = grad + 2.0 * lam()[..., None] * b
         scale = _gradient_scale(problem, grad)
         # The reduced gradient assumes the optimal root; check the root too (a solver could return
-        # good bones at a wrong place): d f / d root = 2 sum_i H_i (X_i - X_hat_i) = 0.
-        red = problem.reduced
-        root = 2.0 * np.einsum("fjab,fjb->fa", red.H, joints - red.joint_minimisers)
+        # good bones at a wrong place): d f / d root = sum_i grad_i f = 0.
+        root = problem.objective.gradient(joints).sum(axis=1)
         return np.maximum(np.max(np.abs(r), axis=(1, 2)), np.max(np.abs(root), axis=1)) / scale
 
     compute = {"stationarity": stationarity, "multipliers": lam,
                "min_eig": lambda: min_eigenvalue(problem.reduced.A, lam())}
-    return KKT(feas, compute, "solver" if multipliers is not None else "least_squares")
+    return KKT(feas, compute, "solver" if multipliers is not None else "least_squares", relative_feasibility=rel)
 
 
 def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shared=None) -> KKT:
-    r"""KKT residuals in joint coordinates, for any combination of constraints.
+    r"""KKT residuals in joint coordinates, for any objective and any combination of constraints.
 
-    With :math:`c(X)` all hard constraints stacked (``Constraint.residual`` forms, bounds
-    :math:`\ell \le c \le u`), stationarity is :math:`\|\nabla f + J_c^T \mu\|_\infty` relative to
-    :math:`\|\nabla f\|_\infty` (same floor as for bone lengths), with :math:`\nabla f` the gradient of
-    Eq. (4) plus soft terms. Least-squares multipliers use the equalities and the inequalities
-    within 1e-6 (relative) of a bound. ``feasibility`` is the bone-length violation when lengths
-    are fixed, else the largest violation of the equalities (mm); every constraint's own
-    violation (mm or degrees) is in ``violations``. ``min_eig`` is not defined here (NaN).
-    With shared variables (``SharedLengths``) and their values ``shared``, stationarity in them,
-    :math:`\sum_f J_s^T \mu_f = 0` relative to the largest frame's term, is included in every frame.
+    With :math:`c(X)` all constraints stacked (their residual forms, bounds :math:`\ell \le c \le u`),
+    stationarity is :math:`\|\nabla f + J_c^T \mu\|_\infty` relative to the larger of
+    :math:`\|\nabla f\|_\infty` and :func:`gradient_scale`, with :math:`\nabla f` the gradient of every
+    objective term (soft terms included). Multipliers count only on the equalities and on the inequalities within 1e-6
+    (relative) of a bound, with the sign that bound requires (a multiplier of the wrong sign, or on
+    an inactive row, is dropped before measuring: that is dual infeasibility or a complementarity
+    violation, and it shows as a residual). Without the solver's multipliers they are estimated by
+    least squares (:func:`least_squares_multipliers`). ``feasibility`` is the bone-length violation
+    when lengths are fixed, else the largest violation of the equalities (length units); every
+    constraint's own violation (mm or degrees) is in ``violations``. ``min_eig`` is not defined here
+    (NaN). With shared variables (``SharedLengths``) and their values ``shared``, stationarity in
+    them, :math:`\sum_f J_s^T \mu_f = 0` relative to the largest frame's term, is included in every frame.
     """
     F, J = joints.shape[:2]
-    hard = [c for c in problem.constraints if not c.soft]
+    hard = list(problem.constraints)
     names = _constraint_names(hard)
-    violations = {name: c.violation(joints, shared) for name, c in zip(names, hard)}
+    with np.errstate(invalid="ignore", divide="ignore"):
+        violations = {name: c.violation(joints, shared if c.shared_size() else None) for name, c in zip(names, hard)}
     if problem.bone_length_constraint is not None:
-        feas = problem.bone_length_constraint.violation(joints, shared)
+        feas = problem.bone_length_constraint.violation(joints)
     else:
         eq = [violations[name] for name, c in zip(names, hard) if c.equality]
         feas = np.max(eq, axis=0) if eq else np.zeros(F)
@@ -157,55 +269,65 @@ def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = No
 
     def pieces():
         if not state:
-            red = problem.reduced
-            grad = 2.0 * np.matmul(red.H, (joints - red.joint_minimisers)[..., None])[..., 0]
-            for c in problem.constraints:
-                if c.soft:
-                    grad = grad + c.gradient(joints)
-            rows, active = [], []
-            for c in hard:
-                r = c.residual(joints, shared)
-                lo, hi = c.bounds()
-                tol = 1e-6 * np.maximum(np.abs(lo), np.abs(hi)).clip(min=1.0)
-                rows.append(c.jacobian(joints, shared).reshape(F, -1, 3 * J))
-                active.append(np.ones_like(r, dtype=bool) if c.equality else (r <= lo + tol) | (r >= hi - tol))
+            with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
+                grad = sum(t.gradient(joints) for t in problem.objective_terms)
+                rows, active, sign, excess = [], [], [], []
+                for c in hard:
+                    sh = shared if c.shared_size() else None
+                    r = c.residual(joints, sh)
+                    lo, hi = c.bounds()
+                    tol = 1e-6 * np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0.0)),
+                                            np.abs(np.where(np.isfinite(hi), hi, 0.0))).clip(min=1.0)
+                    at_hi, at_lo = r >= hi - tol, r <= lo + tol
+                    equal = np.broadcast_to(lo == hi, r.shape)
+                    rows.append(c.jacobian(joints, sh).reshape(F, -1, 3 * J))
+                    active.append(equal | at_hi | at_lo)
+                    sign.append(np.where(equal | (at_hi & at_lo), 0.0, np.where(at_hi, 1.0, -1.0)))
+                    excess.append(np.maximum(np.maximum(lo - r, r - hi), 0.0))
             state["grad"] = grad.reshape(F, 3 * J)
             state["jac"] = np.concatenate(rows, axis=1) if rows else np.zeros((F, 0, 3 * J))
             state["active"] = np.concatenate(active, axis=1) if active else np.zeros((F, 0), dtype=bool)
-        return state["grad"], state["jac"], state["active"]
+            state["sign"] = np.concatenate(sign, axis=1) if sign else np.zeros((F, 0))
+            state["excess"] = np.concatenate(excess, axis=1) if excess else np.zeros((F, 0))
+        return state
 
     def lam():
         if multipliers is not None:
             return multipliers
         if "lam" not in state:
-            g, Jc, act = pieces()
-            norms = np.linalg.norm(Jc, axis=-1)                  # rows are scaled to unit norm first:
-            norms = np.where(act & (norms > 0), norms, 1.0)       # constraints differ by many decades
-            Ja = Jc * (act / norms)[..., None]
-            G = np.matmul(Ja, Ja.transpose(0, 2, 1))
-            m = G.shape[1]
-            G[:, np.arange(m), np.arange(m)] += np.where(act, 1e-14, 1.0)
-            state["lam"] = -np.linalg.solve(G, np.matmul(Ja, g[..., None]))[..., 0] * act / norms
+            p = pieces()
+            state["lam"] = least_squares_multipliers(p["grad"], p["jac"], p["active"], p["sign"])
         return state["lam"]
 
     def stationarity():
-        g, Jc, _ = pieces()
-        r = g + np.matmul(Jc.transpose(0, 2, 1), lam()[..., None])[..., 0]
-        floor = 1e-6 * np.max(np.abs(problem.reduced.beta), axis=(1, 2))
-        scale = np.maximum(np.max(np.abs(g), axis=1), np.maximum(floor, np.finfo(float).tiny))
+        p = pieces()
+        mu = np.asarray(lam(), dtype=float)
+        mu = np.where(p["active"] & ~(p["sign"] * mu < 0), mu, 0.0)       # dual feasibility, complementarity
+        g = p["grad"]
+        r = g + np.matmul(p["jac"].transpose(0, 2, 1), mu[..., None])[..., 0]
+        scale = np.maximum(np.max(np.abs(g), axis=1), gradient_scale(problem, joints))
         stat = np.max(np.abs(r), axis=1) / scale
         # Shared variables (SharedLengths): the objective does not depend on them, so the frames'
         # multiplier terms must cancel: sum_f J_s^T mu_f = 0, relative to the largest frame's term.
         if shared is not None and any(c.shared_size() for c in hard):
-            blocks = [c.shared_jacobian(joints, shared) for c in hard]
+            blocks = [c.shared_jacobian(joints, shared if c.shared_size() else None) for c in hard]
             Js = np.concatenate(blocks, axis=1)                                  # (F, m, s)
-            per_frame = np.einsum("fms,fm->fs", Js, lam())
+            per_frame = np.einsum("fms,fm->fs", Js, mu)
             total = np.max(np.abs(per_frame.sum(axis=0)))
             stat = np.maximum(stat, total / max(np.max(np.abs(per_frame)), np.finfo(float).tiny))
         return stat
 
+    def relative_feasibility():
+        p = pieces()
+        with np.errstate(invalid="ignore", divide="ignore"):
+            norms = np.linalg.norm(p["jac"], axis=-1)
+            distance = np.where(p["excess"] > 0, p["excess"] / np.where(norms > 0, norms, np.inf), 0.0)
+        out = distance.max(axis=1) if distance.shape[1] else np.zeros(F)
+        return np.where(np.isnan(p["excess"]).any(axis=1), np.nan, out) / length_scale(problem, joints)
+
     out = KKT(feas, {"stationarity": stationarity, "multipliers": lam},
-              "solver" if multipliers is not None else "least_squares")
+              "solver" if multipliers is not None else "least_squares",
+              relative_feasibility=relative_feasibility())
     out.violations = violations
     return out
 
@@ -222,18 +344,33 @@ def _constraint_names(constraints) -> list[str]:
     return names
 
 
+def gradient_scale(problem, joints=None) -> np.ndarray:
+    r"""Per frame, the objective's own scale of a gradient, shape (F,): what relative stationarity is
+    measured against where the gradient itself is smaller (an unconstrained direction, noise-free data).
+
+    For Eq. (4) it is :math:`\|\beta\|_\infty`, the gradient at zero-length bones; for other objectives,
+    the gradient of a quadratic with the objective's mean curvature at one length scale from its minimum
+    (the two agree in order of magnitude for Eq. 4).
+    """
+    if isinstance(problem.objective, Algebraic) and not problem.soft_terms:
+        scale = np.max(np.abs(problem.reduced.beta), axis=(1, 2))
+    else:
+        X = problem.reduced.joint_minimisers if joints is None else _located(joints)[0]
+        with np.errstate(invalid="ignore", over="ignore"):
+            curvature = sum(np.abs(np.einsum("fii->fi", t.hessian(X))).mean(axis=1) for t in problem.objective_terms)
+        scale = np.where(np.isfinite(curvature), curvature, 0.0) * length_scale(problem, joints)
+    return np.maximum(scale, np.finfo(float).tiny)
+
+
 def _unconstrained_stationarity(problem, joints):
-    red = problem.reduced
-    grad = red.gradient(problem.skeleton.bone_vectors(joints))
+    grad = problem.reduced.gradient(problem.skeleton.bone_vectors(joints))
     with np.errstate(invalid="ignore", divide="ignore"):
-        return np.max(np.abs(grad), axis=(1, 2)) / np.max(np.abs(red.beta), axis=(1, 2))
+        return np.max(np.abs(grad), axis=(1, 2)) / _gradient_scale(problem, grad)
 
 
 def _gradient_scale(problem, grad):
-    """``||grad f||_inf``, floored at 1e-6 of ``||beta||_inf`` (the gradient at zero-length bones) so
-    that noise-free data, whose optimum has a vanishing gradient, do not divide rounding by rounding."""
-    floor = 1e-6 * np.max(np.abs(problem.reduced.beta), axis=(1, 2))
-    return np.maximum(np.max(np.abs(grad), axis=(1, 2)), np.maximum(floor, np.finfo(float).tiny))
+    """``max(||grad f||_inf, gradient_scale)``: the denominator of relative stationarity."""
+    return np.maximum(np.max(np.abs(grad), axis=(1, 2)), gradient_scale(problem))
 
 
 def min_eigenvalue(A: np.ndarray, multipliers: np.ndarray) -> np.ndarray:
@@ -246,108 +383,4 @@ def min_eigenvalue(A: np.ndarray, multipliers: np.ndarray) -> np.ndarray:
         diag = np.repeat(2.0 * multipliers[ok], 3, axis=1)
         M[:, np.arange(n), np.arange(n)] += diag
         out[ok] = np.linalg.eigvalsh(M)[:, 0]
-    return out
-
-
-class Comparison(list):
-    """The rows of :func:`compare`: a list of dicts, one per method, that prints as a table.
-
-    Per-frame quantities are arrays of shape (F,) for a batched problem and scalars for a
-    single frame. The table summarises batched values (medians, maxima, shares).
-    """
-
-    reference: str = ""
-
-    def table(self) -> str:
-        cols = ["method", "status", "objective", "gap", "distance", "feasibility", "stationarity",
-                "lower_bound", "certified", "ms/frame"]
-        lines = []
-        for row in self:
-            F = np.size(row["objective"])
-            med = lambda v: float(np.nanmedian(v)) if np.size(v) and not np.all(np.isnan(v)) else float("nan")
-            mx = lambda v: float(np.nanmax(v)) if np.size(v) and not np.all(np.isnan(v)) else float("nan")
-            counts = {}
-            for s in np.atleast_1d(row["status"]):
-                counts[str(s)] = counts.get(str(s), 0) + 1
-            lines.append([
-                row["method"], ",".join(f"{k}:{v}" for k, v in sorted(counts.items())),
-                f"{med(row['objective']):.6g}", f"{med(row['gap']):+.2e}", f"{mx(row['distance']):.3g}",
-                f"{mx(row['feasibility']):.2e}", f"{med(row['stationarity']):.1e}",
-                f"{med(row['lower_bound']):.6g}", f"{np.mean(row['certified']):.0%}",
-                f"{1e3 * row['time'] / max(F, 1):.3g}"])
-        widths = [max(len(c), *(len(l[i]) for l in lines)) for i, c in enumerate(cols)]
-        head = "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(cols, widths)))
-        body = ["  ".join(v.ljust(w) if i < 2 else v.rjust(w) for i, (v, w) in enumerate(zip(l, widths)))
-                for l in lines]
-        note = (f"reference: {self.reference}; gap = (f - f_ref)/|f_ref| (median), distance = max joint distance "
-                f"to the reference (max over frames), feasibility = max | |b_j| - L_j | (max), stationarity "
-                f"relative (median)")
-        return "\n".join([head] + body + [note])
-
-    def __str__(self) -> str:
-        return self.table()
-
-    def per_frame_rows(self) -> list[dict]:
-        """Long format: one dict per (method, frame), for CSV files."""
-        out = []
-        keys = ("objective", "gap", "distance", "feasibility", "stationarity", "lower_bound", "certified",
-                "reprojection_error", "status")
-        for row in self:
-            F = np.size(row["objective"])
-            for f in range(F):
-                item = {"method": row["method"], "frame": f}
-                for k in keys:
-                    v = np.atleast_1d(row[k])[f]
-                    item[k] = str(v) if k == "status" else (bool(v) if k == "certified" else float(v))
-                out.append(item)
-        return out
-
-
-def compare(problem, methods=("dlt", "ls", "st", "newton", "ipopt"), reference: str = "ipopt",
-            threads: int | None = None) -> Comparison:
-    """Solve one problem with several methods and measure each against a reference.
-
-    Parameters
-    ----------
-    problem : Problem
-    methods : sequence
-        Method names, or ``(label, method, options)`` tuples to run a method with options
-        (e.g. ``("st9", "st", {"n_steps": 9})``).
-    reference : str
-        The label (or method name) whose solution the others are measured against; it is
-        solved too if it is not among ``methods``.
-
-    Returns
-    -------
-    Comparison
-        One row per method with ``method``, ``objective``, ``gap`` = (f - f_ref) / |f_ref|,
-        ``distance`` (max joint distance to the reference, in length units), ``feasibility``,
-        ``stationarity``, ``lower_bound``, ``certified``, ``time`` (seconds, whole call),
-        ``status``, ``reprojection_error``, ``result`` (the full :class:`~st_opt.Result`).
-    """
-    from .solvers import solve
-    specs = []
-    for m in methods:
-        if isinstance(m, str):
-            specs.append((m, m, {}))
-        elif isinstance(m, (tuple, list)) and len(m) == 3 and isinstance(m[2], dict):
-            specs.append((str(m[0]), str(m[1]), dict(m[2])))
-        else:
-            from .exceptions import ProblemError
-            raise ProblemError(f"methods: expected method names or (label, method, options) tuples, got {m!r}")
-    results = {label: solve(problem, method, threads=threads, **opts) for label, method, opts in specs}
-    if reference not in results:
-        results[reference] = solve(problem, reference, threads=threads)
-    ref = results[reference]
-    out = Comparison()
-    out.reference = reference
-    for label, _, _ in specs:
-        res = results[label]
-        with np.errstate(invalid="ignore", divide="ignore"):
-            gap = (np.asarray(res.objective) - np.asarray(ref.objective)) / np.abs(ref.objective)
-            dist = np.nanmax(np.linalg.norm(np.asarray(res.joints) - np.asarray(ref.joints), axis=-1), axis=-1)
-        out.append({"method": label, "objective": res.objective, "gap": gap, "distance": dist,
-                    "feasibility": res.kkt.feasibility, "stationarity": res.kkt.stationarity,
-                    "lower_bound": res.lower_bound, "certified": res.certified, "time": res.solve_time,
-                    "status": res.status, "reprojection_error": res.reprojection_error, "result": res})
     return out

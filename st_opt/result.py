@@ -83,20 +83,29 @@ class JointStatus(str, Enum):
     UNSEEN = "unseen"
     #: Two or more views whose rays are nearly parallel: poorly determined in depth.
     ILL_CONDITIONED = "ill_conditioned"
+    #: A view that observes it places it behind that camera (negative depth): the data contradict
+    #: the calibration. ``st_opt.solve`` re-solves the frame without such views (their observations
+    #: are listed in ``Result.extras["dropped_views"]``); the flag stays on the joint.
+    BEHIND_CAMERA = "behind_camera"
 
     def __str__(self) -> str:
         return self.value
 
 
 class KKT:
-    """First- and second-order optimality measures of a point, per frame.
+    r"""First- and second-order optimality measures of a point, per frame.
 
     Attributes
     ----------
     feasibility : ndarray (F,)
-        Max over bones of ``| |b_j| - L_j |``, in length units (0 without bone constraints).
+        Max over bones of ``| |b_j| - L_j |``, in length units (without fixed lengths: the largest
+        violation of the equalities; 0 without constraints).
+    relative_feasibility : ndarray (F,)
+        The largest first-order distance to a violated constraint, :math:`|c_i| / \|\nabla c_i\|`,
+        over the frame's length scale (median bone length): unit-free, for every kind of constraint.
     stationarity : ndarray (F,)
-        ``||grad f + 2 B(b) lambda||_inf / ||grad f||_inf`` (NaN where not defined).
+        ``||grad f + J_c^T mu||_inf / max(||grad f||_inf, S)``, with S the objective's own gradient scale
+        (:func:`st_opt.diagnostics.gradient_scale`; NaN where not defined).
     min_eig : ndarray (F,)
         Smallest eigenvalue of ``A + 2 Lambda``: positive at a strict local minimum, and
         at a KKT point it proves global optimality.
@@ -107,14 +116,16 @@ class KKT:
 
     Notes
     -----
-    Every measure except ``feasibility`` is computed on first access and then kept,
+    Every measure except the two feasibilities is computed on first access and then kept,
     so that a large batch pays only for what is read.
     """
 
     _LAZY = ("stationarity", "min_eig", "multipliers")
 
-    def __init__(self, feasibility, compute=None, multiplier_source="none", **values):
+    def __init__(self, feasibility, compute=None, multiplier_source="none", relative_feasibility=None, **values):
         self.feasibility = feasibility
+        self.relative_feasibility = (np.zeros(len(feasibility)) if relative_feasibility is None
+                                     else np.asarray(relative_feasibility, dtype=float))
         self.multiplier_source = multiplier_source
         self._compute = compute or {}
         self._values = dict(values)
@@ -139,6 +150,7 @@ class KKT:
         out = KKT(self.feasibility, self._compute, self.multiplier_source)
         out._values = self._values          # share the cache with the batched record
         out.feasibility = _one(self.feasibility)
+        out.relative_feasibility = _one(self.relative_feasibility)
         out.violations = {k: _one(v) for k, v in self.violations.items()}
         out._squeeze = True
         return out
@@ -152,12 +164,31 @@ class KKT:
                 return None if vals[0] is None else np.concatenate(vals)
             return fn
         out = KKT(np.concatenate([p.feasibility for p in parts]), {k: joined(k) for k in KKT._LAZY},
-                  parts[0].multiplier_source)
+                  parts[0].multiplier_source,
+                  relative_feasibility=np.concatenate([p.relative_feasibility for p in parts]))
         out.violations = {k: np.concatenate([p.violations[k] for p in parts]) for k in parts[0].violations}
         return out
 
+    def with_frames(self, frames, other: "KKT") -> "KKT":
+        """A copy with the frames ``frames`` replaced by ``other``'s (the lazy measures stay lazy)."""
+        def put(mine, theirs):
+            if mine is None:
+                return None
+            out = np.array(mine, dtype=float, copy=True)
+            out[frames] = theirs
+            return out
+
+        def joined(name):
+            return lambda: put(self._get(name), other._get(name))
+        out = KKT(put(self.feasibility, other.feasibility), {k: joined(k) for k in KKT._LAZY},
+                  self.multiplier_source, relative_feasibility=put(self.relative_feasibility,
+                                                                   other.relative_feasibility))
+        out.violations = {k: put(v, other.violations[k]) for k, v in self.violations.items() if k in other.violations}
+        return out
+
     def as_dict(self) -> dict:
-        return {"feasibility": self.feasibility, "stationarity": self.stationarity, "min_eig": self.min_eig,
+        return {"feasibility": self.feasibility, "relative_feasibility": self.relative_feasibility,
+                "stationarity": self.stationarity, "min_eig": self.min_eig,
                 "multipliers": self.multipliers, "multiplier_source": self.multiplier_source}
 
     def __repr__(self) -> str:
@@ -297,6 +328,30 @@ class Result:
             kkt=KKT.concatenate([p.kkt for p in parts]), lower_bound=cat([p.lower_bound for p in parts]),
             certified=cat([p.certified for p in parts]), joint_status=cat([p.joint_status for p in parts]),
             message="; ".join(messages), extras=extras)
+
+    def with_frames(self, frames, other: "Result") -> "Result":
+        """A copy of this batched result with the frames ``frames`` (indices) replaced by ``other``'s
+        (a batched result of ``len(frames)`` frames of the same problem and method). Per-frame extras
+        present in both are replaced too."""
+        frames = np.asarray(frames, dtype=np.intp)
+        F = len(self.joints)
+
+        def put(mine, theirs):
+            if mine is None or theirs is None:
+                return mine
+            out = np.array(mine, copy=True)
+            out[frames] = theirs
+            return out
+        extras = dict(self.extras)
+        for key, value in other.extras.items():
+            mine = self.extras.get(key)
+            if (isinstance(mine, np.ndarray) and isinstance(value, np.ndarray) and mine.ndim >= 1
+                    and mine.shape[0] == F and value.shape == (len(frames),) + mine.shape[1:]):
+                extras[key] = put(mine, value)
+        fields = {name: put(getattr(self, name), getattr(other, name)) for name in
+                  ("joints", "objective", "reprojection_error", "status", "iterations", "multipliers",
+                   "lower_bound", "certified", "joint_status")}
+        return replace(self, kkt=self.kkt.with_frames(frames, other.kkt), extras=extras, **fields)
 
     def squeezed(self) -> "Result":
         """The single-frame form of a one-frame result."""

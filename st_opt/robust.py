@@ -24,6 +24,10 @@ Dropped observations get confidence 0 (the original confidences are otherwise
 untouched), so every method and every constraint works unchanged. The kept mask
 is returned in ``Result.extras["inliers"]`` (F, C, J), and the result's
 objective and re-projection error are those of the kept observations.
+
+This module holds the rejection itself (pure functions of a problem and joints); the
+solving around it is ``st_opt.solve(problem, method, robust=True)`` (or a threshold in
+pixels), in :mod:`st_opt.drivers.solve`.
 """
 
 from __future__ import annotations
@@ -36,7 +40,7 @@ from ._linalg import inv3
 from .exceptions import ProblemError
 from .formulations.objectives import pixel_residuals
 
-__all__ = ["DEFAULT_THRESHOLD", "consensus_inliers", "gate_views", "solve_robust"]
+__all__ = ["DEFAULT_THRESHOLD", "consensus_inliers", "gate_views"]
 
 #: Default re-projection threshold in pixels.
 DEFAULT_THRESHOLD = 20.0
@@ -130,49 +134,3 @@ def gate_views(problem, joints: np.ndarray, keep: np.ndarray, threshold: float) 
         view_median = np.nanmedian(np.where(keep, err, np.nan), axis=2)                # (F, C)
     view_ok = ~(view_median > threshold)
     return seen & view_ok[..., None] & (err < threshold)
-
-
-def solve_robust(problem, method: str, threshold=None, iterations: int = 0, threads=None, **options):
-    """Solve with outlier rejection (see the module docs); returns the final :class:`~st_opt.Result`.
-
-    Parameters
-    ----------
-    problem : Problem
-    method : str
-    threshold : float, optional
-        Re-projection threshold in pixels (default :data:`DEFAULT_THRESHOLD`).
-    iterations : int, default 0
-        Maximum number of re-gate / re-solve rounds after the first solve.
-    """
-    from .formulations.problem import Problem
-    from .solvers.base import solve
-    threshold = DEFAULT_THRESHOLD if threshold is None else threshold
-    if isinstance(threshold, bool) or not isinstance(threshold, (int, float)) or not threshold > 0:
-        raise ProblemError(f"robust: expected a positive pixel threshold, got {threshold!r}")
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 0:
-        raise ProblemError(f"iterations: expected a non-negative integer, got {iterations!r}")
-
-    def masked(keep):
-        others = [c for c in problem.constraints if c is not problem.bone_length_constraint]
-        sub = Problem(problem.skeleton, problem.projections, problem.keypoints, problem.confidences * keep,
-                      problem.bone_lengths, constraints=others, image_size=problem.image_size)
-        sub.batched = problem.batched
-        return sub
-
-    keep, points = consensus_inliers(problem, threshold, with_points=True)
-    keep = keep & gate_views(problem, points, keep, threshold)
-    result = solve(masked(keep), method, threads=threads, **options)
-    rounds = 1
-    for _ in range(iterations):
-        joints = result.joints if problem.batched else result.joints[None]
-        new = gate_views(problem, joints, keep, threshold)
-        if np.array_equal(new, keep):
-            break
-        keep = new
-        result = solve(masked(keep), method, threads=threads, **options)
-        rounds += 1
-    seen = problem.confidences > 0
-    result.extras["inliers"] = keep if problem.batched else keep[0]
-    result.extras["rejected"] = (seen & ~keep).sum(axis=(1, 2)) if problem.batched else int((seen & ~keep).sum())
-    result.extras["robust_rounds"] = rounds
-    return result

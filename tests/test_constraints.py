@@ -50,31 +50,38 @@ def test_jacobian_by_central_differences(scene, make):
         assert np.allclose(fd, J[:, :, j, a], rtol=1e-6, atol=1e-6 * np.abs(J).max())
 
 
+def _by_hand(bound, X, shared):
+    """Each built-in's residual written again in plain numpy, from its formula: an independent check of the
+    residual derived from its CasADi expression."""
+    skel = bound.skeleton
+    b = X[:, skel.bones] - X[:, skel.bone_parents]
+    sq = np.sum(b * b, axis=-1)
+    if isinstance(bound, BoneLengths):
+        return sq - bound.lengths ** 2
+    if isinstance(bound, SharedLengths):
+        return sq - shared[None] ** 2
+    if isinstance(bound, Symmetry):
+        return sq[:, bound.pairs[:, 0]] - sq[:, bound.pairs[:, 1]]
+    a, k, c = bound.ids
+    u, v = X[:, a] - X[:, k], X[:, c] - X[:, k]
+    return (np.sum(u * v, axis=-1) / np.linalg.norm(u, axis=-1) / np.linalg.norm(v, axis=-1))[:, None]
+
+
 @pytest.mark.parametrize("make", ALL, ids=["BoneLengths", "Symmetry", "SharedLengths", "JointAngle"])
-def test_casadi_form_matches_the_residual(scene, make):
-    import casadi as ca
+def test_derived_residual_matches_the_formula(scene, make):
+    """The residual derived from the expression equals the formula of the class docstring, frame by frame
+    (to 1e-12 relative: the same arithmetic in another order)."""
     c = make()
     lengths = isinstance(c, JointAngle)
-    p = _problem(scene, slice(0, 2), lengths=lengths, constraints=[c])
+    p = _problem(scene, slice(0, 4), lengths=lengths, constraints=[c])
     bound = p.constraints[-1]
-    X = scene.joints[:2] + np.random.default_rng(1).normal(scale=20.0, size=scene.joints[:2].shape)
-    Xs = ca.SX.sym("X", 17, 3)
-    ps = ca.SX.sym("p", bound.casadi_parameter_count())
-    ss = ca.SX.sym("s", bound.shared_size())
+    X = scene.joints[:4] + np.random.default_rng(1).normal(scale=20.0, size=scene.joints[:4].shape)
     shared = np.median(scene.skeleton.bone_lengths(X), axis=0) if bound.shared_size() else None
-    g, _, _ = bound.casadi_expression(Xs, ps, ss if bound.shared_size() else None)
-    fn = ca.Function("g", [Xs, ps, ss], [g])
-    for f in range(2):
-        val = np.asarray(fn(X[f], bound.casadi_parameters(np.array([f]))[0],
-                            shared if shared is not None else np.zeros(0))).ravel()
-        # the CasADi forms are the residual forms divided by a positive scale: same zero set
-        res = bound.residual(X[f:f + 1], shared)[0]
-        scale = bound.casadi_multiplier_scale(X[f:f + 1], shared)[0]
-        lo, hi = bound.bounds()
-        if bound.equality:
-            assert np.allclose(val, res * scale, rtol=1e-9, atol=1e-12)
-        else:
-            assert np.allclose(val, res, rtol=1e-12) and np.all(lo <= hi)
+    got, want = bound.residual(X, shared), _by_hand(bound, X, shared)
+    assert got.shape == want.shape
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+    lo, hi = bound.bounds()
+    assert lo.shape == hi.shape == (want.shape[1],) and np.all(lo <= hi)
 
 
 def test_compiled_solvers_take_limits_and_priors_as_data(scene):

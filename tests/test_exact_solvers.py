@@ -90,7 +90,7 @@ def test_newton_first_step_is_the_st_step(noisy_scene):
 def _multistart_ipopt(problem, starts=6, seed=0):
     """The best objective IPOPT finds from ST and from perturbed starts, per frame."""
     from st_opt.solvers.ipopt import compiled_nlp
-    nlp = compiled_nlp(problem, "algebraic", 1e-11, 200)
+    nlp = compiled_nlp(problem, 1e-11, 200)
     st = st_opt.solve(problem, "st").joints
     rng = np.random.default_rng(seed)
     best = np.full(problem.n_frames, np.inf)
@@ -137,14 +137,17 @@ def test_hard_case_without_fallback_is_flagged_not_ok():
 def test_ipopt_reprojection_objective(noisy_scene):
     problem = noisy_scene.problem()
     alg = st_opt.solve(problem, "ipopt")
-    rep = st_opt.solve(problem, "ipopt", objective="reprojection")
+    pixels = st_opt.Problem(noisy_scene.skeleton, noisy_scene.projections, noisy_scene.keypoints,
+                            bone_lengths=noisy_scene.bone_lengths, objective="reprojection")
+    rep = st_opt.solve(pixels, "ipopt")
     assert np.all(rep.kkt.feasibility <= 1e-6)
     from st_opt.formulations.objectives import pixel_residuals
     sq = lambda res: np.einsum("fcj,fcj->f", problem.confidences,
                                pixel_residuals(problem.projections, problem.keypoints, res.joints) ** 2)
     assert np.all(sq(rep) <= sq(alg) * (1 + 1e-9))          # it minimises the weighted squared pixel error
     assert np.all(problem.objective.value(alg.joints) <= problem.objective.value(rep.joints) * (1 + 1e-9))
-    assert rep.kkt.multiplier_source == "least_squares"                       # its own multipliers are for Eq. 1
+    assert np.allclose(rep.objective, sq(rep), rtol=1e-12)                   # Result.objective is Eq. (1) there
+    assert rep.kkt.multiplier_source == "solver" and np.all(rep.kkt.stationarity <= 1e-8)   # KKT of Eq. (1)
 
 
 def test_ipopt_cache_reuses_the_compiled_solver(noisy_scene):
@@ -168,8 +171,10 @@ def test_solver_that_cannot_do_it_names_alternatives(noisy_scene):
     problem = st_opt.Problem(noisy_scene.skeleton, noisy_scene.projections, noisy_scene.keypoints)
     with pytest.raises(st_opt.UnsupportedError, match=r"method 'newton': needs fixed bone lengths.*'ls'"):
         st_opt.solve(problem, "newton")
-    with pytest.raises(st_opt.ProblemError, match="objective: expected 'algebraic' or 'reprojection'"):
-        st_opt.solve(noisy_scene.problem(), "ipopt", objective="pixels")
+    with pytest.raises(st_opt.ProblemError, match="objective: expected 'algebraic', 'reprojection'"):
+        st_opt.Problem(noisy_scene.skeleton, noisy_scene.projections, noisy_scene.keypoints, objective="pixels")
+    with pytest.raises(st_opt.UnsupportedError, match=r"unknown option\(s\) \['objective'\]"):
+        st_opt.solve(noisy_scene.problem(), "ipopt", objective="reprojection")     # an objective is the problem's
     with pytest.raises(st_opt.ProblemError, match="fallback"):
         st_opt.solve(noisy_scene.problem(), "newton", fallback="sdp")
 

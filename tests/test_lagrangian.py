@@ -97,7 +97,7 @@ def test_virtual_data_converge(n_cameras, layout, sigma):
     assert np.all(res.iterations > 100) and np.all(res.iterations < 50000)
     # the multipliers are the KKT ones: the least-squares multipliers at the point agree
     b = problem.skeleton.bone_vectors(res.joints)
-    ls = st_opt.diagnostics.least_squares_multipliers(b, problem.reduced.gradient(b))
+    ls = st_opt.diagnostics.bone_length_multipliers(b, problem.reduced.gradient(b))
     assert np.abs(ls - res.multipliers).max() <= 1e-6 * np.abs(res.multipliers).max()
     # and no feasible point from ST (9 steps, rescaled) is better where the point is global
     f_lag = rescaled_objective(problem, res.joints)

@@ -74,27 +74,29 @@ def test_lagrangian_hessian_matches_differences_of_the_jacobians(case):
     shared = np.median(problem.skeleton.bone_lengths(X), axis=0) if case else None
     model = _Model(problem, X, shared)
     F = problem.n_frames
-    base, _ = model.hessian(X, np.zeros((F, model.m)))
-    for c, sl in zip(model.hard, model.slices):
+    base = model.hessian(X, np.zeros((F, model.m)), shared=shared)[0]
+    for c, sl in zip(model.constraints, model.slices):
         mu = np.zeros((F, model.m))
         mu[:, sl] = rng.normal(size=(F, sl.stop - sl.start)) * 1e6
-        W, Wss = model.hessian(X, mu)
+        W, Wxs, Wss = model.hessian(X, mu, shared=shared)
         mine = W - base
         fd = _differenced(lambda Y: np.einsum("fmn,fm->fn", model.jacobian(Y, None, shared)[0], mu), X)
         assert np.abs(mine - fd).max() <= 1e-6 * np.abs(mine).max(), type(c).__name__
-        if c.shared_size():                                          # d2 L / d(shared)^2, diagonal
+        if c.shared_size():                                          # d2 L / d(shared)^2: diagonal here
             h = 1e-3
+            assert np.abs(Wxs).max() == 0.0                          # no mixed term for SharedLengths
             for j in range(model.n_shared):
                 e = np.zeros(model.n_shared)
                 e[j] = h
                 js = lambda s: np.einsum("fms,fm->s", model.jacobian(X, None, s)[1], mu)
                 col = (js(shared + e) - js(shared - e)) / (2 * h)
-                assert col[j] == pytest.approx(Wss[:, j].sum(), rel=1e-6)
+                assert col[j] == pytest.approx(Wss[:, j, j].sum(), rel=1e-6)
                 assert np.abs(np.delete(col, j)).max() <= 1e-9 * abs(col[j])
+                assert np.abs(np.delete(Wss.sum(axis=0)[j], j)).max() == 0.0
     # the objective's 2H blocks plus the soft terms' curvature, against differences of their gradient
     fd = _differenced(lambda Y: model.gradient(Y), X)
     assert np.abs(base - fd).max() <= 1e-6 * np.abs(base).max()
-    if model.soft:
+    if problem.soft_terms:
         H = np.zeros_like(base)
         for j in range(problem.n_joints):
             H[:, 3 * j:3 * j + 3, 3 * j:3 * j + 3] = 2 * problem.reduced.H[:, j]
@@ -174,9 +176,9 @@ def test_kkt_residuals_through_the_shared_diagnostics(noisy_scene):
     assert np.all(res.kkt.stationarity <= 1e-8)
     assert np.all(res.kkt.feasibility <= 1e-6)
     # the multipliers are those the diagnostics would estimate themselves (least squares at the point)
-    from st_opt.diagnostics import least_squares_multipliers
+    from st_opt.diagnostics import bone_length_multipliers
     b = problem.skeleton.bone_vectors(res.joints)
-    lam = least_squares_multipliers(b, problem.reduced.gradient(b))
+    lam = bone_length_multipliers(b, problem.reduced.gradient(b))
     assert np.abs(res.multipliers - lam).max() <= 1e-6 * np.abs(lam).max()
     assert np.all(np.isfinite(res.kkt.min_eig))
 
@@ -288,13 +290,12 @@ def test_unknown_option_and_unsupported_constraint(noisy_scene):
     with pytest.raises(st_opt.UnsupportedError, match=r"unknown option\(s\) \['rho'\]"):
         st_opt.solve(noisy_scene.problem().frame(0), "sqp", rho=1.0)
 
-    class Planar(Constraint):
+    class Planar(Constraint):                 # a subclass that states no expression
         def size(self):
             return 0
-    problem = st_opt.Problem(noisy_scene.skeleton, noisy_scene.projections, noisy_scene.keypoints[0],
-                             constraints=[Planar()])
-    with pytest.raises(st_opt.UnsupportedError, match=r"method 'sqp'.*Planar.*\['ipopt'\]"):
-        st_opt.solve(problem, "sqp")
+    with pytest.raises(st_opt.ProblemError, match=r"Planar.*must define expression\(X, p\)"):
+        st_opt.Problem(noisy_scene.skeleton, noisy_scene.projections, noisy_scene.keypoints[0],
+                       constraints=[Planar()])
 
 
 def test_one_osqp_object_is_set_up_and_then_updated(noisy_scene, monkeypatch):

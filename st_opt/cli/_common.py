@@ -135,7 +135,7 @@ def load(calibration, keypoints, skeleton, min_confidence=0.0, association_thres
 def solve_with_progress(problem, method: str, label: str | None = None, **options):
     """``st_opt.solve`` over blocks of frames, with a progress bar for long runs."""
     from ..result import Result
-    from ..solvers import solve
+    from ..drivers import solve
     F = problem.n_frames
     if F <= CHUNK:
         return solve(problem, method, **options)

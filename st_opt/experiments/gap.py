@@ -22,7 +22,7 @@ import numpy as np
 
 from .. import skeletons
 from ..formulations.problem import Problem
-from ..solvers import solve
+from ..drivers import solve
 from .virtual import setting_data
 
 __all__ = ["gap_study"]

@@ -18,7 +18,7 @@ import numpy as np
 
 from .. import metrics, synthetic
 from ..formulations.problem import Problem
-from ..solvers import solve
+from ..drivers import solve
 
 __all__ = ["outlier_rows"]
 

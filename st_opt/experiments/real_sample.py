@@ -46,7 +46,7 @@ def run_sample(methods, output_dir=None, frame: int = 50, camera: int = 0, progr
     """
     from .. import bone_lengths, plotting
     from ..io import load_recording
-    from ..solvers import solve
+    from ..drivers import solve
     files = sample_files()
     static = load_recording(files["calibration"], files["static"], "body25b")
     skel = static.skeleton

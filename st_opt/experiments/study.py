@@ -61,7 +61,8 @@ import numpy as np
 from .. import metrics, skeletons, synthetic
 from ..exceptions import ProblemError
 from ..formulations.problem import Problem
-from ..solvers import get_solver, solve
+from ..drivers import solve
+from ..solvers import get_solver
 from .distributed import check_executor, frame_chunks, map_chunks
 from .virtual import _LAYOUT_IDS, setting_data, setting_seed
 
@@ -207,7 +208,7 @@ def collinear_cameras(projections, target=(0.0, 0.0, 0.0), degrees: float = COLL
 
 def _condition(problem) -> np.ndarray:
     """Per frame, the largest condition number of a joint's normal matrix H_i, shape (F,)."""
-    ev = np.linalg.eigvalsh(problem.objective.hessian_blocks)       # (F, J, 3), ascending
+    ev = np.linalg.eigvalsh(problem.algebraic.hessian_blocks)       # (F, J, 3), ascending
     with np.errstate(divide="ignore", invalid="ignore"):
         return np.max(ev[..., -1] / ev[..., 0], axis=1)
 

@@ -17,7 +17,8 @@ import warnings
 from .. import synthetic
 from ..exceptions import ProblemError
 from ..formulations.problem import Problem
-from ..solvers import available_solvers, solve
+from ..drivers import solve
+from ..solvers import available_solvers
 
 __all__ = ["TIMED", "timing_rows", "format_timing"]
 

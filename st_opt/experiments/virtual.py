@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import metrics, synthetic
-from ..solvers import solve
+from ..drivers import solve
 
 __all__ = ["setting_seed", "setting_data", "evaluate_setting", "format_table"]
 

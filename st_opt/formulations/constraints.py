@@ -1,14 +1,23 @@
-r"""Constraints on the joints, each stated once for every solver.
+r"""Constraints on the joints, each written once as a CasADi expression of one frame's joints.
 
-A constraint class owns its math (in its docstring), its residual
-:math:`c(X)` with bounds (:math:`\ell \le c(X) \le u`; equal bounds for an
-equality), its Jacobian, its CasADi expression, and ``violation(joints)`` in
-natural units (mm or degrees). Soft terms (``BoneLengthPrior``) add to the
-objective instead. Solvers declare which classes they support.
+A constraint is :math:`\ell \le c(X) \le u` row by row (equal bounds make a row an
+equality, ``upper=np.inf`` a one-sided inequality), with :math:`c` one expression of a
+frame's (J, 3) joints and its data (see :mod:`st_opt.formulations.terms`). Its residual,
+Jacobian, Lagrangian Hessian, CasADi form, ``violation`` and cache key are derived from
+that expression. ``violation`` is in natural units: a constraint may state a second
+expression, ``measure``, with bounds of its own (``BoneLengths`` measures
+:math:`\|b_j\| - L_j` in length units while it constrains :math:`\|b_j\|^2 - L_j^2`,
+``JointAngle`` measures degrees while it constrains a cosine).
 
-Joints are arrays of shape (F, J, 3) in calibration units. Residuals have shape
-(F, m), Jacobians (F, m, J, 3). ``SharedLengths`` also has variables shared by
-all frames (the unknown lengths), passed as ``shared`` of shape (s,).
+Write your own with :class:`Expression`::
+
+    floor = Expression(lambda X: X[ankle, 1], lower=0.0, upper=0.0, name="ankle on the floor")
+
+or subclass :class:`Constraint` and implement ``expression`` (and ``_declare`` for data).
+
+Joints are arrays of shape (F, J, 3) in calibration units. Residuals have shape (F, m),
+Jacobians (F, m, J, 3). ``SharedLengths`` also has variables shared by all frames (the
+unknown lengths), passed as ``shared`` of shape (s,).
 """
 
 from __future__ import annotations
@@ -17,97 +26,78 @@ import numpy as np
 
 from .._validation import as_float_array, check_finite, describe
 from ..exceptions import ProblemError
+from .terms import ObjectiveTerm, Term
 
-__all__ = ["Constraint", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior"]
+__all__ = ["Constraint", "Expression", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior"]
 
 
-class Constraint:
+class Constraint(Term):
     """Base class of all constraints (see the module docs for the shapes)."""
 
-    #: True for equalities, False for inequalities.
-    equality = True
-    #: True for soft terms that add to the objective rather than constrain.
-    soft = False
+    kind = "constraint"
 
-    # -- binding --------------------------------------------------------------------
-    def bind(self, problem) -> "Constraint":
-        """Check the constraint against a problem (skeleton, frame count); return a bound copy."""
-        return self
-
-    def subset(self, frames: np.ndarray) -> "Constraint":
-        """The bound constraint restricted to ``frames`` (frame-independent ones return themselves)."""
-        return self
-
-    def key(self) -> tuple:
-        """What the constraint's structure is, for caching compiled solvers (no data values)."""
-        return (type(self).__name__,)
-
-    def shared_size(self) -> int:
-        """Number of variables shared by all frames that this constraint introduces."""
-        return 0
-
-    # -- numeric form -----------------------------------------------------------------
-    def size(self) -> int:
-        """Number of residual components per frame, m."""
-        raise NotImplementedError
-
-    def residual(self, joints: np.ndarray, shared=None) -> np.ndarray:
-        """:math:`c(X)`, shape (F, m)."""
-        raise NotImplementedError
-
+    # -- what a subclass may state besides ``expression`` -------------------------------------
     def bounds(self) -> tuple[np.ndarray, np.ndarray]:
-        """Lower and upper bounds of the residual, each shape (m,)."""
+        """Lower and upper bounds of the residual, each shape (m,): zeros (an equality) by default."""
         zeros = np.zeros(self.size())
         return zeros, zeros
 
+    def measure_bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """Bounds of ``measure`` (when the subclass defines one): zeros by default."""
+        zeros = np.zeros(self.size())
+        return zeros, zeros
+
+    # -- derived -------------------------------------------------------------------------------
+    @property
+    def equality(self) -> bool:
+        """True when every row is an equality."""
+        lo, hi = self.bounds()
+        return bool(np.all(lo == hi))
+
+    def size(self) -> int:
+        """Number of residual components per frame, m."""
+        return self.compiled().size
+
+    def residual(self, joints: np.ndarray, shared=None) -> np.ndarray:
+        """:math:`c(X)`, shape (F, m)."""
+        return self._values(joints, shared)
+
     def jacobian(self, joints: np.ndarray, shared=None) -> np.ndarray:
         """:math:`\\partial c / \\partial X`, shape (F, m, J, 3)."""
-        raise NotImplementedError
+        return self._jacobian(joints, shared)[0]
 
     def shared_jacobian(self, joints: np.ndarray, shared=None) -> np.ndarray:
         """:math:`\\partial c / \\partial s` for the shared variables, shape (F, m, s)."""
-        return np.zeros(joints.shape[:1] + (self.size(), 0))
+        return self._jacobian(joints, shared)[1]
+
+    def lagrangian_hessian(self, joints: np.ndarray, multipliers: np.ndarray, shared=None):
+        """:math:`\\sum_i \\mu_i \\nabla^2 c_i` for multipliers (F, m): the blocks
+        ``(xx (F, 3J, 3J), xs (F, 3J, s), ss (F, s, s))`` in joint-major coordinates."""
+        return self._hessian(joints, shared, multipliers)
 
     def violation(self, joints: np.ndarray, shared=None) -> np.ndarray:
         """Largest violation per frame, shape (F,), in natural units (0 when satisfied)."""
-        raise NotImplementedError
-
-    # -- CasADi form (used by the ipopt solver) ------------------------------------
-    def casadi_parameter_count(self) -> int:
-        """Number of per-frame data values the CasADi expression takes as parameters."""
-        return 0
-
-    def casadi_parameters(self, frames: np.ndarray) -> np.ndarray:
-        """The parameter values of ``frames``, shape (len(frames), casadi_parameter_count())."""
-        return np.zeros((len(frames), 0))
-
-    def casadi_expression(self, joints, params, shared=None):
-        """``(g, lower, upper)``: a CasADi column of functions of the (J, 3) symbolic joints,
-        parameters and shared variables, with numeric bounds; scaled to O(1)."""
-        raise NotImplementedError
-
-    def casadi_multiplier_scale(self, joints: np.ndarray, shared=None) -> np.ndarray:
-        """Per frame and component, d(residual)/d(CasADi expression) at a solution, shape (F, m):
-        multipliers of the CasADi form times this are multipliers of :meth:`residual`."""
-        return np.ones((joints.shape[0], self.size()))
-
-    def __repr__(self) -> str:
-        return f"{type(self).__name__}()"
+        comp = self.compiled()
+        if comp.measures is not None:
+            values = comp.measures(*self._inputs(joints, shared))[0]
+            lo, hi = self.measure_bounds()
+        else:
+            values = self.residual(joints, shared)
+            lo, hi = self.bounds()
+        if values.shape[1] == 0:
+            return np.zeros(values.shape[0])
+        with np.errstate(invalid="ignore"):
+            excess = np.maximum(np.maximum(lo - values, values - hi), 0.0)
+            return np.where(np.isnan(values).any(axis=1), np.nan, excess.max(axis=1))
 
 
-def _bones(skeleton, joints):
-    return joints[..., skeleton.bones, :] - joints[..., skeleton.bone_parents, :]
+def _bone_vectors(skeleton, X):
+    """Bone vectors of the (J, 3) symbolic joints, (J-1, 3), bones in skeleton order."""
+    return X[skeleton.bones.tolist(), :] - X[skeleton.bone_parents.tolist(), :]
 
 
-def _scatter_bone_jacobian(skeleton, grad_b, rows):
-    """Jacobian (F, m, J, 3) of residuals that depend on bone vectors through ``grad_b`` (F, m, 3) on
-    bones ``rows`` (m,): +grad at the bone's child joint, -grad at its parent."""
-    F, m, _ = grad_b.shape
-    jac = np.zeros((F, m, skeleton.n_joints, 3))
-    r = np.arange(m)
-    jac[:, r, skeleton.bones[rows]] += grad_b
-    jac[:, r, skeleton.bone_parents[rows]] -= grad_b
-    return jac
+def _squared_norms(ca, b):
+    return ca.sum2(b * b)
 
 
 def _joint_ids(skeleton, joints, argument):
@@ -122,7 +112,8 @@ class BoneLengths(Constraint):
         h_j(X) = \| x_j - x_{\mathrm{parent}(j)} \|^2 - L_j^2 = 0, \qquad j = 1..J-1,
 
     with bones indexed by their distal joint, in increasing joint order. This is
-    the class behind ``Problem(bone_lengths=...)``.
+    the class behind ``Problem(bone_lengths=...)``. Its violation is
+    :math:`\max_j |\|b_j\| - L_j|`, in length units.
 
     Parameters
     ----------
@@ -133,9 +124,8 @@ class BoneLengths(Constraint):
     def __init__(self, lengths):
         self._raw = lengths
         self.lengths = None
-        self.skeleton = None
 
-    def bind(self, problem) -> "BoneLengths":
+    def _declare(self, problem):
         skeleton, n_frames = problem.skeleton, problem.n_frames
         L = as_float_array(self._raw, "bone_lengths")
         nb = skeleton.n_bones
@@ -152,49 +142,22 @@ class BoneLengths(Constraint):
             raise ProblemError(
                 f"bone_lengths: expected strictly positive lengths, got {L[f, k]} for bone "
                 f"{skeleton.bone_names[k]!r} (index {k}" + (f", frame {f}" if n_frames > 1 else "") + ")")
-        return self._bound(skeleton, L)
+        return {"frame_params": {"lengths": L}}
 
-    @classmethod
-    def _bound(cls, skeleton, L):
-        out = cls(L)
-        out.lengths, out.skeleton = L, skeleton
-        return out
+    def _after_bind(self, problem):
+        self.lengths = self._frame_data["lengths"]
 
-    def subset(self, frames) -> "BoneLengths":
-        return BoneLengths._bound(self.skeleton, self.lengths[frames])
+    def _subset_extra(self, frames):
+        self.lengths = self._frame_data["lengths"]
 
-    def size(self) -> int:
-        return self.skeleton.n_bones
-
-    def residual(self, joints, shared=None):
-        """:math:`\\|b_j\\|^2 - L_j^2`, shape (F, J-1)."""
-        b = _bones(self.skeleton, joints)
-        return np.sum(b * b, axis=-1) - self.lengths**2
-
-    def jacobian(self, joints, shared=None):
-        b = _bones(self.skeleton, joints)
-        return _scatter_bone_jacobian(self.skeleton, 2.0 * b, np.arange(self.skeleton.n_bones))
-
-    def violation(self, joints, shared=None):
-        """Max over bones of ``| |b_j| - L_j |`` per frame, in length units."""
-        return np.max(np.abs(self.skeleton.bone_lengths(joints) - self.lengths), axis=-1)
-
-    def casadi_parameter_count(self) -> int:
-        return self.skeleton.n_bones
-
-    def casadi_parameters(self, frames):
-        return self.lengths[frames]
-
-    def casadi_expression(self, joints, params, shared=None):
-        """:math:`\\|b_j\\|^2 / L_j^2 - 1 = 0`: the constraint scaled by the squared length."""
+    def expression(self, X, p):
         import casadi as ca
-        skel = self.skeleton
-        b = joints[skel.bones.tolist(), :] - joints[skel.bone_parents.tolist(), :]
-        zeros = np.zeros(skel.n_bones)
-        return ca.sum2(b * b) / (params * params) - 1.0, zeros, zeros
+        return _squared_norms(ca, _bone_vectors(self.skeleton, X)) - p.lengths * p.lengths
 
-    def casadi_multiplier_scale(self, joints, shared=None):
-        return 1.0 / self.lengths**2
+    def measure(self, X, p):
+        """:math:`\\|b_j\\| - L_j`, length units."""
+        import casadi as ca
+        return ca.sqrt(_squared_norms(ca, _bone_vectors(self.skeleton, X))) - p.lengths
 
     def __repr__(self) -> str:
         return "BoneLengths()"        # no data in the name: it keys per-constraint diagnostics
@@ -205,7 +168,9 @@ class Symmetry(Constraint):
 
     .. math::
 
-        h_p(X) = \|b_{l(p)}\|^2 - \|b_{r(p)}\|^2 = 0 \quad \text{for each mirrored pair } p.
+        h_p(X) = \|b_{l(p)}\|^2 - \|b_{r(p)}\|^2 = 0 \quad \text{for each mirrored pair } p,
+
+    measured as :math:`\|b_l\| - \|b_r\|` (length units).
 
     Parameters
     ----------
@@ -223,9 +188,8 @@ class Symmetry(Constraint):
     def __init__(self, pairs=None):
         self._raw = pairs
         self.pairs = None
-        self.skeleton = None
 
-    def bind(self, problem) -> "Symmetry":
+    def _declare(self, problem):
         skel = problem.skeleton
         raw = skel.symmetric_pairs if self._raw is None else self._raw
         pairs = []
@@ -238,56 +202,36 @@ class Symmetry(Constraint):
             pairs.append((a, b))
         if not pairs:
             raise ProblemError(f"pairs: expected at least one mirrored pair; the skeleton {skel!r} has none")
-        out = Symmetry(self._raw)
-        out.pairs, out.skeleton = np.asarray(pairs, dtype=np.intp), skel
+        self.pairs = np.asarray(pairs, dtype=np.intp)        # structure: part of the expression
+        return {}
+
+    def _after_bind(self, problem):
         L = problem.bone_lengths
-        if L is not None:
-            diff = np.abs(L[:, out.pairs[:, 0]] - L[:, out.pairs[:, 1]])
-            rel = diff / np.maximum(L[:, out.pairs[:, 0]], L[:, out.pairs[:, 1]])
-            if np.any(rel > 1e-9):
-                f, p = (int(v) for v in np.argwhere(rel > 1e-9)[0])
-                a, b = out.pairs[p]
-                raise ProblemError(
-                    f"constraints: Symmetry contradicts bone_lengths: {skel.bone_names[a]!r} = {L[f, a]:g} and "
-                    f"{skel.bone_names[b]!r} = {L[f, b]:g}; expected equal mirrored lengths (or bone_lengths=None)")
-        return out
+        if L is None:
+            return
+        skel = self.skeleton
+        diff = np.abs(L[:, self.pairs[:, 0]] - L[:, self.pairs[:, 1]])
+        rel = diff / np.maximum(L[:, self.pairs[:, 0]], L[:, self.pairs[:, 1]])
+        if np.any(rel > 1e-9):
+            f, p = (int(v) for v in np.argwhere(rel > 1e-9)[0])
+            a, b = self.pairs[p]
+            raise ProblemError(
+                f"constraints: Symmetry contradicts bone_lengths: {skel.bone_names[a]!r} = {L[f, a]:g} and "
+                f"{skel.bone_names[b]!r} = {L[f, b]:g}; expected equal mirrored lengths (or bone_lengths=None)")
 
-    def key(self) -> tuple:
-        return ("Symmetry", tuple(map(tuple, self.pairs.tolist())))
+    def _squares(self, X):
+        import casadi as ca
+        sq = _squared_norms(ca, _bone_vectors(self.skeleton, X))
+        return sq[self.pairs[:, 0].tolist()], sq[self.pairs[:, 1].tolist()]
 
-    def size(self) -> int:
-        return len(self.pairs)
-
-    def residual(self, joints, shared=None):
-        b = _bones(self.skeleton, joints)
-        sq = np.sum(b * b, axis=-1)
-        return sq[:, self.pairs[:, 0]] - sq[:, self.pairs[:, 1]]
-
-    def jacobian(self, joints, shared=None):
-        b = _bones(self.skeleton, joints)
-        left = _scatter_bone_jacobian(self.skeleton, 2.0 * b[:, self.pairs[:, 0]], self.pairs[:, 0])
-        right = _scatter_bone_jacobian(self.skeleton, 2.0 * b[:, self.pairs[:, 1]], self.pairs[:, 1])
+    def expression(self, X, p):
+        left, right = self._squares(X)
         return left - right
 
-    def violation(self, joints, shared=None):
-        """Max over pairs of ``| |b_l| - |b_r| |`` per frame, in length units."""
-        L = self.skeleton.bone_lengths(joints)
-        return np.max(np.abs(L[:, self.pairs[:, 0]] - L[:, self.pairs[:, 1]]), axis=-1)
-
-    def casadi_expression(self, joints, params, shared=None):
-        """:math:`(\\|b_l\\|^2 - \\|b_r\\|^2) / (\\|b_l\\|^2 + \\|b_r\\|^2) = 0` (scale-free)."""
+    def measure(self, X, p):
         import casadi as ca
-        skel = self.skeleton
-        b = joints[skel.bones.tolist(), :] - joints[skel.bone_parents.tolist(), :]
-        sq = ca.sum2(b * b)
-        left, right = sq[self.pairs[:, 0].tolist()], sq[self.pairs[:, 1].tolist()]
-        zeros = np.zeros(len(self.pairs))
-        return (left - right) / (left + right), zeros, zeros
-
-    def casadi_multiplier_scale(self, joints, shared=None):
-        b = _bones(self.skeleton, joints)
-        sq = np.sum(b * b, axis=-1)
-        return 1.0 / (sq[:, self.pairs[:, 0]] + sq[:, self.pairs[:, 1]])
+        left, right = self._squares(X)
+        return ca.sqrt(left) - ca.sqrt(right)
 
     def __repr__(self) -> str:
         return f"Symmetry({'default pairs' if self._raw is None else list(self._raw)})"
@@ -305,39 +249,22 @@ class SharedLengths(Constraint):
     penalty. Needs a batched problem with at least two frames and ``bone_lengths=None``.
     """
 
-    def __init__(self):
-        self.skeleton = None
-        self.n_frames = None
-
-    def bind(self, problem) -> "SharedLengths":
+    def _declare(self, problem):
         if problem.bone_lengths is not None:
             raise ProblemError("constraints: SharedLengths makes the lengths unknowns; expected bone_lengths=None, "
                                "got fixed lengths")
         if not problem.batched or problem.n_frames < 2:
             raise ProblemError(f"constraints: SharedLengths needs a batched problem with at least 2 frames, "
                                f"got {problem.n_frames}")
-        out = SharedLengths()
-        out.skeleton, out.n_frames = problem.skeleton, problem.n_frames
-        return out
+        return {"n_shared": problem.skeleton.n_bones}
 
-    def subset(self, frames):
-        out = SharedLengths()
-        out.skeleton, out.n_frames = self.skeleton, len(np.atleast_1d(np.arange(self.n_frames)[frames]))
-        return out
+    def expression(self, X, p):
+        import casadi as ca
+        return _squared_norms(ca, _bone_vectors(self.skeleton, X)) - p.shared * p.shared
 
-    def key(self) -> tuple:
-        return ("SharedLengths", self.n_frames)
-
-    def shared_size(self) -> int:
-        return self.skeleton.n_bones
-
-    def size(self) -> int:
-        return self.skeleton.n_bones
-
-    def residual(self, joints, shared=None):
-        b = _bones(self.skeleton, joints)
-        lengths = self._lengths(joints, shared)
-        return np.sum(b * b, axis=-1) - lengths[None, :] ** 2
+    def measure(self, X, p):
+        import casadi as ca
+        return ca.sqrt(_squared_norms(ca, _bone_vectors(self.skeleton, X))) - p.shared
 
     def _lengths(self, joints, shared):
         """The shared lengths; without them, the per-bone median over frames of the joints' lengths."""
@@ -345,34 +272,18 @@ class SharedLengths(Constraint):
             return np.median(self.skeleton.bone_lengths(joints), axis=0)
         return np.asarray(shared, dtype=float)
 
-    def jacobian(self, joints, shared=None):
-        b = _bones(self.skeleton, joints)
-        return _scatter_bone_jacobian(self.skeleton, 2.0 * b, np.arange(self.skeleton.n_bones))
-
-    def shared_jacobian(self, joints, shared=None):
-        lengths = self._lengths(joints, shared)
-        return np.broadcast_to(np.diag(-2.0 * lengths), (joints.shape[0],) + (lengths.size,) * 2).copy()
-
     def violation(self, joints, shared=None):
         """Max over bones of ``| |b_j| - l_j |`` per frame (l: the shared lengths, or the
         per-bone median over frames when none are given), in length units."""
-        return np.max(np.abs(self.skeleton.bone_lengths(joints) - self._lengths(joints, shared)[None]), axis=-1)
+        return super().violation(joints, self._lengths(joints, shared))
 
     def spread(self, joints) -> np.ndarray:
         """Per bone, the range (max - min over frames) of its length, shape (J-1,)."""
         L = self.skeleton.bone_lengths(joints)
         return L.max(axis=0) - L.min(axis=0)
 
-    def casadi_expression(self, joints, params, shared=None):
-        """:math:`\\|b_j\\|^2 / \\ell_j^2 - 1 = 0`."""
-        import casadi as ca
-        skel = self.skeleton
-        b = joints[skel.bones.tolist(), :] - joints[skel.bone_parents.tolist(), :]
-        zeros = np.zeros(skel.n_bones)
-        return ca.sum2(b * b) / (shared * shared) - 1.0, zeros, zeros
-
-    def casadi_multiplier_scale(self, joints, shared=None):
-        return np.broadcast_to(1.0 / self._lengths(joints, shared) ** 2, (joints.shape[0], self.size())).copy()
+    def __repr__(self) -> str:
+        return "SharedLengths()"
 
 
 class JointAngle(Constraint):
@@ -383,8 +294,9 @@ class JointAngle(Constraint):
         \cos(\theta_{\max}) \le \frac{(x_a - x_b) \cdot (x_c - x_b)}{\|x_a - x_b\| \, \|x_c - x_b\|}
         \le \cos(\theta_{\min}),
 
-    an inequality on the cosine (smooth wherever both segments have length).
-    Knee flexion, for example, is ``JointAngle("RHip", "RKnee", "RAnkle", min_deg=..., max_deg=180)``.
+    an inequality on the cosine (smooth wherever both segments have length), measured in
+    degrees. Knee flexion, for example, is
+    ``JointAngle("RHip", "RKnee", "RAnkle", min_deg=..., max_deg=180)``.
 
     Parameters
     ----------
@@ -393,8 +305,6 @@ class JointAngle(Constraint):
     min_deg, max_deg : float
         Limits in degrees, ``0 <= min_deg <= max_deg <= 180``.
     """
-
-    equality = False
 
     def __init__(self, a, b, c, min_deg: float = 0.0, max_deg: float = 180.0):
         self.joints_raw = (a, b, c)
@@ -407,73 +317,147 @@ class JointAngle(Constraint):
         self.ids = None
         self.skeleton = None
 
-    def bind(self, problem) -> "JointAngle":
+    def _declare(self, problem):
         skel = problem.skeleton
         ids = _joint_ids(skel, self.joints_raw, "JointAngle")
         if len(set(ids)) != 3:
             raise ProblemError(f"JointAngle: expected three distinct joints, got {[skel.names[i] for i in ids]}")
-        out = JointAngle(*self.joints_raw, min_deg=self.min_deg, max_deg=self.max_deg)
-        out.ids, out.skeleton = ids, skel
-        return out
+        self.ids = ids
+        return {}
 
     @property
     def name(self) -> str:
         n = self.skeleton.names if self.skeleton is not None else None
         return "-".join(n[i] for i in self.ids) if n else "-".join(map(str, self.joints_raw))
 
-    def key(self) -> tuple:
-        return ("JointAngle", tuple(self.ids))
-
-    def size(self) -> int:
-        return 1
-
     def bounds(self):
         return np.array([np.cos(np.radians(self.max_deg))]), np.array([np.cos(np.radians(self.min_deg))])
 
-    def _segments(self, joints):
-        a, b, c = self.ids
-        return joints[:, a] - joints[:, b], joints[:, c] - joints[:, b]
+    def measure_bounds(self):
+        return np.array([self.min_deg]), np.array([self.max_deg])
 
-    def residual(self, joints, shared=None):
-        u, v = self._segments(joints)
-        nu, nv = np.linalg.norm(u, axis=-1), np.linalg.norm(v, axis=-1)
-        return (np.einsum("fa,fa->f", u, v) / (nu * nv))[:, None]
+    def expression(self, X, p):
+        import casadi as ca
+        a, b, c = self.ids
+        u, v = X[a, :] - X[b, :], X[c, :] - X[b, :]
+        return ca.dot(u, v) / ca.sqrt(ca.dot(u, u) * ca.dot(v, v))
+
+    def measure(self, X, p):
+        """The angle at b, degrees."""
+        import casadi as ca
+        return ca.acos(ca.fmin(ca.fmax(self.expression(X, p), -1.0), 1.0)) * (180.0 / np.pi)
 
     def angle(self, joints) -> np.ndarray:
         """The angle at b, degrees, shape (F,)."""
-        return np.degrees(np.arccos(np.clip(self.residual(joints)[:, 0], -1.0, 1.0)))
-
-    def jacobian(self, joints, shared=None):
-        u, v = self._segments(joints)
-        nu, nv = np.linalg.norm(u, axis=-1)[:, None], np.linalg.norm(v, axis=-1)[:, None]
-        cos = np.einsum("fa,fa->f", u, v)[:, None] / (nu * nv)
-        du = v / (nu * nv) - cos * u / nu**2
-        dv = u / (nu * nv) - cos * v / nv**2
-        jac = np.zeros((joints.shape[0], 1, joints.shape[1], 3))
-        a, b, c = self.ids
-        jac[:, 0, a] += du
-        jac[:, 0, c] += dv
-        jac[:, 0, b] -= du + dv
-        return jac
-
-    def violation(self, joints, shared=None):
-        """Degrees outside [min_deg, max_deg] per frame (0 inside)."""
-        theta = self.angle(joints)
-        return np.maximum(np.maximum(self.min_deg - theta, theta - self.max_deg), 0.0)
-
-    def casadi_expression(self, joints, params, shared=None):
-        import casadi as ca
-        a, b, c = self.ids
-        u, v = joints[a, :] - joints[b, :], joints[c, :] - joints[b, :]
-        cos = ca.dot(u, v) / ca.sqrt(ca.dot(u, u) * ca.dot(v, v))
-        lo, hi = self.bounds()
-        return cos, lo, hi
+        return self.compiled().measures(*self._inputs(joints, None))[0][:, 0]
 
     def __repr__(self) -> str:
         return f"JointAngle({self.name}, {self.min_deg:g}..{self.max_deg:g} deg)"
 
 
-class BoneLengthPrior(Constraint):
+class Expression(Constraint):
+    r"""A constraint written as one CasADi expression: ``lower <= fn(X, **params) <= upper``.
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(X, **params)`` returns a CasADi expression (a scalar, a vector, or a matrix,
+        flattened column by column) of ``X``, the (J, 3) SX symbol of one frame's joints
+        (rows in skeleton order, calibration units), and of the parameters below, which
+        it receives as symbols of their per-frame shape.
+    lower, upper : float or array_like of shape (m,), default 0.0
+        Bounds per row. ``lower == upper`` makes a row an equality; ``upper=np.inf`` (or
+        ``lower=-np.inf``) a one-sided inequality.
+    name : str, optional
+        Used in messages and in ``Result.kkt.violations``.
+    params : dict of str to array_like, optional
+        Data shared by every frame (a number, a vector or a matrix each).
+    frame_params : dict of str to array_like, optional
+        Per-frame data: each array has a leading axis of the problem's frame count.
+
+    Examples
+    --------
+    A foot on a floor plane given by a unit normal and an offset (calibration units), and
+    wrists at least 200 mm apart in every frame:
+
+    >>> import casadi as ca, numpy as np
+    >>> from st_opt.constraints import Expression
+    >>> floor = Expression(lambda X, n, d: ca.dot(X[3, :].T, n) - d, params={"n": [0, 1, 0], "d": 0.0},
+    ...                    name="RAnkle on the floor")
+    >>> apart = Expression(lambda X: ca.sumsqr(X[13, :] - X[16, :]), lower=200.0**2, upper=np.inf,
+    ...                    name="wrists apart")
+
+    A target that changes with the frame is a per-frame parameter:
+    ``Expression(lambda X, y: X[0, 1] - y, frame_params={"y": heights})`` with ``heights`` of
+    shape (F,).
+
+    Notes
+    -----
+    Constants written into ``fn`` are part of the expression, so two Expressions differing by a
+    constant are different functions (and never share a compiled solver); values passed as
+    parameters are data, and compiled solvers are reused across them. The violation is measured
+    in the expression's own units.
+    """
+
+    def __init__(self, fn, lower=0.0, upper=0.0, name=None, params=None, frame_params=None):
+        if not callable(fn):
+            raise ProblemError(f"fn: expected a callable fn(X, **params) returning a CasADi expression, got "
+                               f"{describe(fn)}")
+        for argument, value in (("params", params), ("frame_params", frame_params)):
+            if value is not None and not isinstance(value, dict):
+                raise ProblemError(f"{argument}: expected a dict of name -> array, got {describe(value)}")
+        if name is not None and not isinstance(name, str):
+            raise ProblemError(f"name: expected a string, got {describe(name)}")
+        self.fn = fn
+        self.name = name
+        self._bounds_raw = (lower, upper)
+        self._params_raw = dict(params or {})
+        self._frame_params_raw = dict(frame_params or {})
+
+    def _declare(self, problem):
+        return {"params": self._params_raw, "frame_params": self._frame_params_raw}
+
+    def expression(self, X, p):
+        names = list(self._params_raw) + list(self._frame_params_raw)
+        try:
+            return self.fn(X, **{k: p[k] for k in names})
+        except ProblemError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - a user's function may fail in any way
+            raise ProblemError(f"{self!r}: fn(X, {', '.join(names)}) failed on the symbolic joints: "
+                               f"{type(exc).__name__}: {exc}") from None
+
+    def _after_bind(self, problem):
+        m = self.size()
+        out = []
+        for which, value in zip(("lower", "upper"), self._bounds_raw):
+            arr = as_float_array(value, which)
+            if arr.ndim > 1 or arr.size not in (1, m):
+                raise ProblemError(f"{which}: expected a number or {m} values (one per row of the expression), "
+                                   f"got shape {arr.shape}")
+            if np.any(np.isnan(arr)):
+                raise ProblemError(f"{which}: expected numbers or +-inf, got NaN")
+            out.append(np.broadcast_to(arr.ravel(), (m,)).copy())
+        lo, hi = out
+        if np.any(lo > hi):
+            k = int(np.argmax(lo > hi))
+            raise ProblemError(f"lower, upper: expected lower <= upper, got {lo[k]:g} > {hi[k]:g} in row {k}")
+        if np.any(np.isinf(lo) & np.isinf(hi) & (lo == hi)):
+            raise ProblemError("lower, upper: an equality with an infinite bound cannot hold")
+        self._bounds = (lo, hi)
+
+    def bounds(self):
+        self._require_bound()
+        return self._bounds
+
+    def __repr__(self) -> str:
+        if self.name:
+            return f"Expression({self.name!r})"
+        fn = getattr(self.fn, "__name__", type(self.fn).__name__)
+        return f"Expression({fn})"
+
+
+class BoneLengthPrior(ObjectiveTerm):
     r"""A soft Gaussian prior on bone lengths, added to the objective.
 
     .. math::
@@ -493,14 +477,11 @@ class BoneLengthPrior(Constraint):
         Prior standard deviations, calibration units, > 0.
     """
 
-    soft = True
-
     def __init__(self, lengths, sigma):
         self._raw = (lengths, sigma)
         self.lengths = self.sigma = self.kappa = None
-        self.skeleton = None
 
-    def bind(self, problem) -> "BoneLengthPrior":
+    def _declare(self, problem):
         skel = problem.skeleton
         nb, F = skel.n_bones, problem.n_frames
         mu = as_float_array(self._raw[0], "lengths")
@@ -518,62 +499,23 @@ class BoneLengthPrior(Constraint):
         check_finite(sigma, "sigma")
         if np.any(sigma <= 0):
             raise ProblemError(f"sigma: expected strictly positive standard deviations, got {float(sigma.min())}")
-        out = BoneLengthPrior(*self._raw)
-        out.lengths, out.sigma, out.skeleton = mu, np.array(sigma), skel
-        out.kappa = problem.pixel_scale()
-        return out
+        return {"frame_params": {"lengths": mu}, "params": {"sigma": np.array(sigma)}}
 
-    def subset(self, frames):
-        out = BoneLengthPrior(self.lengths[frames], self.sigma)      # re-binds to the subset's frames
-        out.lengths, out.sigma, out.skeleton, out.kappa = self.lengths[frames], self.sigma, self.skeleton, self.kappa[frames]
-        return out
+    def _observation_data(self, problem):
+        kappa = problem.pixel_scale()
+        return {"kappa": np.where(np.isfinite(kappa) & (kappa > 0), kappa, 1.0)}    # 1 in frames with no view
 
-    def size(self) -> int:
-        return 0
+    def _after_bind(self, problem):
+        self._subset_extra(None)
 
-    def residual(self, joints, shared=None):
-        return np.zeros((joints.shape[0], 0))
+    def _subset_extra(self, frames):
+        self.lengths, self.kappa = self._frame_data["lengths"], self._frame_data["kappa"]
+        self.sigma = self._data["sigma"]
 
-    def jacobian(self, joints, shared=None):
-        return np.zeros((joints.shape[0], 0) + joints.shape[1:])
-
-    def violation(self, joints, shared=None):
-        return np.zeros(joints.shape[0])
-
-    def value(self, joints) -> np.ndarray:
-        """The prior term per frame, shape (F,), in objective units."""
-        z = (self.skeleton.bone_lengths(joints) - self.lengths) / self.sigma
-        return self.kappa * np.sum(z * z, axis=-1)
-
-    def gradient(self, joints) -> np.ndarray:
-        """Gradient of :meth:`value` with respect to the joints, shape (F, J, 3)."""
-        b = _bones(self.skeleton, joints)
-        L = np.linalg.norm(b, axis=-1)
-        coef = 2.0 * self.kappa[:, None] * (L - self.lengths) / self.sigma**2 / L
-        g = coef[..., None] * b
-        out = np.zeros(joints.shape)
-        np.add.at(out, (slice(None), self.skeleton.bones), g)
-        np.subtract.at(out, (slice(None), self.skeleton.bone_parents), g)
-        return out
-
-    def casadi_parameter_count(self) -> int:
-        return 2 * self.skeleton.n_bones + 1
-
-    def casadi_parameters(self, frames):
-        """Per frame: the prior means, the standard deviations and kappa (all data, none compiled in)."""
-        n = len(np.atleast_1d(np.arange(self.lengths.shape[0])[frames]))
-        return np.column_stack([self.lengths[frames], np.broadcast_to(self.sigma, (n, self.sigma.size)),
-                                self.kappa[frames]])
-
-    def casadi_objective(self, joints, params):
-        """The prior term for one frame (unscaled objective units)."""
+    def expression(self, X, p):
         import casadi as ca
-        skel = self.skeleton
-        nb = skel.n_bones
-        b = joints[skel.bones.tolist(), :] - joints[skel.bone_parents.tolist(), :]
-        z = (ca.sqrt(ca.sum2(b * b)) - params[:nb]) / params[nb:2 * nb]
-        return params[2 * nb] * ca.sumsqr(z)
+        z = (ca.sqrt(_squared_norms(ca, _bone_vectors(self.skeleton, X))) - p.lengths) / p.sigma
+        return p.kappa * ca.sumsqr(z)
 
-    def casadi_expression(self, joints, params, shared=None):
-        import casadi as ca
-        return ca.SX(0, 1), np.zeros(0), np.zeros(0)
+    def __repr__(self) -> str:
+        return "BoneLengthPrior()"

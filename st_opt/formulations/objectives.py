@@ -18,7 +18,12 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["AlgebraicObjective", "observation_rows", "project", "pixel_residuals"]
+from .._validation import describe
+from ..exceptions import ProblemError
+from .terms import ObjectiveTerm
+
+__all__ = ["AlgebraicObjective", "Algebraic", "Reprojection", "Expression", "LOSSES", "resolve_objective",
+           "observation_rows", "project", "pixel_residuals"]
 
 
 def observation_rows(projections: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
@@ -142,3 +147,249 @@ class AlgebraicObjective:
     def per_joint_minimisers(self) -> np.ndarray:
         """The unconstrained minimiser of each joint, :math:`-H_i^{-1} g_i`, shape (F, J, 3)."""
         return -np.linalg.solve(self.hessian_blocks, self.linear_terms[..., None])[..., 0]
+
+
+# -- objective terms ------------------------------------------------------------------------------
+
+
+class Algebraic(ObjectiveTerm):
+    r"""The algebraic objective of Eq. (4), the default, as a term.
+
+    Written around the per-joint least-squares points :math:`\hat X_i` (``problem.reduced``),
+
+    .. math::
+
+        f(X) = f_{\min} + \sum_i (X_i - \hat X_i)^T H_i (X_i - \hat X_i),
+
+    which is Eq. (4) expanded without its cancellation (the blocks :math:`H_i` carry the weak
+    prior of under-observed joints, see :mod:`st_opt.formulations.reduced`). Its value,
+    gradient :math:`2 H_i (X_i - \hat X_i)` and Hessian :math:`2\,\mathrm{blockdiag}(H_i)` are
+    computed in closed form; the expression is what ``ipopt`` is built from. ``st``, ``newton``,
+    ``sdp`` and ``lagrangian`` solve this objective only.
+    """
+
+    name = "algebraic"
+
+    def bind(self, problem) -> "Algebraic":
+        out = Algebraic()
+        out.skeleton, out.n_frames = problem.skeleton, problem.n_frames
+        out._problem, out._frames = problem, slice(None)
+        J = problem.n_joints
+        out._frame_data, out._data, out._n_shared, out._compiled = {}, {}, 0, None
+        out._shapes = {"H": (J, 9), "Xhat": (J, 3), "minimum": ()}
+        return out
+
+    @property
+    def bound(self) -> bool:
+        return getattr(self, "_problem", None) is not None
+
+    def subset(self, frames) -> "Algebraic":
+        out = Algebraic.bind(self, self._problem)
+        out._frames = np.arange(self._problem.n_frames)[self._frames][frames]
+        out.n_frames = len(out._frames)
+        return out
+
+    def frame_shapes(self) -> dict:
+        return dict(self._shapes)
+
+    def _reduced(self):
+        red = self._problem.reduced
+        return red.H[self._frames], red.joint_minimisers[self._frames], red.minimum[self._frames]
+
+    def frame_parameters(self, frames=slice(None)) -> np.ndarray:
+        H, Xhat, fmin = self._reduced()
+        n = H.shape[0]
+        return np.concatenate([H.reshape(n, -1), Xhat.reshape(n, -1), np.reshape(fmin, (n, 1))], axis=1)[frames]
+
+    def expression(self, X, p):
+        import casadi as ca
+        f = p.minimum
+        for i in range(X.shape[0]):
+            e = X[i, :].T - p.Xhat[i, :].T
+            f += ca.dot(e, ca.reshape(p.H[i, :], 3, 3).T @ e)
+        return f
+
+    def value(self, joints, shared=None) -> np.ndarray:
+        _, _, fmin = self._reduced()
+        return fmin + self.relative_value(joints)
+
+    def relative_value(self, joints, shared=None) -> np.ndarray:
+        """:math:`\\sum_i (X_i - \\hat X_i)^T H_i (X_i - \\hat X_i)`: the objective above its minimum."""
+        H, Xhat, _ = self._reduced()
+        e = joints - Xhat
+        return np.einsum("fja,fjab,fjb->f", e, H, e)
+
+    def gradient(self, joints, shared=None) -> np.ndarray:
+        H, Xhat, _ = self._reduced()
+        return 2.0 * np.matmul(H, (joints - Xhat)[..., None])[..., 0]
+
+    def hessian(self, joints, shared=None) -> np.ndarray:
+        H, _, _ = self._reduced()
+        F, J = H.shape[:2]
+        out = np.zeros((F, J, 3, J, 3))
+        jj = np.arange(J)
+        out[:, jj, :, jj, :] = 2.0 * np.swapaxes(H, 0, 1)
+        return out.reshape(F, 3 * J, 3 * J)
+
+    def __repr__(self) -> str:
+        return "Algebraic()"
+
+
+def _loss_linear(ca, z):
+    return z
+
+
+def _loss_soft_l1(ca, z):
+    return 2.0 * (ca.sqrt(1.0 + z) - 1.0)
+
+
+def _loss_huber(ca, z):
+    return ca.if_else(z <= 1.0, z, 2.0 * ca.sqrt(ca.fmax(z, 1.0)) - 1.0)
+
+
+def _loss_cauchy(ca, z):
+    return ca.log1p(z)
+
+
+#: scipy.optimize.least_squares' losses :math:`\rho(z)` of a squared, scaled residual z.
+LOSSES = {"linear": _loss_linear, "soft_l1": _loss_soft_l1, "huber": _loss_huber, "cauchy": _loss_cauchy}
+
+
+class Reprojection(ObjectiveTerm):
+    r"""The pixel re-projection error of Eq. (1), with an optional robust loss.
+
+    .. math::
+
+        f(X) = \sum_{i,k} w_{ik}\, s^2 \rho\!\left(\frac{d_{ik}^2}{s^2}\right), \qquad
+        d_{ik} = \| \pi(P_k \tilde X_i) - x_{ik} \|,
+
+    with :math:`\pi` the perspective division, :math:`d_{ik}` the distance in pixels between
+    keypoint :math:`x_{ik}` and the projection of joint i in camera k, :math:`w_{ik}` the
+    confidences and :math:`s` = ``f_scale``. The losses are those of
+    ``scipy.optimize.least_squares``, applied to each observation's pixel distance:
+
+    * ``"linear"``: :math:`\rho(z) = z` (plain Eq. 1: :math:`\sum w d^2`);
+    * ``"huber"``: :math:`z` for :math:`z \le 1`, else :math:`2\sqrt z - 1` (quadratic below
+      ``f_scale`` pixels, linear beyond);
+    * ``"soft_l1"``: :math:`2(\sqrt{1 + z} - 1)`;
+    * ``"cauchy"``: :math:`\log(1 + z)`.
+
+    Parameters
+    ----------
+    loss : {"linear", "huber", "soft_l1", "cauchy"}, default "linear"
+    f_scale : float, default 1.0
+        The soft margin between inlier and outlier residuals, in pixels (> 0). With
+        ``loss="linear"`` it has no effect.
+
+    Notes
+    -----
+    Unlike Eq. (4) this objective is not a quadratic: only ``ipopt`` and ``sqp`` solve it
+    (warm-started from the algebraic solution).
+    """
+
+    def __init__(self, loss: str = "linear", f_scale: float = 1.0):
+        if loss not in LOSSES:
+            raise ProblemError(f"loss: expected one of {sorted(LOSSES)}, got {describe(loss)}")
+        if isinstance(f_scale, bool) or not isinstance(f_scale, (int, float, np.floating, np.integer)) \
+                or not np.isfinite(f_scale) or f_scale <= 0:
+            raise ProblemError(f"f_scale: expected a positive number of pixels, got {describe(f_scale)}")
+        self.loss, self.f_scale = loss, float(f_scale)
+
+    @property
+    def name(self) -> str:
+        return "reprojection" if self.loss == "linear" else f"reprojection ({self.loss}, {self.f_scale:g} px)"
+
+    def _declare(self, problem):
+        return {"params": {"f_scale": self.f_scale}}
+
+    def _observation_data(self, problem):
+        F, C, J = problem.n_frames, problem.n_cameras, problem.n_joints
+        return {"P": problem.projections.reshape(F, C, 12), "x": problem.keypoints.reshape(F, C, 2 * J),
+                "w": problem.confidences}
+
+    def expression(self, X, p):
+        import casadi as ca
+        rho = LOSSES[self.loss]
+        C, J = p.w.shape
+        Xh = ca.horzcat(X, ca.DM.ones(J, 1))                     # (J, 4) homogeneous joints
+        s2 = p.f_scale * p.f_scale
+        f = 0
+        for k in range(C):
+            h = ca.reshape(p.P[k, :], 4, 3).T @ Xh.T             # (3, J)
+            for i in range(J):
+                du = h[0, i] / h[2, i] - p.x[k, 2 * i]
+                dv = h[1, i] / h[2, i] - p.x[k, 2 * i + 1]
+                d2 = du * du + dv * dv
+                f += p.w[k, i] * (d2 if self.loss == "linear" else s2 * rho(ca, d2 / s2))
+        return f
+
+    def __repr__(self) -> str:
+        return f"Reprojection(loss={self.loss!r}, f_scale={self.f_scale:g})"
+
+
+class Expression(ObjectiveTerm):
+    r"""An objective term written as one CasADi expression: ``fn(X, **params)``, a scalar per frame.
+
+    It is added to the problem's objective (``Problem(objective=[..., Expression(...)])``).
+
+    Parameters
+    ----------
+    fn : callable
+        ``fn(X, **params)`` returns a scalar CasADi expression of the (J, 3) joint symbol ``X`` and
+        the parameters, which it receives as symbols.
+    name : str, optional
+    params, frame_params : dict of str to array_like, optional
+        Data shared by every frame, and per-frame data (leading frame axis), as for
+        :class:`st_opt.constraints.Expression`.
+
+    Examples
+    --------
+    A penalty on the pelvis height above 900 mm, weighted like 1 px of error per 10 mm:
+
+    >>> import casadi as ca
+    >>> from st_opt.objectives import Expression
+    >>> term = Expression(lambda X, w: w * ca.fmax(X[0, 1] - 900.0, 0) ** 2, params={"w": 1e-2})
+    """
+
+    def __init__(self, fn, name=None, params=None, frame_params=None):
+        from .constraints import Expression as _ConstraintExpression
+        _ConstraintExpression(fn, name=name, params=params, frame_params=frame_params)    # same validation
+        self.fn, self.name = fn, name
+        self._params_raw, self._frame_params_raw = dict(params or {}), dict(frame_params or {})
+
+    def _declare(self, problem):
+        return {"params": self._params_raw, "frame_params": self._frame_params_raw}
+
+    def expression(self, X, p):
+        from .constraints import Expression as _ConstraintExpression
+        return _ConstraintExpression.expression(self, X, p)
+
+    def __repr__(self) -> str:
+        if self.name:
+            return f"Expression({self.name!r})"
+        return f"Expression({getattr(self.fn, '__name__', type(self.fn).__name__)})"
+
+
+def resolve_objective(objective):
+    """The objective terms of ``Problem(objective=...)``: a list of unbound ObjectiveTerms.
+
+    Accepts ``"algebraic"``, ``"reprojection"``, an :class:`ObjectiveTerm`, or a sequence of them
+    (summed; the first is the main term).
+    """
+    if isinstance(objective, str):
+        key = objective.lower()
+        if key == "algebraic":
+            return [Algebraic()]
+        if key == "reprojection":
+            return [Reprojection()]
+        raise ProblemError(f"objective: expected 'algebraic', 'reprojection', a term from st_opt.objectives or a "
+                           f"list of them, got {objective!r}")
+    if isinstance(objective, ObjectiveTerm):
+        return [objective]
+    if isinstance(objective, (list, tuple)) and objective:
+        terms = []
+        for t in objective:
+            terms += resolve_objective(t)
+        return terms
+    raise ProblemError(f"objective: expected 'algebraic', 'reprojection', a term from st_opt.objectives or a "
+                       f"non-empty list of them, got {describe(objective)}")

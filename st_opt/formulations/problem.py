@@ -10,8 +10,9 @@ import numpy as np
 from .._validation import as_float_array, check_finite, check_shape
 from ..exceptions import ProblemError
 from ..skeleton import Skeleton
-from .constraints import BoneLengths, Constraint
-from .objectives import AlgebraicObjective
+from .constraints import BoneLengths, Constraint, JointAngle
+from .objectives import Algebraic, AlgebraicObjective, resolve_objective
+from .terms import ObjectiveTerm, Term
 
 __all__ = ["Problem"]
 
@@ -19,8 +20,8 @@ __all__ = ["Problem"]
 class Problem:
     """A multi-view pose estimation problem.
 
-    The objective is the algebraic re-projection error of Eq. (4) (see
-    :class:`~st_opt.formulations.objectives.AlgebraicObjective`); the
+    The objective is the algebraic re-projection error of Eq. (4) by default (see
+    :class:`~st_opt.formulations.objectives.Algebraic`), or any objective term; the
     constraints are the bone-length equalities of Eq. (2) when ``bone_lengths``
     is given, plus any in ``constraints``.
 
@@ -37,10 +38,18 @@ class Problem:
     bone_lengths : array_like, shape (J-1,) or (F, J-1), optional
         Bone lengths in calibration units, bones ordered by distal joint.
     constraints : iterable of Constraint
-        Further constraints.
+        Further constraints (:mod:`st_opt.constraints`, including your own
+        :class:`~st_opt.constraints.Expression`). Soft terms given here
+        (:class:`~st_opt.constraints.BoneLengthPrior`, any objective term) add to the objective.
     image_size : array_like, shape (2,) or (C, 2), optional
         Width and height of each camera's image, in pixels. Keypoints outside
         ``[0, width] x [0, height]`` are then missing observations.
+    objective : str, objective term or list of terms, default "algebraic"
+        ``"algebraic"`` (Eq. 4), ``"reprojection"`` (Eq. 1), a term of
+        :mod:`st_opt.objectives` (``Algebraic()``, ``Reprojection(loss=..., f_scale=...)``,
+        ``Expression(fn)``, your own subclass), or a list of them, summed. Solvers
+        declare which objectives they solve; ``st``, ``newton``, ``sdp`` and
+        ``lagrangian`` take the algebraic one only.
 
     Notes
     -----
@@ -56,7 +65,7 @@ class Problem:
     """
 
     def __init__(self, skeleton: Skeleton, projections, keypoints, confidences=None,
-                 bone_lengths=None, constraints: Iterable[Constraint] = (), image_size=None):
+                 bone_lengths=None, constraints: Iterable[Constraint] = (), image_size=None, objective="algebraic"):
         if not isinstance(skeleton, Skeleton):
             raise ProblemError(f"skeleton: expected a st_opt.Skeleton, got {type(skeleton).__name__}")
         self.skeleton = skeleton
@@ -118,9 +127,15 @@ class Problem:
             arr.setflags(write=False)
 
         self.bone_length_constraint = None
-        given = list(constraints)
+        if isinstance(constraints, Term):
+            constraints = [constraints]
+        try:
+            given = list(constraints)
+        except TypeError:
+            raise ProblemError(f"constraints: expected a list of st_opt constraints, got "
+                               f"{type(constraints).__name__}") from None
         for c in given:
-            if not isinstance(c, Constraint):
+            if not isinstance(c, (Constraint, ObjectiveTerm)):
                 raise ProblemError(f"constraints: expected st_opt constraint objects, got {type(c).__name__}")
         fixed = [c for c in given if isinstance(c, BoneLengths)]
         if bone_lengths is not None:
@@ -129,13 +144,21 @@ class Problem:
             raise ProblemError("constraints: BoneLengths given twice (through bone_lengths= and constraints=)")
         bound = []
         if fixed:
-            self.bone_length_constraint = fixed[0].bind(self)
+            self.bone_length_constraint = self._bind(fixed[0])
             bound.append(self.bone_length_constraint)
         for c in given:
-            if not isinstance(c, BoneLengths):
-                bound.append(c.bind(self))
+            if isinstance(c, Constraint) and not isinstance(c, BoneLengths):
+                bound.append(self._bind(c))
         _check_combination(bound)
         self.constraints = tuple(bound)
+        terms = resolve_objective(objective)
+        soft = [c for c in given if isinstance(c, ObjectiveTerm)]
+        self.objective = self._bind(terms[0])
+        self.soft_terms = tuple(self._bind(t) for t in terms[1:] + soft)
+        coupled = [t for t in self.terms if t.shared_size()]
+        if len(coupled) > 1:
+            raise ProblemError(f"constraints: {coupled[0]!r} and {coupled[1]!r} both introduce variables shared by "
+                               f"every frame; expected at most one such term")
 
     # -- sizes ---------------------------------------------------------------------
     @property
@@ -156,17 +179,36 @@ class Problem:
         c = self.bone_length_constraint
         return None if c is None else c.lengths
 
+    def _bind(self, term):
+        """A term bound to this problem: terms already bound to these frames (subsets) are kept."""
+        if isinstance(term, Algebraic):
+            return Algebraic().bind(self)
+        if term.bound and term.n_frames == self.n_frames and term.skeleton == self.skeleton:
+            return term._refreshed(self)
+        return term.bind(self)
+
     # -- the objective and its derived forms ----------------------------------------
+    @property
+    def objective_terms(self) -> tuple:
+        """The terms of the objective: the main one, then the soft ones (priors)."""
+        return (self.objective,) + self.soft_terms
+
+    @property
+    def terms(self) -> tuple:
+        """Every term of the problem: objective terms, then constraints."""
+        return self.objective_terms + self.constraints
+
     @cached_property
-    def objective(self) -> AlgebraicObjective:
-        """The algebraic objective of Eq. (4)."""
+    def algebraic(self) -> AlgebraicObjective:
+        """The numeric structure of Eq. (4) (normal blocks; whatever the objective): the closed forms
+        and every warm start are built from it."""
         return AlgebraicObjective(self.projections, self.keypoints, self.confidences)
 
     @cached_property
     def reduced(self):
         """The reduced quadratic in bone vectors (Eq. 7-8); see :mod:`st_opt.formulations.reduced`."""
         from .reduced import ReducedQuadratic
-        return ReducedQuadratic(self.skeleton, self.objective, self.determined_joints())
+        return ReducedQuadratic(self.skeleton, self.algebraic, self.determined_joints())
 
     def pixel_scale(self) -> np.ndarray:
         """Per frame, the value of Eq. (4) for a 1-pixel error in one average observation, shape (F,).
@@ -177,7 +219,7 @@ class Problem:
         a joint has none).
         """
         from .objectives import _homogeneous_projections
-        X = np.nan_to_num(self.objective.per_joint_minimisers_or_zero())
+        X = np.nan_to_num(self.algebraic.per_joint_minimisers_or_zero())
         depth = _homogeneous_projections(self.projections, X)[..., 2]
         w = self.confidences
         n = np.maximum((w > 0).sum(axis=(1, 2)), 1)
@@ -210,7 +252,7 @@ class Problem:
     @cached_property
     def _conditioning(self) -> np.ndarray:
         from .._linalg import det3
-        H = self.objective.hessian_blocks
+        H = self.algebraic.hessian_blocks
         det = det3(H)
         mean = np.einsum("fjaa->fj", H) / 3.0
         with np.errstate(invalid="ignore", divide="ignore"):
@@ -230,43 +272,59 @@ class Problem:
         else:
             idx = np.atleast_1d(np.arange(self.n_frames)[frames])
             rows = idx
-        others = [c.subset(idx) for c in self.constraints if c is not self.bone_length_constraint]
         sub = Problem(self.skeleton, self.projections[idx], self.keypoints[idx], self.confidences[idx],
-                      None if self.bone_lengths is None else self.bone_lengths[idx], constraints=others,
-                      image_size=self.image_size)
+                      None if self.bone_lengths is None else self.bone_lengths[idx],
+                      constraints=self._other_terms(idx), image_size=self.image_size,
+                      objective=self.objective.subset(idx))
         sub.batched = True
         return sub
+
+    def _other_terms(self, idx):
+        """Every term but the objective and the fixed lengths, restricted to frames ``idx``."""
+        return [t.subset(idx) for t in self.constraints + self.soft_terms if t is not self.bone_length_constraint]
+
+    def drop_observations(self, mask) -> "Problem":
+        """The same problem with the observations ``mask`` (F, C, J) bool missing (weight 0)."""
+        mask = np.broadcast_to(np.asarray(mask, dtype=bool), self.confidences.shape)
+        out = Problem(self.skeleton, self.projections, self.keypoints, np.where(mask, 0.0, self.confidences),
+                      self.bone_lengths, constraints=self._other_terms(slice(None)), image_size=self.image_size,
+                      objective=self.objective)
+        out.batched = self.batched
+        return out
 
     def frame(self, index: int) -> "Problem":
         """The single-frame (unbatched) problem of frame ``index``."""
         i = int(index)
-        others = [c.subset(np.array([i])) for c in self.constraints if c is not self.bone_length_constraint]
         return Problem(self.skeleton, self.projections[i], self.keypoints[i], self.confidences[i],
-                       None if self.bone_lengths is None else self.bone_lengths[i], constraints=others,
-                       image_size=self.image_size)
+                       None if self.bone_lengths is None else self.bone_lengths[i],
+                       constraints=self._other_terms(np.array([i])), image_size=self.image_size,
+                       objective=self.objective.subset(np.array([i])))
 
     def __repr__(self) -> str:
-        cons = ", ".join(type(c).__name__ for c in self.constraints) or "none"
+        cons = ", ".join(repr(c) for c in self.constraints) or "none"
+        objective = " + ".join(repr(t) for t in self.objective_terms)
         return (f"Problem({self.n_frames} frame(s), {self.n_cameras} cameras, {self.n_joints} joints, "
-                f"constraints: {cons})")
+                f"objective: {objective}, constraints: {cons})")
+
+
+#: Built-in constraints that make no sense twice in one problem (a repeat would only duplicate rows).
+_ONCE = ("Symmetry", "SharedLengths")
 
 
 def _check_combination(constraints) -> None:
-    """Refuse duplicated or contradictory constraints."""
-    from .constraints import JointAngle
-    seen = {}
+    """Refuse duplicated or contradictory built-in constraints (``Expression`` may repeat freely)."""
+    angles, seen = {}, set()
     for c in constraints:
         if isinstance(c, JointAngle):
-            key = ("JointAngle", tuple(c.ids))
-            if key in seen:
-                other = seen[key]
+            key = tuple(c.ids)
+            other = angles.get(key)
+            if other is not None:
                 lo, hi = max(c.min_deg, other.min_deg), min(c.max_deg, other.max_deg)
                 if lo > hi:
                     raise ProblemError(f"constraints: contradictory JointAngle limits at {c.name}: "
                                        f"{other.min_deg:g}..{other.max_deg:g} and {c.min_deg:g}..{c.max_deg:g} deg")
-            seen[key] = c
-            continue
-        key = type(c).__name__
-        if key in seen:
-            raise ProblemError(f"constraints: {key} given twice; expected each kind once")
-        seen[key] = c
+            angles[key] = c
+        elif type(c).__name__ in _ONCE:
+            if type(c).__name__ in seen:
+                raise ProblemError(f"constraints: {type(c).__name__} given twice; expected it once")
+            seen.add(type(c).__name__)

@@ -1,65 +1,120 @@
-"""The solver interface and the registry that ``st_opt.solve`` dispatches through."""
+"""The solver interface, the registry, and the solving of one problem's frames by one solver.
+
+A solver is a :class:`Solver` subclass registered under a lower-case name
+(:func:`register`). It declares what it can do (constraint classes, objective terms,
+whether it needs fixed lengths, whether frames may be solved in independent blocks),
+the accuracy it promises (``kkt_tolerance``), and its options, as the keyword
+arguments of :meth:`Solver.run` with their defaults. :func:`run` solves a problem's
+frames with one solver and wraps the raw :class:`~st_opt.result.SolverOutput` with the
+shared diagnostics (:func:`diagnose`), the same way for every solver, built-in or not.
+:func:`st_opt.solve` (in :mod:`st_opt.drivers`) is the public entry point above it.
+"""
 
 from __future__ import annotations
 
+import inspect
+import numbers
 import time
 from typing import Any, ClassVar
 
 import numpy as np
 
 from .. import diagnostics
-from .._warnings import Notice, emit
 from .._parallel import check_threads, frame_blocks, single_threaded_blas, thread_map
-from ..exceptions import SolverError, SolverNotFound, UnsupportedError
-from ..formulations.constraints import BoneLengths
+from .._warnings import Notice, emit
+from ..exceptions import ProblemError, SolverError, SolverNotFound, StOptError, UnsupportedError
+from ..formulations.objectives import Algebraic
 from ..result import JointStatus, Result, SolverOutput, Status
 
-__all__ = ["Solver", "register", "get_solver", "available_solvers", "solve", "solvers_supporting"]
+__all__ = ["Solver", "SolverOutput", "register", "get_solver", "available_solvers", "run", "diagnose",
+           "solvers_supporting"]
 
 _REGISTRY: dict[str, type["Solver"]] = {}
+
+
+class _Defaults:
+    """``Solver.defaults``: the options and their defaults, read from the signature of ``run``."""
+
+    def __get__(self, obj, cls):
+        return cls.option_defaults()
 
 
 class Solver:
     """Base class of every solver.
 
-    A subclass sets its ``name``, the constraint classes it supports, whether
-    it needs fixed bone lengths, and its options with their defaults; it
-    implements :meth:`run`, which returns a :class:`~st_opt.result.SolverOutput`
-    for a batched problem. Capabilities are checked before any work starts.
+    A subclass sets its ``name`` and capabilities and implements :meth:`run`, which takes a
+    batched :class:`~st_opt.Problem` and its options as keyword arguments (each with a default:
+    that signature *is* the solver's option list) and returns a
+    :class:`~st_opt.result.SolverOutput`. Capabilities are checked before any work starts;
+    diagnostics are never a solver's business (:func:`diagnose` computes them).
+
+    Attributes
+    ----------
+    name : str
+        The method name (normalised to lower case by :func:`register`).
+    supported_constraints : tuple of classes
+        Constraint classes this solver can enforce.
+    supported_objectives : tuple of classes
+        Objective terms it can minimise (soft terms included); default: the algebraic one only.
+    ignores_constraints : bool
+        True for the unconstrained baselines, which ignore every constraint and objective term by
+        design.
+    requires_bone_lengths : bool
+        Whether the solver needs ``bone_lengths``.
+    parallel_frames : bool
+        Whether blocks of frames may be solved independently on several threads.
+    kkt_tolerance : dict or None
+        ``{"stationarity": s, "feasibility": f}``: the relative KKT residuals the solver promises
+        for every frame it reports usable (see :mod:`st_opt.diagnostics`). A frame measured beyond
+        them is demoted to ``inaccurate``. None for methods that are not KKT solvers.
     """
 
     name: ClassVar[str] = ""
-    #: Constraint classes this solver can enforce.
     supported_constraints: ClassVar[tuple[type, ...]] = ()
-    #: True for the unconstrained baselines, which ignore every constraint by design.
+    supported_objectives: ClassVar[tuple[type, ...]] = (Algebraic,)
     ignores_constraints: ClassVar[bool] = False
-    #: Whether the solver needs ``bone_lengths``.
     requires_bone_lengths: ClassVar[bool] = False
-    #: Whether blocks of frames may be solved independently on several threads.
     parallel_frames: ClassVar[bool] = False
-    #: Options and their defaults.
-    defaults: ClassVar[dict[str, Any]] = {}
+    kkt_tolerance: ClassVar[dict | None] = None
+    defaults = _Defaults()
+
+    @classmethod
+    def option_defaults(cls) -> dict[str, Any]:
+        """The options of :meth:`run` (keyword parameters after ``problem``) and their defaults."""
+        params = list(inspect.signature(cls.run).parameters.values())[2:]
+        return {p.name: p.default for p in params
+                if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.default is not p.empty}
 
     def check(self, problem) -> None:
         """Refuse a problem this solver cannot handle, naming the solvers that can."""
-        if self.requires_bone_lengths and problem.bone_lengths is None:
+        with_lengths = problem.bone_lengths is not None
+        constraints = tuple(dict.fromkeys(type(c) for c in problem.constraints))
+        objectives = tuple(dict.fromkeys(type(t) for t in problem.objective_terms))
+        if self.requires_bone_lengths and not with_lengths:
             raise UnsupportedError(
-                f"method {self.name!r}: needs fixed bone lengths (pass bone_lengths=); "
-                f"without them use one of {solvers_supporting(())}")
+                f"method {self.name!r}: needs fixed bone lengths (pass bone_lengths=); without them use one of "
+                f"{solvers_supporting(constraints, objectives, with_lengths=False)}")
+        if self.ignores_constraints:
+            return
         for c in problem.constraints:
-            if not self.ignores_constraints and not isinstance(c, self.supported_constraints):
-                kinds = tuple({type(k) for k in problem.constraints})
+            if not isinstance(c, self.supported_constraints):
                 raise UnsupportedError(
-                    f"method {self.name!r}: does not support the constraint {type(c).__name__}; "
-                    f"use one of {solvers_supporting(kinds)}")
+                    f"method {self.name!r}: does not support the constraint {c!r}; use one of "
+                    f"{solvers_supporting(constraints, objectives, with_lengths)}")
+        for t in problem.objective_terms:
+            if not isinstance(t, self.supported_objectives):
+                raise UnsupportedError(
+                    f"method {self.name!r}: does not support the objective term {t!r}; use one of "
+                    f"{solvers_supporting(constraints, objectives, with_lengths)}")
 
     def options(self, given: dict[str, Any]) -> dict[str, Any]:
         """Merge the given options with the defaults, refusing unknown names."""
-        unknown = sorted(set(given) - set(self.defaults))
+        defaults = self.option_defaults()
+        unknown = sorted(set(given) - set(defaults))
         if unknown:
             raise UnsupportedError(
-                f"method {self.name!r}: unknown option(s) {unknown}; expected some of {sorted(self.defaults)}")
-        opts = dict(self.defaults)
+                f"method {self.name!r}: unknown option(s) {unknown}; expected some of {sorted(defaults)}")
+        opts = dict(defaults)
         opts.update(given)
         return opts
 
@@ -67,10 +122,39 @@ class Solver:
         raise NotImplementedError
 
 
-def register(cls: type[Solver]) -> type[Solver]:
-    """Class decorator adding a solver to the registry under ``cls.name``."""
-    _REGISTRY[cls.name] = cls
-    return cls
+def _check_tolerance(cls):
+    tol = cls.kkt_tolerance
+    if tol is None:
+        return
+    if not isinstance(tol, dict) or set(tol) != {"stationarity", "feasibility"}:
+        raise StOptError(f"register: {cls.__name__}.kkt_tolerance: expected None or a dict with the keys "
+                         f"'stationarity' and 'feasibility', got {tol!r}")
+    for k, v in tol.items():
+        if isinstance(v, bool) or not isinstance(v, numbers.Real) or not 0 < v < np.inf:
+            raise StOptError(f"register: {cls.__name__}.kkt_tolerance[{k!r}]: expected a positive number, got {v!r}")
+
+
+def register(cls: type[Solver] | None = None, *, replace: bool = False):
+    """Add a solver class to the registry under ``cls.name`` (lower-cased).
+
+    Use as a decorator, ``@register`` or ``@register(replace=True)``. A name already taken by
+    another class raises :class:`~st_opt.StOptError` unless ``replace=True``.
+    """
+    def add(c):
+        if not (isinstance(c, type) and issubclass(c, Solver)):
+            raise StOptError(f"register: expected a subclass of st_opt.Solver, got {c!r}")
+        if not isinstance(c.name, str) or not c.name.strip():
+            raise StOptError(f"register: {c.__name__}.name: expected a non-empty method name, got {c.name!r}")
+        _check_tolerance(c)
+        key = c.name.strip().lower()
+        taken = _REGISTRY.get(key)
+        if taken is not None and taken is not c and not replace:
+            raise StOptError(f"register: the method name {key!r} is taken by {taken.__module__}.{taken.__qualname__}; "
+                             f"pass replace=True to replace it")
+        c.name = key
+        _REGISTRY[key] = c
+        return c
+    return add(cls) if cls is not None else add
 
 
 def available_solvers() -> list[str]:
@@ -80,90 +164,96 @@ def available_solvers() -> list[str]:
 
 def get_solver(method: str) -> Solver:
     """An instance of the solver registered as ``method`` (case-insensitive)."""
-    key = str(method).lower()
+    key = str(method).strip().lower()
     if key not in _REGISTRY:
         raise SolverNotFound(f"method: unknown method {method!r}; expected one of {available_solvers()}")
     return _REGISTRY[key]()
 
 
-def solvers_supporting(kinds: tuple[type, ...]) -> list[str]:
-    """Methods able to handle every constraint class in ``kinds``."""
+def solvers_supporting(constraints=(), objectives=(), with_lengths: bool = False) -> list[str]:
+    """Methods able to handle every constraint class in ``constraints`` and every objective term class in
+    ``objectives`` (and, unless ``with_lengths``, a problem without fixed bone lengths)."""
     out = []
     for name, cls in sorted(_REGISTRY.items()):
-        if cls.ignores_constraints and kinds:
+        if cls.requires_bone_lengths and not with_lengths:
             continue
-        if all(issubclass(k, cls.supported_constraints) for k in kinds) and not cls.requires_bone_lengths:
-            out.append(name)
+        if cls.ignores_constraints:
+            if constraints or any(not issubclass(k, Algebraic) for k in objectives):
+                continue
+        elif not (all(issubclass(k, cls.supported_constraints) for k in constraints)
+                  and all(issubclass(k, cls.supported_objectives) for k in objectives)):
+            continue
+        out.append(name)
     return out
 
 
-def solve(problem, method: str = "st", threads: int | None = None, robust=None, **options) -> Result:
-    """Solve ``problem`` with ``method``.
+def run(problem, method: str, threads: int | None = None, collect: list | None = None, **options) -> Result:
+    """Solve the frames of ``problem`` with one solver and diagnose them (the batched form).
 
-    Parameters
-    ----------
-    problem : Problem
-    method : str
-        One of :func:`available_solvers` (``"dlt"``, ``"ls"``, ``"st"``, ...).
-    threads : int, optional
-        Threads for blocks of frames (vectorised methods only); default: the
-        core count, or ``ST_OPT_THREADS``. Results do not depend on it.
-    robust : bool or float, optional
-        Reject outlier observations by re-projection gating and re-solve
-        (:mod:`st_opt.robust`); a number sets the threshold in pixels.
-    **options
-        Method options; an unknown option raises :class:`~st_opt.UnsupportedError`.
-
-    Returns
-    -------
-    Result
-        With the frame axis when the problem is batched.
+    The solvers-level step under :func:`st_opt.solve`: blocks of frames on threads (for
+    solvers with ``parallel_frames``), BLAS on one thread meanwhile, the shared diagnostics,
+    and the notices of every block merged and warned once on the calling thread (or, with
+    ``collect``, a list, appended to it for the caller to emit).
     """
     from ..formulations.problem import Problem
-    from ..exceptions import ProblemError
     if not isinstance(problem, Problem):
         raise ProblemError(f"problem: expected a st_opt.Problem, got {type(problem).__name__}")
     solver = get_solver(method)
     solver.check(problem)
     opts = solver.options(options)
     n_threads = check_threads(threads)
-    if robust is not None and robust is not False:
-        from ..robust import solve_robust
-        return solve_robust(problem, method, threshold=None if robust is True else robust, threads=threads, **opts)
     blocks = frame_blocks(problem.n_frames, n_threads) if solver.parallel_frames else [slice(0, problem.n_frames)]
     parts = [problem] if len(blocks) == 1 else [problem.subset(b) for b in blocks]
     with single_threaded_blas():
         start = time.perf_counter()
         outs = thread_map(lambda p: solver.run(p, **opts), parts, n_threads)
         elapsed = time.perf_counter() - start
-        diagnosed = thread_map(lambda po: diagnose(po[0], solver.name, po[1], with_notices=True),
+        diagnosed = thread_map(lambda po: diagnose(po[0], solver, po[1], with_notices=True),
                                list(zip(parts, outs)), n_threads)
     results = [r for r, _ in diagnosed]
     # Warnings are emitted here, on the caller's thread, once for the whole call (true totals).
     notices = []
     for block, out, (_, diag_notices) in zip(blocks, outs, diagnosed):
         notices += [n.shifted(block.start) for n in list(out.notices) + diag_notices]
-    emit(notices, problem.n_frames)
+    if collect is None:
+        emit(notices, problem.n_frames)
+    else:
+        collect.extend(notices)
     res = results[0] if len(results) == 1 else Result.concatenate(results)
     res.solve_time = elapsed
-    return res if problem.batched else res.squeezed()
+    return res
 
 
-def diagnose(problem, name: str, out: SolverOutput, with_notices: bool = False):
+def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
     """Wrap a solver's raw output with the shared diagnostics (batched form).
 
     Frames are flagged here, the same way for every solver: a frame with no joint
     that two views observe is ``DEGENERATE``; a frame whose well-observed joints are
     not all finite is ``NUMERICAL_ERROR``; both become NaN. A usable frame with
     under-observed joints becomes ``PARTIAL``, one with a joint whose views are nearly
-    parallel ``ILL_CONDITIONED`` (see ``Result.joint_status``).
+    parallel ``ILL_CONDITIONED`` (see ``Result.joint_status``). A joint that lies behind a
+    camera observing it is ``behind_camera`` and its frame ``INACCURATE`` (``st_opt.solve``
+    re-solves such frames without those views). A frame its solver reports usable whose
+    measured KKT residuals exceed the solver's ``kkt_tolerance`` becomes ``INACCURATE``.
 
-    Returns the :class:`Result`; with ``with_notices``, ``(result, notices)``: the warnings
-    about its frames, for the caller to merge and emit (see :mod:`st_opt._warnings`).
-    Without it, the notices (the solver's and these) are emitted here.
+    Parameters
+    ----------
+    problem : Problem
+    solver : Solver or str
+        The solver (or its registered name) that produced ``out``.
+    out : SolverOutput
+    with_notices : bool
+        Return ``(result, notices)``: the warnings about its frames, for the caller to merge
+        and emit (see :mod:`st_opt._warnings`). Without it, the notices (the solver's and
+        these) are emitted here.
     """
+    solver = get_solver(solver) if isinstance(solver, str) else solver
+    name = solver.name
     F = problem.n_frames
     joints = np.array(out.joints, dtype=float)
+    if joints.shape != (F, problem.n_joints, 3):
+        raise SolverError(f"method {name!r}: returned joints of shape {joints.shape}, expected "
+                          f"{(F, problem.n_joints, 3)}")
     status = Status.array(out.status)
     if status.shape != (F,):
         raise SolverError(f"method {name!r}: returned {status.shape[0]} statuses for {F} frames")
@@ -183,14 +273,19 @@ def diagnose(problem, name: str, out: SolverOutput, with_notices: bool = False):
     status[partial] = Status.PARTIAL
     ill_frames = ill.any(axis=1) & ~degenerate & ~broken & ok
     status[ill_frames] = Status.ILL_CONDITIONED
+    behind = diagnostics.behind_cameras(problem, joints).any(axis=1)                # (F, J)
+    joint_status = np.where(behind, JointStatus.BEHIND_CAMERA.value, joint_status)
+    behind_frames = behind.any(axis=1) & np.array([s.ok or s is Status.ILL_CONDITIONED for s in status])
+    status[behind_frames] = Status.INACCURATE
+
     notices = []
+    names = problem.skeleton.names
     if degenerate.any():
         notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no joint seen by two views (frames "
                               f"{{frames}}); they are NaN and flagged 'degenerate'", np.flatnonzero(degenerate)))
     if broken.any():
         notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no usable solution (frames {{frames}}); "
                               f"they are NaN and flagged in Result.status", np.flatnonzero(broken)))
-    names = problem.skeleton.names
     if ill_frames.any():
         rows = np.flatnonzero(ill_frames)
         notices.append(Notice(f"method {name!r}: {{count}} frame(s) have joints whose views are nearly parallel "
@@ -203,12 +298,28 @@ def diagnose(problem, name: str, out: SolverOutput, with_notices: bool = False):
                               f"(first: joint {{first}}, frame {{first_frame}}; frames {{frames}}); they are flagged "
                               f"'partial', see Result.joint_status", rows,
                               labels=[repr(names[int(np.argmax(~determined[f]))]) for f in rows]))
+    if behind_frames.any():
+        rows = np.flatnonzero(behind_frames)
+        notices.append(Notice(f"method {name!r}: {{count}} frame(s) place a joint behind a camera that observes it "
+                              f"(first: joint {{first}}, frame {{first_frame}}; frames {{frames}}); they are flagged "
+                              f"'inaccurate', see Result.joint_status", rows,
+                              labels=[repr(names[int(np.argmax(behind[f]))]) for f in rows]))
+
     with np.errstate(invalid="ignore"):
         objective, reproj = diagnostics.objective_and_reprojection(problem, joints)
         kkt = diagnostics.kkt(problem, joints, out.multipliers if out.kkt_multipliers else None,
                               shared=out.extras.get("shared_lengths"))
+    inaccurate = _beyond_tolerance(solver, kkt, status)
+    if inaccurate.any():
+        tol = solver.kkt_tolerance
+        status[inaccurate] = Status.INACCURATE
+        notices.append(Notice(f"method {name!r}: {{count}} of {{total}} frame(s) reported usable have KKT residuals "
+                              f"beyond the method's declared tolerance (stationarity {tol['stationarity']:g}, "
+                              f"relative feasibility {tol['feasibility']:g}; frames {{frames}}); they are flagged "
+                              f"'inaccurate'", np.flatnonzero(inaccurate)))
     lower = np.full(F, np.nan) if out.lower_bound is None else np.asarray(out.lower_bound, dtype=float)
-    cert = np.zeros(F, dtype=bool) if out.certified is None else np.asarray(out.certified, dtype=bool)
+    cert = np.zeros(F, dtype=bool) if out.certified is None else np.asarray(out.certified, dtype=bool).copy()
+    cert &= np.array([s.ok or s is Status.ILL_CONDITIONED for s in status])   # demoted frames lose it
     result = Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
                     iterations=np.broadcast_to(np.asarray(out.iterations, dtype=int), (F,)).copy(),
                     solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
@@ -217,3 +328,17 @@ def diagnose(problem, name: str, out: SolverOutput, with_notices: bool = False):
         return result, notices
     emit(list(out.notices) + notices, F)
     return result
+
+
+def _beyond_tolerance(solver, kkt, status) -> np.ndarray:
+    """Frames reported usable whose measured residuals exceed the solver's declared ``kkt_tolerance``."""
+    F = len(status)
+    tol = solver.kkt_tolerance
+    usable = np.array([s.ok for s in status], dtype=bool)
+    if tol is None or not usable.any():
+        return np.zeros(F, dtype=bool)
+    with np.errstate(invalid="ignore"):
+        stat = np.asarray(kkt.stationarity, dtype=float)
+        feas = np.asarray(kkt.relative_feasibility, dtype=float)
+        bad = ~(stat <= tol["stationarity"]) | ~(feas <= tol["feasibility"])     # NaN counts as beyond
+    return usable & bad

@@ -101,7 +101,6 @@ class StructuralTriangulation(Solver):
     supported_constraints = (BoneLengths,)
     requires_bone_lengths = True
     parallel_frames = True
-    defaults = {"n_steps": 3, "interpolation": "length", "fallback": "newton"}
 
     def run(self, problem, n_steps=3, interpolation="length", fallback="newton") -> SolverOutput:
         if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:

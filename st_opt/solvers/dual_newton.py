@@ -70,9 +70,9 @@ class DualNewton(Solver):
 
     name = "newton"
     supported_constraints = (BoneLengths,)
+    kkt_tolerance = {"stationarity": 1e-6, "feasibility": 1e-6}
     requires_bone_lengths = True
     parallel_frames = True
-    defaults = {"tol": 1e-10, "gap_tol": 1e-9, "max_iterations": 50, "fallback": "ipopt"}
 
     def run(self, problem, tol=1e-10, gap_tol=1e-9, max_iterations=50, fallback="ipopt") -> SolverOutput:
         if fallback not in ("ipopt", "none"):

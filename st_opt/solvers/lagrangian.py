@@ -119,8 +119,7 @@ class LagrangianIteration(Solver):
     supported_constraints = (BoneLengths,)
     requires_bone_lengths = True
     parallel_frames = True
-    defaults = {"max_iterations": 50000, "tol": 1e-8, "feasibility_tol": 1e-9, "primal_step": 1.0,
-                "dual_step": 0.1, "start": "b0"}
+    kkt_tolerance = {"stationarity": 1e-6, "feasibility": 1e-6}
 
     def run(self, problem, max_iterations=50000, tol=1e-8, feasibility_tol=1e-9, primal_step=1.0,
             dual_step=0.1, start="b0") -> SolverOutput:

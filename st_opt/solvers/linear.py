@@ -45,7 +45,6 @@ class DLT(Solver):
     name = "dlt"
     ignores_constraints = True
     parallel_frames = True
-    defaults = {"normalize": True}
 
     def run(self, problem, normalize=True) -> SolverOutput:
         P = problem.projections

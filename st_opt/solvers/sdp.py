@@ -183,7 +183,6 @@ class ShorRelaxation(Solver):
     supported_constraints = (BoneLengths,)
     requires_bone_lengths = True
     parallel_frames = False          # one cached cvxpy problem, solved frame after frame
-    defaults = {"solver": "clarabel", "solver_options": None, "rank_tol": 1e-6, "gap_tol": 1e-6}
 
     def run(self, problem, solver="clarabel", solver_options=None, rank_tol=1e-6, gap_tol=1e-6) -> SolverOutput:
         key = str(solver).lower()

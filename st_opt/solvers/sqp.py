@@ -99,9 +99,11 @@ import numpy as np
 import scipy.sparse as sp
 
 from ..exceptions import ProblemError
-from ..formulations.constraints import (BoneLengthPrior, BoneLengths, JointAngle, SharedLengths, Symmetry)
+from ..formulations.constraints import Constraint
+from ..formulations.terms import ObjectiveTerm
 from .._warnings import Notice
 from ..result import SolverOutput, Status
+from ._shared import length_scales, objective_scales, row_scales, warm_start_point
 from .base import Solver, register
 
 __all__ = ["SQPSolver", "QP_STATUS_MAP"]
@@ -137,9 +139,10 @@ _MIN_STEP = 1e-10
 class SQPSolver(Solver):
     """``sqp``: SQP with exact Hessians, an l1-merit line search and OSQP for the QPs.
 
-    Supports ``BoneLengths``, ``Symmetry``, ``JointAngle``, ``BoneLengthPrior`` and
-    ``SharedLengths`` (one QP over the whole sequence), single-frame and multi-frame.
-    See the module documentation for the method.
+    Supports every constraint and every objective term (their derivatives and Lagrangian Hessians
+    come from their expressions), single-frame and multi-frame; terms with variables shared by all
+    frames (``SharedLengths``) make one QP over the whole sequence. See the module documentation
+    for the method.
 
     Options
     -------
@@ -154,9 +157,9 @@ class SQPSolver(Solver):
     """
 
     name = "sqp"
-    supported_constraints = (BoneLengths, Symmetry, JointAngle, BoneLengthPrior, SharedLengths)
-    requires_bone_lengths = False
-    defaults = {"max_iterations": 50, "tol": 1e-9, "warm_start": "st", "qp_max_iterations": 4000}
+    supported_constraints = (Constraint,)
+    supported_objectives = (ObjectiveTerm,)
+    kkt_tolerance = {"stationarity": 1e-6, "feasibility": 1e-6}
 
     def run(self, problem, max_iterations=50, tol=1e-9, warm_start="st", qp_max_iterations=4000) -> SolverOutput:
         _check_count(max_iterations, "max_iterations")
@@ -165,7 +168,6 @@ class SQPSolver(Solver):
             raise ProblemError(f"tol: expected a number in (0, 1), got {tol!r}")
         if warm_start not in ("st", "ls"):
             raise ProblemError(f"warm_start: expected 'st' or 'ls', got {warm_start!r}")
-        from .ipopt import warm_start_point
         start, shared0 = warm_start_point(problem, warm_start)
         model = _Model(problem, start, shared0)
         iteration = _SQP(model, float(tol), int(max_iterations), int(qp_max_iterations))
@@ -180,93 +182,65 @@ def _check_count(value, name):
 # -- the model: values, derivatives and Hessians in joint coordinates ----------------------------
 
 class _Model:
-    """Objective, constraints and their derivatives for any subset of a problem's frames.
+    """Objective, constraints and their derivatives for any subset of a problem's frames, all derived
+    from the problem's terms (nothing here knows a constraint class).
 
     Joint arrays are (F', J, 3); stacked residuals (F', m) in constraint order; Jacobians
     (F', m, 3J) with joint-major columns ``3*i + axis``; shared variables (s,).
     """
 
     def __init__(self, problem, start, shared0):
+        from ..diagnostics import gradient_scale
         self.problem = problem
-        self.skeleton = skel = problem.skeleton
-        red = problem.reduced
-        self.H, self.Xhat = red.H, red.joint_minimisers
-        self.beta_scale = np.max(np.abs(red.beta), axis=(1, 2))          # (F,) floor of the gradient scale
-        self.hard = [c for c in problem.constraints if not c.soft]
-        self.soft = [c for c in problem.constraints if c.soft]
-        sizes = [c.size() for c in self.hard]
+        self.skeleton = problem.skeleton
+        self.constraints = list(problem.constraints)
+        self.objective_terms = list(problem.objective_terms)
+        sizes = [c.size() for c in self.constraints]
         self.slices = []
         offset = 0
         for size in sizes:
             self.slices.append(slice(offset, offset + size))
             offset += size
         self.m = offset
-        self.J = skel.n_joints
+        self.J = problem.n_joints
         self.n = 3 * self.J
-        self.n_shared = sum(c.shared_size() for c in problem.constraints)
-        lo = [c.bounds()[0] for c in self.hard]
-        hi = [c.bounds()[1] for c in self.hard]
+        self.n_shared = sum(t.shared_size() for t in problem.terms)
+        lo = [c.bounds()[0] for c in self.constraints]
+        hi = [c.bounds()[1] for c in self.constraints]
         self.lower = np.concatenate(lo) if lo else np.zeros(0)
         self.upper = np.concatenate(hi) if hi else np.zeros(0)
         self.equality = self.lower == self.upper
-        # Bone-Laplacian coupling: C[(i, k), j] = S_ji S_jk, so that sum_j S_ji S_jk K_j is one matmul.
-        S = skel.incidence()
-        self._coupling = np.einsum("ji,jk->ikj", S, S).reshape(self.J * self.J, skel.n_bones)
-        # Scales: row scales from the constraints' CasADi scaling at the start, a length scale and a
-        # curvature scale per frame (as ipopt's).
-        F = problem.n_frames
-        rows = [np.broadcast_to(c.casadi_multiplier_scale(start, shared0), (F, c.size())) for c in self.hard]
-        r = np.concatenate(rows, axis=1) if rows else np.zeros((F, 0))
-        self.row_scale = np.where(np.isfinite(r) & (r > 0), r, 1.0)
-        L = problem.bone_lengths
-        lengths = L if L is not None else skel.bone_lengths(start)
-        ell = np.median(lengths, axis=1)
-        self.ell = np.where(np.isfinite(ell) & (ell > 0), ell, 100.0)
-        fscale = np.einsum("fjaa->f", self.H) / (3.0 * self.J) * self.ell**2
-        self.fscale = np.where(np.isfinite(fscale) & (fscale > 0), fscale, 1.0)
+        self.gradient_scale = gradient_scale(problem, start)               # (F,) of relative stationarity
+        # Scales (shared with ipopt): a length scale and a curvature scale per frame, row scales per row.
+        self.ell = length_scales(problem, start)
+        self.fscale = objective_scales(problem, start, self.ell)
+        rows = row_scales(problem, start, shared0, self.ell)
+        self.row_scale = np.concatenate(rows, axis=1) if rows else np.zeros((problem.n_frames, 0))
 
-    # constraint objects restricted to frames
-    def _constraints(self, idx, which):
-        if idx is None:
-            return which
-        return [c.subset(idx) for c in which]
-
-    def _frames(self, arr, idx):
-        return arr if idx is None else arr[idx]
+    def _terms(self, idx, which):
+        return which if idx is None else [t.subset(idx) for t in which]
 
     def objective(self, X, idx=None):
-        """:math:`(f - f_{\\min}) + s` per frame, shape (F',) (the constant dropped, for precision)."""
-        e = X - self._frames(self.Xhat, idx)
-        out = np.einsum("fja,fjab,fjb->f", e, self._frames(self.H, idx), e)
-        for c in self._constraints(idx, self.soft):
-            out = out + c.value(X)
-        return out
+        """The objective up to a constant per frame (each term's ``relative_value``), shape (F',)."""
+        return sum(t.relative_value(X) for t in self._terms(idx, self.objective_terms))
 
     def gradient(self, X, idx=None):
-        """:math:`\\nabla (f + s)`, shape (F', 3J)."""
-        e = X - self._frames(self.Xhat, idx)
-        g = 2.0 * np.matmul(self._frames(self.H, idx), e[..., None])[..., 0]
-        for c in self._constraints(idx, self.soft):
-            g = g + c.gradient(X)
-        return g.reshape(X.shape[0], self.n)
+        """Gradient of the objective, shape (F', 3J)."""
+        return sum(t.gradient(X) for t in self._terms(idx, self.objective_terms)).reshape(X.shape[0], self.n)
 
     def residual(self, X, idx=None, shared=None):
         F = X.shape[0]
-        parts = [c.residual(X, shared if c.shared_size() else None) for c in self._constraints(idx, self.hard)]
+        parts = [c.residual(X, shared if c.shared_size() else None) for c in self._terms(idx, self.constraints)]
         return np.concatenate(parts, axis=1) if parts else np.zeros((F, 0))
 
     def jacobian(self, X, idx=None, shared=None):
         """Jacobians with respect to the joints (F', m, 3J) and the shared variables (F', m, s)."""
         F = X.shape[0]
         jx, js = [], []
-        for c in self._constraints(idx, self.hard):
+        for c in self._terms(idx, self.constraints):
             sh = shared if c.shared_size() else None
             jx.append(c.jacobian(X, sh).reshape(F, c.size(), self.n))
-            if self.n_shared:
-                block = np.zeros((F, c.size(), self.n_shared))
-                if c.shared_size():          # one shared block in the supported classes
-                    block[:] = c.shared_jacobian(X, sh)
-                js.append(block)
+            js.append(c.shared_jacobian(X, sh) if c.shared_size() else np.zeros((F, c.size(), self.n_shared)))
         jx = np.concatenate(jx, axis=1) if jx else np.zeros((F, 0, self.n))
         js = np.concatenate(js, axis=1) if js else np.zeros((F, self.m, self.n_shared))
         return jx, js
@@ -275,114 +249,57 @@ class _Model:
         """Per-row violation of the bounds (>= 0), shape like ``c``."""
         return np.maximum(np.maximum(self.lower - c, c - self.upper), 0.0)
 
-    def hessian(self, X, mu, idx=None):
-        """:math:`\\nabla^2_{XX} \\mathcal L` (F', 3J, 3J) and the diagonal of
-        :math:`\\nabla^2_{ss} \\mathcal L` per frame (F', s), for multipliers ``mu`` (F', m)."""
-        F, J = X.shape[:2]
-        skel = self.skeleton
-        W = np.zeros((F, J, 3, J, 3))
-        jj = np.arange(J)
-        W[:, jj, :, jj, :] = 2.0 * np.swapaxes(self._frames(self.H, idx), 0, 1)
-        bone_coef = np.zeros((F, skel.n_bones))            # multiples of I_3 on each bone
-        bone_blocks = None                                 # full 3x3 blocks on each bone (the prior)
-        Wss = np.zeros((F, self.n_shared))
-        cons = self._constraints(idx, self.hard)
-        for c, sl in zip(cons, self.slices):
-            m = mu[:, sl]
-            if isinstance(c, (BoneLengths, SharedLengths)):
-                bone_coef += 2.0 * m                        # d2/db2 (|b|^2 - L^2) = 2 I
-                if isinstance(c, SharedLengths):
-                    Wss += -2.0 * m                         # d2/dl2 (|b|^2 - l^2) = -2
-            elif isinstance(c, Symmetry):
-                np.add.at(bone_coef, (slice(None), c.pairs[:, 0]), 2.0 * m)
-                np.add.at(bone_coef, (slice(None), c.pairs[:, 1]), -2.0 * m)
-            elif isinstance(c, JointAngle):
-                H9 = _angle_hessian(X, c.ids) * m[:, 0, None, None]     # (F, 9, 9)
-                for p, a in enumerate(c.ids):
-                    for q, b in enumerate(c.ids):
-                        W[:, a, :, b, :] += H9[:, 3 * p:3 * p + 3, 3 * q:3 * q + 3]
-            else:                                           # pragma: no cover - guarded by supported_constraints
-                raise ProblemError(f"sqp: no Hessian for {type(c).__name__}")
-        for c in self._constraints(idx, self.soft):
-            K = _prior_hessian(skel, X, c)
-            bone_blocks = K if bone_blocks is None else bone_blocks + K
-        blocks = bone_coef[..., None, None] * np.eye(3)
-        if bone_blocks is not None:
-            blocks = blocks + bone_blocks
-        lap = np.matmul(self._coupling, blocks.reshape(F, skel.n_bones, 9)).reshape(F, J, J, 3, 3)
-        W += lap.transpose(0, 1, 3, 2, 4)
-        W = W.reshape(F, self.n, self.n)
-        return 0.5 * (W + W.transpose(0, 2, 1)), Wss
+    def hessian(self, X, mu, idx=None, shared=None):
+        """The Hessian of the Lagrangian :math:`f + \\mu^T c`: blocks ``xx`` (F', 3J, 3J), ``xs``
+        (F', 3J, s) and ``ss`` (F', s, s), for multipliers ``mu`` (F', m)."""
+        F = X.shape[0]
+        W = sum(t.hessian(X) for t in self._terms(idx, self.objective_terms))
+        Wxs, Wss = np.zeros((F, self.n, self.n_shared)), np.zeros((F, self.n_shared, self.n_shared))
+        for c, sl in zip(self._terms(idx, self.constraints), self.slices):
+            xx, xs, ss = c.lagrangian_hessian(X, mu[:, sl], shared if c.shared_size() else None)
+            W = W + xx
+            if c.shared_size():
+                Wxs, Wss = Wxs + xs, Wss + ss
+        return 0.5 * (W + W.transpose(0, 2, 1)), Wxs, Wss
 
-    def touched(self):
-        """Which joints (m, J) and shared variables (m, s) each row depends on: the Jacobian's
-        structural non-zeros, read at a generic (random, fixed-seed) point."""
-        rng = np.random.default_rng(12345)
-        X = rng.normal(scale=300.0, size=(1, self.J, 3))
-        shared = rng.uniform(200.0, 400.0, size=self.n_shared) if self.n_shared else None
-        jx, js = self.jacobian(X, np.array([0]), shared)
-        return (np.abs(jx[0].reshape(self.m, self.J, 3)).max(axis=-1) > 0), np.abs(js[0]) > 0
+    def patterns(self):
+        """Structural non-zeros, from the terms' derived sparsity: which coordinates (m, 3J) and shared
+        variables (m, s) each row depends on, and the Lagrangian Hessian's blocks (3J, 3J), (3J, s), (s, s)."""
+        n, s = self.n, self.n_shared
+        ax, ash = np.zeros((self.m, n), dtype=bool), np.zeros((self.m, s), dtype=bool)
+        hxx, hxs, hss = np.zeros((n, n), dtype=bool), np.zeros((n, s), dtype=bool), np.zeros((s, s), dtype=bool)
+
+        def mark(target, pattern):
+            rows, cols, _ = pattern
+            target[rows, cols] = True
+        for t in self.objective_terms:
+            hess = t.compiled().hessians.patterns
+            mark(hxx, hess[0])
+            if t.shared_size():
+                mark(hxs, hess[1])
+                mark(hss, hess[2])
+        for c, sl in zip(self.constraints, self.slices):
+            jac, hess = c.compiled().jacobians.patterns, c.compiled().hessians.patterns
+            mark(ax[sl], jac[0])
+            mark(hxx, hess[0])
+            if c.shared_size():
+                mark(ash[sl], jac[1])
+                mark(hxs, hess[1])
+                mark(hss, hess[2])
+        return ax, ash, hxx, hxs, hss
 
     def least_squares_multipliers(self, X, g, jx, c, idx=None):
         """Multipliers minimising the stationarity residual over the equalities and the inequalities
-        within 1e-6 (scaled) of a bound or beyond it; wrong-signed inequality ones are set to 0."""
-        r = self._frames(self.row_scale, idx)
+        within 1e-6 (scaled) of a bound or beyond it (:func:`st_opt.diagnostics.least_squares_multipliers`);
+        wrong-signed inequality ones are set to 0."""
+        from ..diagnostics import least_squares_multipliers
+        r = self.row_scale if idx is None else self.row_scale[idx]
         sc = r * c
-        lo, hi = r * self.lower, r * self.upper
-        at_hi = sc >= hi - 1e-6
-        at_lo = sc <= lo + 1e-6
-        act = self.equality[None] | at_hi | at_lo
-        Ja = jx * (r * act)[..., None]
-        G = np.matmul(Ja, Ja.transpose(0, 2, 1))
-        diag = np.einsum("fii->fi", G)
-        G[:, np.arange(self.m), np.arange(self.m)] += np.where(act, 1e-12 * (diag.max(axis=1, keepdims=True) + 1e-300), 1.0)
-        mu_r = -np.linalg.solve(G, np.matmul(Ja, g[..., None]))[..., 0] * act
-        ineq = ~self.equality[None]
-        mu_r = np.where(ineq & at_hi & ~at_lo, np.maximum(mu_r, 0.0), mu_r)
-        mu_r = np.where(ineq & at_lo & ~at_hi, np.minimum(mu_r, 0.0), mu_r)
-        return mu_r * r
-
-
-def _angle_hessian(X, ids):
-    r"""Hessian of :math:`\cos\theta = \hat u \cdot \hat v` (u = x_a - x_b, v = x_c - x_b) with
-    respect to :math:`(x_a, x_b, x_c)`, shape (F, 9, 9).
-
-    With :math:`g_u = (\hat v - \cos\theta\, \hat u)/\|u\|` and :math:`P_u = I - \hat u \hat u^T`:
-    :math:`\partial^2_{uu} = -(\hat u g_u^T + g_u \hat u^T)/\|u\| - \cos\theta\, P_u/\|u\|^2`,
-    :math:`\partial^2_{uv} = (I - \hat u\hat u^T - \hat v \hat v^T + \cos\theta\, \hat u \hat v^T)/(\|u\|\|v\|)`,
-    and symmetrically for v; then :math:`T^T (\cdot) T` with :math:`(u, v) = T (x_a, x_b, x_c)`.
-    """
-    a, b, c = ids
-    u, v = X[:, a] - X[:, b], X[:, c] - X[:, b]
-    nu = np.linalg.norm(u, axis=-1)[:, None, None]
-    nv = np.linalg.norm(v, axis=-1)[:, None, None]
-    uh, vh = u / nu[..., 0], v / nv[..., 0]
-    cos = np.einsum("fa,fa->f", uh, vh)[:, None, None]
-    gu, gv = (vh - cos[..., 0] * uh) / nu[..., 0], (uh - cos[..., 0] * vh) / nv[..., 0]
-    I = np.eye(3)
-    outer = lambda p, q: p[:, :, None] * q[:, None, :]
-    Huu = -(outer(uh, gu) + outer(gu, uh)) / nu - cos * (I - outer(uh, uh)) / nu**2
-    Hvv = -(outer(vh, gv) + outer(gv, vh)) / nv - cos * (I - outer(vh, vh)) / nv**2
-    Huv = (I - outer(uh, uh) - outer(vh, vh) + cos * outer(uh, vh)) / (nu * nv)
-    H6 = np.concatenate([np.concatenate([Huu, Huv], axis=2), np.concatenate([Huv.transpose(0, 2, 1), Hvv], axis=2)],
-                        axis=1)
-    T = np.zeros((6, 9))
-    T[0:3, 0:3] = I
-    T[0:3, 3:6] = -I
-    T[3:6, 3:6] = -I
-    T[3:6, 6:9] = I
-    return T.T @ H6 @ T
-
-
-def _prior_hessian(skel, X, prior):
-    r"""Per-bone Hessian blocks (F, J-1, 3, 3) of the prior :math:`\kappa \sum_j ((\|b_j\| - \mu_j)/\sigma_j)^2`:
-    :math:`\frac{2\kappa}{\sigma_j^2}\left[\hat b \hat b^T + (1 - \mu_j/\|b_j\|)(I - \hat b \hat b^T)\right]`."""
-    b = skel.bone_vectors(X)
-    L = np.linalg.norm(b, axis=-1)
-    bh = b / L[..., None]
-    bb = bh[..., :, None] * bh[..., None, :]
-    coef = 2.0 * prior.kappa[:, None] / prior.sigma**2
-    return coef[..., None, None] * (bb + (1.0 - prior.lengths / L)[..., None, None] * (np.eye(3) - bb))
+        at_hi = sc >= r * self.upper - 1e-6
+        at_lo = sc <= r * self.lower + 1e-6
+        equality = np.broadcast_to(self.equality, c.shape)
+        sign = np.where(equality | (at_hi & at_lo), 0.0, np.where(at_hi, 1.0, -1.0))
+        return least_squares_multipliers(g, jx, equality | at_hi | at_lo, sign)
 
 
 # -- sparsity patterns -----------------------------------------------------------------------------
@@ -406,20 +323,15 @@ class _Pattern:
 
 
 def _frame_patterns(model):
-    """Per-frame patterns: the upper triangle of W (+ the augmentation) and the Jacobian rows."""
-    J, n, m = model.J, model.n, model.m
-    tj, ts = model.touched()
-    joint_pat = np.eye(J, dtype=bool)
-    if model.soft:                                     # the prior couples each bone's two joints
-        S = model.skeleton.incidence() != 0
-        joint_pat |= (S.T.astype(int) @ S.astype(int)) > 0
-    for row in tj:                                     # each row's Hessian and its J^T J term
-        joint_pat |= np.outer(row, row)
-    coord = np.kron(joint_pat, np.ones((3, 3), dtype=bool))
+    """Per-frame patterns: the upper triangle of W (the Lagrangian Hessian, plus the augmentation's
+    J^T J of every row) and the Jacobian's entries; from the terms' derived sparsity."""
+    ax, _, hxx, _, _ = model.patterns()
+    coord = hxx | np.eye(model.n, dtype=bool)
+    for row in ax:                                     # each row's J^T J term
+        coord |= np.outer(row, row)
     pr, pc = np.nonzero(np.triu(coord))
-    a_coord = np.repeat(tj, 3, axis=1)                 # (m, 3J)
-    ar, ac = np.nonzero(a_coord)
-    return (pr, pc), (ar, ac), ts
+    ar, ac = np.nonzero(ax)
+    return (pr, pc), (ar, ac)
 
 
 # -- QPs -------------------------------------------------------------------------------------------
@@ -532,7 +444,7 @@ class _SQP:
     def __init__(self, model, tol, max_iterations, qp_max_iterations):
         self.model, self.tol, self.max_iterations = model, tol, max_iterations
         self.settings = dict(_OSQP_SETTINGS, max_iter=qp_max_iterations)
-        (self.pr, self.pc), (self.ar, self.ac), _ = _frame_patterns(model)
+        (self.pr, self.pc), (self.ar, self.ac) = _frame_patterns(model)
 
     def measures(self, mu, idx, g, jx, js, c):
         """Relative stationarity, scaled feasibility and complementarity per frame (see the module
@@ -540,8 +452,7 @@ class _SQP:
         model = self.model
         F = len(idx)
         r = model.row_scale[idx]
-        grad_scale = np.maximum(np.max(np.abs(g), axis=1),
-                                np.maximum(1e-6 * model.beta_scale[idx], np.finfo(float).tiny))
+        grad_scale = np.maximum(np.max(np.abs(g), axis=1), model.gradient_scale[idx])
         resid = g + np.matmul(jx.transpose(0, 2, 1), mu[..., None])[..., 0]
         stat = np.max(np.abs(resid), axis=1) / grad_scale
         if not model.m:
@@ -612,7 +523,7 @@ class _Frames:
                 break
             # the scaled QP of every frame
             r, ell, fs = model.row_scale[idx], model.ell[idx], model.fscale[idx]
-            W, _ = model.hessian(Xa, mu[idx], idx)
+            W = model.hessian(Xa, mu[idx], idx)[0]
             P = W * (ell**2 / fs)[:, None, None]
             q = g * (ell / fs)[:, None]
             A = jx * (r * ell[:, None])[..., None]
@@ -733,12 +644,12 @@ class _Sequence:
         F, n, m, s = model.problem.n_frames, model.n, model.m, model.n_shared
         model.ell = np.full(F, float(np.median(model.ell)))
         model.fscale = np.full(F, float(np.mean(model.fscale)))
-        tj, ts = model.touched()
-        cross = (np.repeat(tj, 3, axis=1).T.astype(int) @ ts.astype(int)) > 0      # (3J, s)
-        shared_pat = np.eye(s, dtype=bool) | ((ts.T.astype(int) @ ts.astype(int)) > 0)
+        ax, ash, _, hxs, hss = model.patterns()
+        cross = hxs | ((ax.T.astype(int) @ ash.astype(int)) > 0)                  # (3J, s): Hessian and J^T J
+        shared_pat = np.eye(s, dtype=bool) | hss | ((ash.T.astype(int) @ ash.astype(int)) > 0)
         self.cr, self.cc = np.nonzero(cross)
         self.dr, self.dc = np.nonzero(np.triu(shared_pat))
-        self.sr, self.sc = np.nonzero(ts)
+        self.sr, self.sc = np.nonzero(ash)
         fr = np.arange(F)[:, None]
         base = n * F
         rows = np.concatenate([(sqp.pr + n * fr).ravel(), (self.cr + n * fr).ravel(), base + self.dr])
@@ -778,16 +689,16 @@ class _Sequence:
                 break
             if k == sqp.max_iterations:
                 break
-            W, Wss = model.hessian(X, mu)
-            P, Pss = W * (ell**2 / fs), Wss.sum(axis=0) * (ell**2 / fs)
+            W, Wxs, Wss = model.hessian(X, mu, shared=sh)
+            P, Pxs, Pss = W * (ell**2 / fs), Wxs * (ell**2 / fs), Wss.sum(axis=0) * (ell**2 / fs)
             q = np.concatenate([(g * (ell / fs)).ravel(), np.zeros(s)])
             A, As = jx * (r * ell)[..., None], js * (r * ell)[..., None]
             cs = r * c
             l, u = (r * model.lower - cs).ravel(), (r * model.upper - cs).ravel()
             aug = _augmented_rows(model, y_warm, cs, r)
-            B, C, D, rho, delta = _regularise_sequence(P, Pss, A, As, aug)
+            B, C, D, rho, delta = _regularise_sequence(P, Pxs, Pss, A, As, aug)
             if levenberg:                           # adaptive damping after refused steps
-                scale = (np.einsum("fii->", P) + Pss.sum()) / (F * n + s)
+                scale = (np.einsum("fii->", P) + np.trace(Pss)) / (F * n + s)
                 B, D = B + levenberg * scale * np.eye(n), D + levenberg * scale * np.eye(s)
                 delta += levenberg * scale
             augmented += rho > 0
@@ -850,29 +761,35 @@ class _Sequence:
                             kkt_multipliers=True, extras=extras, notices=notices)
 
 
-def _regularise_sequence(P, Pss, A, As, aug):
+def _regularise_sequence(P, Pxs, Pss, A, As, aug):
     """The sequence QP's Hessian blocks, positive definite: frame blocks B (F, n, n), frame-shared
     couplings C (F, n, s) and the shared block D (s, s); with rho and delta as in :func:`_regularise`
-    (here one rho for the sequence)."""
+    (here one rho for the sequence). Positive definiteness is checked block-wise: every frame block,
+    then the Schur complement of the shared block."""
     F, n, _ = P.shape
     s = Pss.shape[0]
-    scale = (np.einsum("fii->", P) + Pss.sum()) / (F * n + s)
+    scale = (np.einsum("fii->", P) + np.trace(Pss)) / (F * n + s)
     floor = _PD_TOL * scale
     Aa, Asa = A * aug[..., None], As * aug[..., None]
     XtX = np.matmul(Aa.transpose(0, 2, 1), Aa)
     Xts = np.matmul(Aa.transpose(0, 2, 1), Asa)
     sts = np.einsum("fmi,fmj->ij", Asa, Asa)
-    for rho in (0.0,) + _RHO_LADDER:
-        if rho == 0.0 and Pss.size and Pss.min() < floor:
-            continue                    # without augmentation the shared block is diag(Pss) alone
-        B = P + rho * XtX
+
+    def positive(B, C, D):
         if not _positive_definite(B, np.full(F, floor)).all():
-            continue
-        C = rho * Xts
-        D = np.diag(Pss) + rho * sts
+            return False
         schur = D - np.einsum("fni,fnj->ij", C, np.linalg.solve(B, C))
-        if np.linalg.eigvalsh(0.5 * (schur + schur.T))[0] >= floor:
+        return np.linalg.eigvalsh(0.5 * (schur + schur.T))[0] >= floor
+    for rho in (0.0,) + _RHO_LADDER:
+        B, C, D = P + rho * XtX, Pxs + rho * Xts, Pss + rho * sts
+        if positive(B, C, D):
             return B, C, D, rho, 0.0
-    # damped, without augmentation: the blocks then decouple, so the shift is exact
-    delta = _DAMPING * scale - min(np.linalg.eigvalsh(P)[:, 0].min(), Pss.min())
-    return P + delta * np.eye(n), np.zeros((F, n, s)), np.diag(Pss + delta), 0.0, delta
+    # damped, without augmentation: lift the smallest eigenvalue of the blocks (exact when the frames and
+    # the shared variables are not coupled by the Hessian, as for SharedLengths; grown until positive otherwise)
+    delta = _DAMPING * scale - min(np.linalg.eigvalsh(P)[:, 0].min(), np.linalg.eigvalsh(Pss)[0] if s else np.inf)
+    for _ in range(30):
+        B, D = P + delta * np.eye(n), Pss + delta * np.eye(s)
+        if positive(B, Pxs, D):
+            break
+        delta *= 2.0
+    return B, Pxs, D, 0.0, delta

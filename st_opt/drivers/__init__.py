@@ -1,0 +1,11 @@
+"""Drivers: everything that calls solvers. ``solve`` (chunks, executors, robust solving, the
+cheirality re-solve), ``compare``, and the executors of chunked runs (:mod:`.executor`).
+
+Layers point one way: formulations -> result -> diagnostics -> solvers -> drivers
+(and the experiments) -> CLI.
+"""
+
+from .compare import Comparison, compare
+from .solve import solve
+
+__all__ = ["solve", "compare", "Comparison"]

@@ -1,0 +1,433 @@
+r"""Terms: constraints and objective terms, each written once as an expression of one frame's joints.
+
+A term is one CasADi expression of a frame's joints :math:`X` (a ``(J, 3)`` SX symbol,
+rows in skeleton order, calibration units) and of its *data*, which enters as
+parameters:
+
+* per-frame data (``frame_params``: arrays with a leading frame axis), and
+* data shared by all frames (``params``),
+
+plus, for terms that couple frames through unknowns common to all of them
+(``SharedLengths``), *shared variables* (``p.shared``). From that one expression the
+library derives everything a solver or a diagnostic needs:
+
+* numeric values, Jacobians and Lagrangian Hessians, batched over frames
+  (:mod:`st_opt.formulations._compile`: the expression's instructions run on rows of
+  frames, never in a Python loop per frame);
+* the CasADi form an NLP is built from (``ipopt``);
+* ``violation`` (constraints);
+* a structural cache key (:meth:`Term.key`), computed from the expression graph and the
+  parameter shapes: two terms share a compiled solver exactly when they are the same
+  function of parameters of the same shapes. Data values never enter the key, because
+  they are parameters of the compiled problems.
+
+Subclasses state ``expression`` and the data it needs (``_declare``); solvers with
+special structure recognise some classes (``st`` and ``newton`` recognise
+:class:`~st_opt.formulations.constraints.BoneLengths`) and keep their fast paths, and a
+subclass may override a numeric method with a faster exact one (the built-ins do where
+it pays), which the testing tools check against the derived form.
+
+Shapes: joints ``(F, J, 3)``; a constraint's residual ``(F, m)``, its Jacobian
+``(F, m, J, 3)``; an objective term's value ``(F,)``, gradient ``(F, J, 3)``, Hessian
+``(F, 3J, 3J)`` (joint-major coordinates ``3 i + axis``); shared variables ``(s,)``.
+"""
+
+from __future__ import annotations
+
+import copy
+import keyword
+import threading
+from types import SimpleNamespace
+
+import numpy as np
+
+from .._validation import as_float_array, describe
+from ..exceptions import ProblemError
+
+__all__ = ["Term", "ObjectiveTerm", "Compiled", "Parameters"]
+
+
+class Parameters(SimpleNamespace):
+    """The symbols a term's expression receives: data by name, and ``shared`` for shared variables.
+
+    Attribute access (``p.normal``) and item access (``p["normal"]``) both work.
+    """
+
+    def __getitem__(self, name):
+        return getattr(self, name)
+
+
+def _check_data_name(name, argument):
+    if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name) or name == "shared":
+        raise ProblemError(f"{argument}: expected parameter names that are Python identifiers (not 'shared'), "
+                           f"got {name!r}")
+
+
+def _parameter_shape(shape, name, argument):
+    if len(shape) > 2:
+        raise ProblemError(f"{argument}: parameter {name!r} has shape {shape}; expected a number, a vector or a "
+                           f"matrix per {'frame' if argument == 'frame_params' else 'problem'} (at most 2 axes)")
+    return tuple(int(s) for s in shape)
+
+
+def _symbol(ca, flat, offset, shape):
+    """The slice of a flat SX vector holding one parameter, shaped (row-major, as numpy ravels)."""
+    n = int(np.prod(shape)) if shape else 1
+    v = flat[offset:offset + n]
+    if len(shape) == 2:
+        v = ca.reshape(v, shape[1], shape[0]).T
+    return v, offset + n
+
+
+class Compiled:
+    """One term's expression, compiled once per structure: CasADi functions and their batched forms.
+
+    Built by :meth:`Term.compiled`. Inputs of every function are ``x`` (3J: the joints, joint-major),
+    ``pf`` (the per-frame data, flattened), ``ps`` (the shared data, flattened) and ``s`` (the
+    shared variables); Hessians of constraints also take the multipliers ``mu`` (m).
+    """
+
+    def __init__(self, value_fn, measure_fn, n_joints, kind, key):
+        self.value_fn = value_fn            # [x, pf, ps, s] -> [g]  (objective: a scalar)
+        self.measure_fn = measure_fn        # [x, pf, ps, s] -> [natural-units measure] or None
+        self.n_joints = n_joints
+        self.kind = kind
+        self.key = key
+        self.size = int(value_fn.size1_out(0))
+        self.n_shared = int(value_fn.nnz_in(3))
+        self._lock = threading.Lock()
+        self._cache: dict = {}
+
+    def _get(self, name, build):
+        with self._lock:
+            if name not in self._cache:
+                self._cache[name] = build()
+            return self._cache[name]
+
+    def symbolic(self, x, pf, ps, s):
+        """The expression at CasADi arguments (for building NLPs): a column (m x 1)."""
+        return self.value_fn(x, pf, ps, s)
+
+    # -- derived functions (built on first use) ---------------------------------------
+    def _sym(self):
+        import casadi as ca
+        f = self.value_fn
+        return (ca.SX.sym("x", f.nnz_in(0)), ca.SX.sym("pf", f.nnz_in(1)), ca.SX.sym("ps", f.nnz_in(2)),
+                ca.SX.sym("s", f.nnz_in(3)))
+
+    @property
+    def values(self):
+        from ._compile import batched
+        return self._get("values", lambda: batched(self.value_fn))
+
+    @property
+    def measures(self):
+        from ._compile import batched
+        return self._get("measures", lambda: None if self.measure_fn is None else batched(self.measure_fn))
+
+    @property
+    def jacobians(self):
+        """Batched ``[d g / d x, d g / d s]`` (objective terms: the gradient rows)."""
+        def build():
+            import casadi as ca
+            from ._compile import batched
+            x, pf, ps, s = self._sym()
+            g = self.value_fn(x, pf, ps, s)
+            return batched(ca.Function("jacobian", [x, pf, ps, s], [ca.jacobian(g, x), ca.jacobian(g, s)]))
+        return self._get("jacobians", build)
+
+    @property
+    def hessians(self):
+        """Batched ``[H_xx, H_xs, H_ss]``: of ``mu^T g`` for constraints (inputs end with ``mu``), of g for
+        objective terms."""
+        def build():
+            import casadi as ca
+            from ._compile import batched
+            x, pf, ps, s = self._sym()
+            g = self.value_fn(x, pf, ps, s)
+            inputs = [x, pf, ps, s]
+            if self.kind == "constraint":
+                mu = ca.SX.sym("mu", self.size)
+                g = ca.dot(mu, g)
+                inputs.append(mu)
+            z = ca.vertcat(x, s)
+            H, _ = ca.hessian(g, z)
+            n = x.shape[0]
+            return batched(ca.Function("hessian", inputs, [H[:n, :n], H[:n, n:], H[n:, n:]]))
+        return self._get("hessians", build)
+
+
+_COMPILED: dict[str, Compiled] = {}
+_COMPILED_LOCK = threading.Lock()
+
+
+class Term:
+    """Base class of constraints and objective terms (see the module documentation).
+
+    A subclass implements :meth:`expression` and, when it needs data, ``_declare``; a bound
+    copy (:meth:`bind`) holds the data of a problem's frames.
+    """
+
+    #: ``"constraint"`` or ``"objective"``.
+    kind = "constraint"
+    #: True for objective terms added to a problem's objective (``BoneLengthPrior``).
+    soft = False
+
+    # -- what a subclass states ----------------------------------------------------------
+    def expression(self, X, p):
+        """The term for one frame: a CasADi expression of the (J, 3) joints ``X`` and the parameters ``p``
+        (:class:`Parameters`). Constraints may return a scalar, a vector or a matrix (flattened column by
+        column); objective terms return a scalar."""
+        raise NotImplementedError
+
+    def _declare(self, problem) -> dict:
+        """The term's data for ``problem``: ``{"frame_params": {...}, "params": {...}, "n_shared": int}``
+        (all optional). Per-frame arrays have a leading axis of ``problem.n_frames``."""
+        return {}
+
+    def _observation_data(self, problem) -> dict:
+        """Per-frame data the term reads from the problem's observations (keypoints, confidences,
+        cameras), recomputed whenever the term is carried over to a problem with other observations."""
+        return {}
+
+    # -- binding --------------------------------------------------------------------------
+    def bind(self, problem) -> "Term":
+        """A copy holding the data for ``problem``'s frames (validated), ready for the solvers."""
+        out = copy.copy(self)
+        out.skeleton, out.n_frames = problem.skeleton, problem.n_frames
+        declared = out._declare(problem) or {}
+        frame = {}
+        given = dict(declared.get("frame_params") or {})
+        given.update(out._observation_data(problem))
+        for name, value in given.items():
+            _check_data_name(name, "frame_params")
+            arr = as_float_array(value, f"frame_params[{name!r}]")
+            if arr.ndim == 0 or arr.shape[0] != problem.n_frames:
+                raise ProblemError(f"frame_params[{name!r}]: expected a leading frame axis of {problem.n_frames}, got "
+                                   f"shape {arr.shape}")
+            _parameter_shape(arr.shape[1:], name, "frame_params")
+            frame[name] = arr
+        shared = {}
+        for name, value in (declared.get("params") or {}).items():
+            _check_data_name(name, "params")
+            if name in frame:
+                raise ProblemError(f"params: {name!r} is also a per-frame parameter; expected distinct names")
+            arr = as_float_array(value, f"params[{name!r}]")
+            _parameter_shape(arr.shape, name, "params")
+            shared[name] = arr
+        for name, arr in list(frame.items()) + list(shared.items()):
+            if not np.all(np.isfinite(arr)):
+                raise ProblemError(f"{'frame_params' if name in frame else 'params'}[{name!r}]: expected finite "
+                                   f"values, got {describe(arr)}")
+        out._frame_data, out._data = frame, shared
+        out._n_shared = int(declared.get("n_shared", 0))
+        out._compiled = None
+        out.compiled()                     # build the expression now: errors in it surface at binding
+        out._after_bind(problem)
+        return out
+
+    def _after_bind(self, problem) -> None:
+        """Hook for subclasses: checks that need the bound data."""
+
+    def __getstate__(self):
+        # The compiled form holds CasADi functions and locks: it is rebuilt (from the structure cache) after
+        # unpickling, for example on a Dask worker.
+        state = dict(self.__dict__)
+        if "_compiled" in state:
+            state["_compiled"] = None
+        return state
+
+    def _refreshed(self, problem) -> "Term":
+        """This bound term carried over to ``problem`` (same frames): its observation data re-read."""
+        extra = self._observation_data(problem)
+        if not extra:
+            return self
+        out = copy.copy(self)
+        out._frame_data = {**self._frame_data, **{k: np.asarray(v, dtype=float) for k, v in extra.items()}}
+        out._subset_extra(slice(None))
+        return out
+
+    @property
+    def bound(self) -> bool:
+        return getattr(self, "_frame_data", None) is not None
+
+    def _require_bound(self):
+        if not self.bound:
+            raise ProblemError(f"{self!r}: not bound to a problem; pass it to st_opt.Problem(...) first")
+
+    def subset(self, frames) -> "Term":
+        """The bound term restricted to ``frames`` (a slice, indices or a mask)."""
+        self._require_bound()
+        out = copy.copy(self)
+        out._frame_data = {k: v[frames] for k, v in self._frame_data.items()}
+        out.n_frames = (len(np.arange(self.n_frames)[frames]))
+        out._subset_extra(frames)
+        return out
+
+    def _subset_extra(self, frames) -> None:
+        """Hook for subclasses that keep per-frame attributes of their own."""
+
+    # -- structure --------------------------------------------------------------------------
+    def shared_size(self) -> int:
+        """Number of variables shared by all frames that this term introduces."""
+        return getattr(self, "_n_shared", 0) if self.bound else 0
+
+    def compiled(self) -> Compiled:
+        """The compiled form of the bound term (cached by structure, see :meth:`key`)."""
+        self._require_bound()
+        if self._compiled is None:
+            self._compiled = _compile_term(self)
+        return self._compiled
+
+    def key(self) -> str:
+        """What the term computes, for caching compiled solvers: a hash of its expression graph and its
+        parameter shapes (never of data values, which are parameters)."""
+        return self.compiled().key
+
+    def frame_shapes(self) -> dict:
+        return {k: v.shape[1:] for k, v in self._frame_data.items()}
+
+    def shared_shapes(self) -> dict:
+        return {k: v.shape for k, v in self._data.items()}
+
+    # -- data as flat parameter vectors ------------------------------------------------------
+    def frame_parameters(self, frames=slice(None)) -> np.ndarray:
+        """Per-frame data of ``frames`` flattened in declaration order, shape (F', n_pf)."""
+        self._require_bound()
+        n = len(np.arange(self.n_frames)[frames])
+        parts = [v[frames].reshape(n, -1) for v in self._frame_data.values()]
+        return np.concatenate(parts, axis=1) if parts else np.zeros((n, 0))
+
+    def shared_parameters(self) -> np.ndarray:
+        """Shared data flattened in declaration order, shape (n_ps,)."""
+        self._require_bound()
+        parts = [np.ravel(v) for v in self._data.values()]
+        return np.concatenate(parts) if parts else np.zeros(0)
+
+    def _inputs(self, joints, shared):
+        joints = np.asarray(joints, dtype=float)
+        F = joints.shape[0]
+        if F != self.n_frames:
+            raise ProblemError(f"{self!r}: joints for {F} frames, but the term is bound to {self.n_frames}")
+        s = np.zeros(0) if shared is None else np.asarray(shared, dtype=float).ravel()
+        if self.shared_size() and s.size != self.shared_size():
+            raise ProblemError(f"{self!r}: expected {self.shared_size()} shared values, got {s.size}")
+        return [joints.reshape(F, -1), self.frame_parameters(), self.shared_parameters(),
+                s if self.shared_size() else np.zeros(0)]
+
+    # -- derived numeric forms ----------------------------------------------------------------
+    def _values(self, joints, shared=None) -> np.ndarray:
+        """The expression at every frame, shape (F, m)."""
+        return self.compiled().values(*self._inputs(joints, shared))[0]
+
+    def _jacobian(self, joints, shared=None):
+        """``(d/dX (F, m, J, 3), d/ds (F, m, s))`` of the expression."""
+        comp = self.compiled()
+        inputs = self._inputs(joints, shared)
+        jx, js = comp.jacobians(*inputs)
+        F = inputs[0].shape[0]
+        dx = comp.jacobians.dense(jx, 0).reshape(F, comp.size, comp.n_joints, 3)
+        return dx, comp.jacobians.dense(js, 1)
+
+    def _hessian(self, joints, shared=None, multipliers=None):
+        """``(H_xx (F, 3J, 3J), H_xs (F, 3J, s), H_ss (F, s, s))`` of the expression (constraints:
+        of ``multipliers^T g``)."""
+        comp = self.compiled()
+        inputs = self._inputs(joints, shared)
+        if comp.kind == "constraint":
+            inputs.append(np.asarray(multipliers, dtype=float).reshape(inputs[0].shape[0], comp.size))
+        h = comp.hessians(*inputs)
+        return tuple(comp.hessians.dense(v, k) for k, v in enumerate(h))
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}()"
+
+
+def _compile_term(term) -> Compiled:
+    import casadi as ca
+    from ._compile import structural_key
+    J = term.skeleton.n_joints
+    frame_shapes, shared_shapes = term.frame_shapes(), term.shared_shapes()
+    n_pf = sum(int(np.prod(s)) if s else 1 for s in frame_shapes.values())
+    n_ps = sum(int(np.prod(s)) if s else 1 for s in shared_shapes.values())
+    x = ca.SX.sym("x", 3 * J)
+    pf, ps = ca.SX.sym("pf", n_pf), ca.SX.sym("ps", n_ps)
+    s = ca.SX.sym("s", term.shared_size())
+    symbols, offset = {}, 0
+    for name, shape in frame_shapes.items():
+        symbols[name], offset = _symbol(ca, pf, offset, shape)
+    offset = 0
+    for name, shape in shared_shapes.items():
+        symbols[name], offset = _symbol(ca, ps, offset, shape)
+    p = Parameters(**symbols, shared=s)
+    X = ca.reshape(x, 3, J).T
+    try:
+        expr = term.expression(X, p)
+    except NotImplementedError:
+        raise ProblemError(f"{term!r}: a {type(term).__mro__[1].__name__} subclass must define expression(X, p), "
+                           f"the CasADi expression of one frame's (J, 3) joints X and its parameters p") from None
+    g = _as_column(ca, expr, term, "expression")
+    if term.kind == "objective" and g.numel() != 1:
+        raise ProblemError(f"{term!r}: an objective term must be a scalar expression, got {g.numel()} values")
+    measure = getattr(term, "measure", None)
+    m_expr = None
+    if measure is not None:
+        m_expr = _as_column(ca, measure(X, p), term, "measure")
+        if m_expr.numel() != g.numel():
+            raise ProblemError(f"{term!r}: measure() has {m_expr.numel()} rows, the expression {g.numel()}")
+    value_fn = _function(ca, "value", [x, pf, ps, s], g, term)
+    measure_fn = None if m_expr is None else _function(ca, "measure", [x, pf, ps, s], m_expr, term)
+    key = structural_key(value_fn, term.kind, J, tuple(frame_shapes.values()), tuple(shared_shapes.values()),
+                         term.shared_size(), None if measure_fn is None else structural_key(measure_fn))
+    with _COMPILED_LOCK:
+        comp = _COMPILED.get(key)
+        if comp is None:
+            comp = _COMPILED[key] = Compiled(value_fn, measure_fn, J, term.kind, key)
+    return comp
+
+
+def _as_column(ca, value, term, what):
+    if isinstance(value, (ca.MX,)):
+        raise ProblemError(f"{term!r}: {what} must be built from the SX symbols it receives, got an MX expression")
+    try:
+        value = ca.SX(value) if not isinstance(value, ca.SX) else value
+    except Exception as exc:  # noqa: BLE001 - any non-expression
+        raise ProblemError(f"{term!r}: {what} must return a CasADi expression (or numbers), got "
+                           f"{type(value).__name__}: {exc}") from None
+    return ca.vec(ca.densify(value))
+
+
+def _function(ca, name, inputs, output, term):
+    """A CasADi function of the term's symbols; a free symbol (one the user created instead of declaring
+    a parameter) is a ProblemError naming the way out."""
+    try:
+        return ca.Function(name, inputs, [output])
+    except RuntimeError as exc:
+        raise ProblemError(f"{term!r}: the expression uses symbols that are neither the joints nor declared "
+                           f"parameters ({str(exc).strip().splitlines()[0][:200]}); pass data through params= or "
+                           f"frame_params=") from None
+
+
+class ObjectiveTerm(Term):
+    """A term of the objective: a scalar expression per frame, summed over frames and terms."""
+
+    kind = "objective"
+    soft = True
+
+    def value(self, joints, shared=None) -> np.ndarray:
+        """The term per frame, shape (F,)."""
+        return self._values(joints, shared)[:, 0]
+
+    def gradient(self, joints, shared=None) -> np.ndarray:
+        """Gradient with respect to the joints, shape (F, J, 3)."""
+        dx, _ = self._jacobian(joints, shared)
+        return dx[:, 0]
+
+    def hessian(self, joints, shared=None) -> np.ndarray:
+        """Hessian with respect to the joints, shape (F, 3J, 3J)."""
+        return self._hessian(joints, shared)[0]
+
+    def relative_value(self, joints, shared=None) -> np.ndarray:
+        """The term up to a constant per frame, computed without cancellation where a subclass knows
+        how (``Algebraic`` drops its large constant minimum); line searches compare these."""
+        return self.value(joints, shared)
