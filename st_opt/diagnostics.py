@@ -267,6 +267,8 @@ def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = No
         feas = np.max(eq, axis=0) if eq else np.zeros(F)
     state = {}
 
+    ell = length_scale(problem, joints)
+
     def pieces():
         if not state:
             with np.errstate(invalid="ignore", divide="ignore", over="ignore"):
@@ -276,11 +278,12 @@ def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = No
                     sh = shared if c.shared_size() else None
                     r = c.residual(joints, sh)
                     lo, hi = c.bounds()
-                    tol = 1e-6 * np.maximum(np.abs(np.where(np.isfinite(lo), lo, 0.0)),
-                                            np.abs(np.where(np.isfinite(hi), hi, 0.0))).clip(min=1.0)
+                    jac = c.jacobian(joints, sh).reshape(F, -1, 3 * J)
+                    # a row is held at a bound within a first-order distance of 1e-6 length scales
+                    tol = 1e-6 * np.linalg.norm(jac, axis=-1) * ell[:, None]
                     at_hi, at_lo = r >= hi - tol, r <= lo + tol
                     equal = np.broadcast_to(lo == hi, r.shape)
-                    rows.append(c.jacobian(joints, sh).reshape(F, -1, 3 * J))
+                    rows.append(jac)
                     active.append(equal | at_hi | at_lo)
                     sign.append(np.where(equal | (at_hi & at_lo), 0.0, np.where(at_hi, 1.0, -1.0)))
                     excess.append(np.maximum(np.maximum(lo - r, r - hi), 0.0))
@@ -323,7 +326,7 @@ def general_kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = No
             norms = np.linalg.norm(p["jac"], axis=-1)
             distance = np.where(p["excess"] > 0, p["excess"] / np.where(norms > 0, norms, np.inf), 0.0)
         out = distance.max(axis=1) if distance.shape[1] else np.zeros(F)
-        return np.where(np.isnan(p["excess"]).any(axis=1), np.nan, out) / length_scale(problem, joints)
+        return np.where(np.isnan(p["excess"]).any(axis=1), np.nan, out) / ell
 
     out = KKT(feas, {"stationarity": stationarity, "multipliers": lam},
               "solver" if multipliers is not None else "least_squares",

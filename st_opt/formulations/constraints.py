@@ -424,7 +424,7 @@ class Expression(Constraint):
         except ProblemError:
             raise
         except Exception as exc:  # noqa: BLE001 - a user's function may fail in any way
-            raise ProblemError(f"{self!r}: fn(X, {', '.join(names)}) failed on the symbolic joints: "
+            raise ProblemError(f"{self!r}: fn({', '.join(['X'] + names)}) failed on the symbolic joints: "
                                f"{type(exc).__name__}: {exc}") from None
 
     def _after_bind(self, problem):

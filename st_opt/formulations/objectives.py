@@ -198,8 +198,8 @@ class Algebraic(ObjectiveTerm):
 
     def frame_parameters(self, frames=slice(None)) -> np.ndarray:
         H, Xhat, fmin = self._reduced()
-        n = H.shape[0]
-        return np.concatenate([H.reshape(n, -1), Xhat.reshape(n, -1), np.reshape(fmin, (n, 1))], axis=1)[frames]
+        n, J = H.shape[:2]
+        return np.concatenate([H.reshape(n, 9 * J), Xhat.reshape(n, 3 * J), np.reshape(fmin, (n, 1))], axis=1)[frames]
 
     def expression(self, X, p):
         import casadi as ca

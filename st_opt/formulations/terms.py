@@ -295,7 +295,7 @@ class Term:
         """Per-frame data of ``frames`` flattened in declaration order, shape (F', n_pf)."""
         self._require_bound()
         n = len(np.arange(self.n_frames)[frames])
-        parts = [v[frames].reshape(n, -1) for v in self._frame_data.values()]
+        parts = [v[frames].reshape(n, int(np.prod(v.shape[1:]))) for v in self._frame_data.values()]
         return np.concatenate(parts, axis=1) if parts else np.zeros((n, 0))
 
     def shared_parameters(self) -> np.ndarray:
@@ -312,7 +312,7 @@ class Term:
         s = np.zeros(0) if shared is None else np.asarray(shared, dtype=float).ravel()
         if self.shared_size() and s.size != self.shared_size():
             raise ProblemError(f"{self!r}: expected {self.shared_size()} shared values, got {s.size}")
-        return [joints.reshape(F, -1), self.frame_parameters(), self.shared_parameters(),
+        return [joints.reshape(F, 3 * self.skeleton.n_joints), self.frame_parameters(), self.shared_parameters(),
                 s if self.shared_size() else np.zeros(0)]
 
     # -- derived numeric forms ----------------------------------------------------------------

@@ -459,8 +459,9 @@ class _SQP:
             return stat, np.zeros(F), np.zeros(F), None
         feas = (r * model.violation(c)).max(axis=1)
         y = mu / (model.fscale[idx, None] * r)                                   # scaled multipliers
-        comp_rows = np.maximum(np.maximum(y, 0.0) * np.abs(r * (model.upper - c)),
-                               np.maximum(-y, 0.0) * np.abs(r * (c - model.lower)))
+        with np.errstate(invalid="ignore"):                                      # infinite bounds: no slack term
+            comp_rows = np.maximum(np.nan_to_num(np.maximum(y, 0.0) * np.abs(r * (model.upper - c))),
+                                   np.nan_to_num(np.maximum(-y, 0.0) * np.abs(r * (c - model.lower))))
         comp = (comp_rows * ~model.equality).max(axis=1) / np.maximum(np.abs(y).max(axis=1), 1.0)
         shared_stat = None
         if model.n_shared:
@@ -476,7 +477,7 @@ def _finite(*arrays):
     """Per frame, whether every array (leading frame axis) is finite."""
     out = None
     for a in arrays:
-        ok = np.all(np.isfinite(a.reshape(a.shape[0], -1)), axis=1)
+        ok = np.all(np.isfinite(a.reshape(a.shape[0], int(np.prod(a.shape[1:])))), axis=1)
         out = ok if out is None else out & ok
     return out
 
@@ -553,6 +554,9 @@ class _Frames:
             nu[idx] = _penalties(nu[idx], y, y_true)
             go = ~stopped
             idx = idx[go]
+            if not idx.size:                       # every remaining frame stopped on its QP
+                active = idx
+                continue
             alpha, X_new, soc = self._line_search(X[idx], idx, step[go], q[go], cs[go], Ad[go], l[go], u[go],
                                                   nu[idx], Pv[go], Av[go], y[go])
             soc_steps[idx] += soc
