@@ -1,12 +1,19 @@
 """Calibrated cameras: intrinsics, lens distortion, extrinsics and projection matrices.
 
-The model is OpenCV's pinhole camera with its lens-distortion polynomial:
-a world point ``X`` (calibration units) maps to the camera frame as
-``R X + t`` (world to camera), then through the distortion coefficients
-``(k1, k2, p1, p2[, k3[, k4, k5, k6]])`` and the intrinsic matrix ``K`` to pixels.
-The projection matrices ``K [R | t]`` describe the *undistorted* image, so 2D
-keypoints are undistorted (:meth:`Cameras.undistort`) before they are solved with
-them.
+Two lens models of OpenCV, chosen per camera:
+
+- the pinhole camera with its lens-distortion polynomial (``cv2.projectPoints``,
+  ``cv2.undistortPoints``): a world point ``X`` (calibration units) maps to the camera
+  frame as ``R X + t`` (world to camera), then through the distortion coefficients
+  ``(k1, k2, p1, p2[, k3[, k4, k5, k6]])`` and the intrinsic matrix ``K`` to pixels;
+- the fisheye (equidistant) model of ``cv2.fisheye`` (aniposelib's ``fisheye = true``
+  cameras): the angle ``theta`` between the ray and the optical axis is distorted as
+  ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)``, and the
+  point lands at radius ``theta_d`` (times the focal length) from the principal point.
+
+The projection matrices ``K [R | t]`` describe the *undistorted* (ideal pinhole) image of
+either model, so 2D keypoints are undistorted (:meth:`Cameras.undistort`) before they are
+solved with them.
 """
 
 from __future__ import annotations
@@ -36,11 +43,14 @@ class Cameras:
         Translations, world to camera, in calibration units (``units``).
     distortion : array_like, shape (C, n), optional
         OpenCV distortion coefficients ``k1, k2, p1, p2[, k3, ...]`` (n = 4, 5, 8, 12 or 14);
-        None means no distortion.
+        None means no distortion. For a fisheye camera: ``k1, k2, k3, k4`` of the fisheye
+        model in the first four entries, the others 0.
     image_sizes : array_like, shape (C, 2), optional
         ``(width, height)`` in pixels; None when unknown.
     units : str
         Length unit of ``t`` and of every 3D point in this calibration (e.g. ``"mm"``, ``"m"``).
+    fisheye : bool or array_like of bool, shape (C,), optional
+        Which cameras follow OpenCV's fisheye model (``cv2.fisheye``); default none.
 
     Attributes
     ----------
@@ -48,7 +58,8 @@ class Cameras:
         ``K [R | t]``: world points (calibration units) to undistorted pixels.
     """
 
-    def __init__(self, names: Sequence[str], K, R, t, distortion=None, image_sizes=None, units: str = "mm"):
+    def __init__(self, names: Sequence[str], K, R, t, distortion=None, image_sizes=None, units: str = "mm",
+                 fisheye=None):
         names = [str(n) for n in names]
         C = len(names)
         if C < 1:
@@ -66,6 +77,17 @@ class Cameras:
             raise ProblemError(f"distortion: expected shape ({C}, n) with n in (4, 5, 8, 12, 14), got {d.shape}")
         check_finite(d, "distortion")
         self.distortion = d
+        self.fisheye = _fisheye_flags(fisheye, C)
+        extra = self.fisheye & np.any(d[:, 4:] != 0, axis=1)
+        if extra.any():
+            c = int(np.flatnonzero(extra)[0])
+            raise ProblemError(f"distortion: camera {names[c]!r} is a fisheye camera; expected the fisheye model's "
+                               f"k1..k4 followed by zeros, got {d[c].tolist()}")
+        skewed = self.fisheye & (self.K[:, 0, 1] != 0)
+        if skewed.any():        # cv2.fisheye reads fx, fy, cx, cy from K and ignores K[0, 1]
+            c = int(np.flatnonzero(skewed)[0])
+            raise ProblemError(f"K: camera {names[c]!r} is a fisheye camera; expected no skew (K[0, 1] = 0), "
+                               f"got {self.K[c, 0, 1]!r}")
         if image_sizes is None:
             self.image_sizes = None
         else:
@@ -102,7 +124,8 @@ class Cameras:
 
     @property
     def has_distortion(self) -> bool:
-        return bool(np.any(self.distortion != 0))
+        """True unless every camera is an ideal pinhole (a fisheye camera always distorts)."""
+        return bool(np.any(self.distortion != 0) or np.any(self.fisheye))
 
     # -- construction ------------------------------------------------------------------
     @classmethod
@@ -158,7 +181,13 @@ class Cameras:
 
     # -- operations --------------------------------------------------------------------
     def undistort(self, keypoints) -> np.ndarray:
-        """Remove lens distortion from pixel keypoints (OpenCV ``undistortPoints``).
+        """Remove lens distortion from pixel keypoints.
+
+        Pinhole cameras: OpenCV ``undistortPoints``. Fisheye cameras: ``cv2.fisheye.undistortPoints``,
+        then each result is distorted again (``cv2.fisheye.distortPoints``) and kept only where it
+        lands within 1e-4 px of the input: a pixel beyond the range where the fisheye model can be
+        inverted (``theta_d`` past pi/2, or past the maximum of a decreasing polynomial) comes
+        back NaN instead of a wrong point.
 
         Parameters
         ----------
@@ -183,9 +212,12 @@ class Cameras:
             pts = moved[c].reshape(-1, 2)
             ok = np.all(np.isfinite(pts), axis=1)
             if ok.any():
-                und = cv2.undistortPoints(np.ascontiguousarray(pts[ok]).reshape(-1, 1, 2), self.K[c],
-                                          self.distortion[c], P=self.K[c])
-                pts[ok] = und.reshape(-1, 2)
+                src = np.ascontiguousarray(pts[ok]).reshape(-1, 1, 2)
+                if self.fisheye[c]:
+                    pts[ok] = _undistort_fisheye(src, self.K[c], self.distortion[c, :4])
+                else:
+                    und = cv2.undistortPoints(src, self.K[c], self.distortion[c], P=self.K[c])
+                    pts[ok] = und.reshape(-1, 2)
             moved[c] = pts.reshape(moved[c].shape)
         return out
 
@@ -198,7 +230,9 @@ class Cameras:
             World points, calibration units.
         distort : bool
             False: ideal pinhole pixels (``K [R | t]``, what :meth:`undistort` gives).
-            True: apply the lens distortion as well (what a detector sees; OpenCV ``projectPoints``).
+            True: apply the lens distortion as well (what a detector sees; OpenCV ``projectPoints``,
+            ``cv2.fisheye.projectPoints`` for fisheye cameras, where points not in front of the
+            camera, outside the model's 180-degree field, are NaN).
 
         Returns
         -------
@@ -216,8 +250,14 @@ class Cameras:
         out = np.empty((self.n_cameras, flat.shape[0], 2))
         rv = self.rotation_vectors
         for c in range(self.n_cameras):
-            p, _ = cv2.projectPoints(np.ascontiguousarray(flat).reshape(-1, 1, 3), rv[c], self.t[c], self.K[c],
-                                     self.distortion[c])
+            src = np.ascontiguousarray(flat).reshape(-1, 1, 3)
+            if self.fisheye[c]:
+                p, _ = cv2.fisheye.projectPoints(src, rv[c].reshape(3, 1), self.t[c].reshape(3, 1), self.K[c],
+                                                 self.distortion[c, :4])
+                depth = flat @ self.R[c, 2] + self.t[c, 2]
+                p = np.where((depth > 0)[:, None, None], p, np.nan)
+            else:
+                p, _ = cv2.projectPoints(src, rv[c], self.t[c], self.K[c], self.distortion[c])
             out[c] = p.reshape(-1, 2)
         out = out.reshape((self.n_cameras,) + X.shape[:-1] + (2,))
         return np.moveaxis(out, 0, -3)
@@ -241,22 +281,54 @@ class Cameras:
             raise ProblemError(f"cameras: a camera is selected twice in {list(cameras)}")
         sizes = None if self.image_sizes is None else self.image_sizes[idx]
         return Cameras([self.names[i] for i in idx], self.K[idx], self.R[idx], self.t[idx], self.distortion[idx],
-                       sizes, self.units)
+                       sizes, self.units, self.fisheye[idx])
 
     def scaled(self, factor: float, units: str) -> "Cameras":
         """The same cameras with lengths multiplied by ``factor`` (e.g. 1000 for m -> mm)."""
-        return Cameras(self.names, self.K, self.R, self.t * float(factor), self.distortion, self.image_sizes, units)
+        return Cameras(self.names, self.K, self.R, self.t * float(factor), self.distortion, self.image_sizes, units,
+                       self.fisheye)
 
     def __eq__(self, other) -> bool:
         return (isinstance(other, Cameras) and self.names == other.names and self.units == other.units
                 and all(np.array_equal(a, b) for a, b in ((self.K, other.K), (self.R, other.R), (self.t, other.t),
-                                                          (self.distortion, other.distortion)))
+                                                          (self.distortion, other.distortion),
+                                                          (self.fisheye, other.fisheye)))
                 and ((self.image_sizes is None and other.image_sizes is None)
                      or (self.image_sizes is not None and other.image_sizes is not None
                          and np.array_equal(self.image_sizes, other.image_sizes))))
 
     def __repr__(self) -> str:
-        return f"Cameras({self.n_cameras}: {list(self.names)}, units {self.units!r})"
+        fisheye = f", fisheye {[n for n, f in zip(self.names, self.fisheye) if f]}" if self.fisheye.any() else ""
+        return f"Cameras({self.n_cameras}: {list(self.names)}, units {self.units!r}{fisheye})"
+
+
+#: Pixels: a fisheye undistortion is kept only if distorting it again lands this close to the input.
+FISHEYE_ROUND_TRIP = 1e-4
+
+
+def _undistort_fisheye(points, K, D) -> np.ndarray:
+    """``cv2.fisheye.undistortPoints`` to pinhole pixels (P = K), NaN where the model cannot be inverted.
+
+    points: (N, 1, 2) distorted pixels; returns (N, 2).
+    """
+    import cv2
+    criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 100, 1e-14)
+    normalised = cv2.fisheye.undistortPoints(points, K, D, criteria=criteria)          # (N, 1, 2), K^-1 space
+    again = cv2.fisheye.distortPoints(normalised, K, D).reshape(-1, 2)
+    pixels = normalised.reshape(-1, 2) @ K[:2, :2].T + K[:2, 2]
+    ok = np.linalg.norm(again - points.reshape(-1, 2), axis=1) <= FISHEYE_ROUND_TRIP
+    return np.where(ok[:, None], pixels, np.nan)
+
+
+def _fisheye_flags(value, C: int) -> np.ndarray:
+    if value is None:
+        return np.zeros(C, dtype=bool)
+    if isinstance(value, (bool, np.bool_)):
+        return np.full(C, bool(value))
+    arr = np.asarray(value)
+    if arr.shape != (C,) or arr.dtype.kind not in "bi" or not np.isin(arr, (0, 1)).all():
+        raise ProblemError(f"fisheye: expected {C} booleans (one per camera), got {describe(value)}")
+    return arr.astype(bool)
 
 
 def _shaped(value, name, shape) -> np.ndarray:

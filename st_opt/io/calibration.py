@@ -69,7 +69,10 @@ def read_toml(path, units: str | None = None) -> Cameras:
     One table per camera with keys ``name``, ``size`` (width, height in pixels),
     ``matrix`` (3x3 K), ``distortions`` (OpenCV k1, k2, p1, p2[, k3]), ``rotation`` (an
     OpenCV Rodrigues vector, world to camera) and ``translation``. Tables without those
-    keys (``metadata`` and the like) are ignored.
+    keys (``metadata`` and the like) are ignored. A table with ``fisheye = true`` (aniposelib's
+    ``CameraFisheye``) is a camera of OpenCV's fisheye model, ``distortions`` holding its four
+    coefficients k1..k4; keypoints of it are undistorted with ``cv2.fisheye``
+    (:meth:`~st_opt.cameras.Cameras.undistort`).
 
     Parameters
     ----------
@@ -82,28 +85,33 @@ def read_toml(path, units: str | None = None) -> Cameras:
     ------
     DataError
         Missing or unreadable file, invalid TOML (e.g. truncated), a camera table missing a
-        key or holding a wrongly shaped value, fisheye cameras, or no camera at all.
+        key or holding a wrongly shaped value (a fisheye camera with other than 4 coefficients, a
+        ``fisheye`` that is not true or false), or no camera at all.
     """
     path = Path(path)
     data = _load_toml(path)
-    names, sizes, Ks, dists, rvecs, ts = [], [], [], [], [], []
+    names, sizes, Ks, dists, rvecs, ts, fisheye = [], [], [], [], [], [], []
     for key, table in data.items():
         if not isinstance(table, dict) or not any(k in table for k in ("matrix", "rotation", "translation")):
             continue
         missing = [k for k in _TOML_KEYS if k not in table]
         if missing:
             raise DataError(f"{path}: camera table [{key}] lacks {missing}; expected keys {list(_TOML_KEYS)}")
-        if table.get("fisheye", False):
-            raise DataError(f"{path}: camera table [{key}] is a fisheye camera; only the OpenCV pinhole "
-                            f"model is supported")
+        is_fisheye = table.get("fisheye", False)
+        if not isinstance(is_fisheye, bool):
+            raise DataError(f"{path}: camera table [{key}]: 'fisheye' should be true or false, got {is_fisheye!r}")
         names.append(str(table["name"]))
         sizes.append(_array(path, key, "size", table["size"], (2,)))
         Ks.append(_array(path, key, "matrix", table["matrix"], (3, 3)))
         d = np.asarray(table["distortions"], dtype=float).ravel() if _numeric(table["distortions"]) else None
+        if is_fisheye and (d is None or d.size != 4):
+            raise DataError(f"{path}: camera table [{key}] is a fisheye camera: 'distortions' should hold its 4 "
+                            f"coefficients k1..k4, got {table['distortions']!r}")
         if d is None or d.size not in (4, 5, 8, 12, 14):
             raise DataError(f"{path}: camera table [{key}]: 'distortions' should hold 4, 5, 8, 12 or 14 numbers, "
                             f"got {table['distortions']!r}")
         dists.append(d)
+        fisheye.append(is_fisheye)
         rvecs.append(_array(path, key, "rotation", table["rotation"], (3,)))
         ts.append(_array(path, key, "translation", table["translation"], (3,)))
     if not names:
@@ -117,7 +125,7 @@ def read_toml(path, units: str | None = None) -> Cameras:
         units = str(meta["units"]) if isinstance(meta, dict) and "units" in meta else "m"
     try:
         return Cameras.from_rotation_vectors(names, np.array(Ks), np.array(rvecs), np.array(ts), distortion=dist,
-                                             image_sizes=np.array(sizes), units=units)
+                                             image_sizes=np.array(sizes), units=units, fisheye=fisheye)
     except StOptError as exc:
         raise DataError(f"{path}: invalid calibration ({exc})") from None
 
@@ -127,7 +135,8 @@ def write_toml(cameras: Cameras, path) -> Path:
 
     Tables ``[cam_0]``, ``[cam_1]``, ... then ``[metadata]`` with ``units`` (the unit of
     ``translation``, that of ``cameras.units``). Rotations are OpenCV Rodrigues vectors,
-    world to camera. Numbers are written with full precision (they read back exactly).
+    world to camera. Fisheye cameras get ``fisheye = true`` and their four coefficients, as
+    aniposelib writes them. Numbers are written with full precision (they read back exactly).
     """
     import tomli_w
     path = Path(path)
@@ -137,8 +146,8 @@ def write_toml(cameras: Cameras, path) -> Path:
     for c, name in enumerate(cameras.names):
         doc[f"cam_{c}"] = {
             "name": name, "size": [float(v) for v in sizes[c]], "matrix": cameras.K[c].tolist(),
-            "distortions": cameras.distortion[c].tolist(), "rotation": rv[c].tolist(),
-            "translation": cameras.t[c].tolist(), "fisheye": False,
+            "distortions": cameras.distortion[c, :4 if cameras.fisheye[c] else None].tolist(),
+            "rotation": rv[c].tolist(), "translation": cameras.t[c].tolist(), "fisheye": bool(cameras.fisheye[c]),
         }
     doc["metadata"] = {"adjusted": False, "error": 0.0, "units": cameras.units}
     with atomic_write(path, "wb") as handle:
