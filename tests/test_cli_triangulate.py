@@ -124,7 +124,7 @@ def test_camera_count_mismatch(small, tmp_path):
 
 def test_unknown_method_and_bad_output(small, tmp_path):
     _one_line_error(_cli(*_args(small, tmp_path / "r.npz", "--method", "magic")), "magic", "expected one of")
-    _one_line_error(_cli(*_args(small, tmp_path / "r.xyz", "--method", "dlt")), "r.xyz", ".npz, .csv or .trc")
+    _one_line_error(_cli(*_args(small, tmp_path / "r.xyz", "--method", "dlt")), "r.xyz", ".npz, .csv, .trc or .c3d")
 
 
 def test_corrupt_keypoint_json_warns_and_carries_on(small, tmp_path):

@@ -225,6 +225,8 @@ def check_output_folder(path) -> Path:
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise DataError(f"{path}: cannot write, the folder {folder} does not exist")
-    if path.suffix.lower() not in (".npz", ".csv", ".trc"):
-        raise DataError(f"{path}: unknown output format {path.suffix or '(none)'!r}; expected .npz, .csv or .trc")
+    from ..io.results import RESULT_FORMATS
+    if path.suffix.lower() not in RESULT_FORMATS:
+        raise DataError(f"{path}: unknown output format {path.suffix or '(none)'!r}; expected "
+                        f"{', '.join(RESULT_FORMATS[:-1])} or {RESULT_FORMATS[-1]}")
     return path

@@ -16,6 +16,9 @@ def run(args) -> int:
                           summary_lines, warnings_to_stderr)
     warnings_to_stderr()
     output = check_output_folder(args.output)
+    if output.suffix.lower() == ".c3d":                 # refuse a missing writer before any work
+        from ..io.c3d import require_ezc3d
+        require_ezc3d(output)
     solver = get_solver(args.method)                    # refuse an unknown method before reading anything
     options = {}
     if args.n_steps is not None:
@@ -54,13 +57,15 @@ def register(sub) -> None:
     from ._common import add_bone_length_arguments, add_cluster_arguments, add_input_arguments
     p = sub.add_parser("triangulate", help="solve a recording with one method and write the 3D joints",
                        description="Read a calibration and 2D keypoints, solve every frame with one method, write "
-                                   ".npz, .csv (aniposelib) or .trc (OpenSim, metres) and print a summary.")
+                                   ".npz, .csv (aniposelib), .trc (OpenSim, metres) or .c3d (calibration units) and "
+                                   "print a summary.")
     add_input_arguments(p)
     add_bone_length_arguments(p)
     p.add_argument("--method", default="st", help="dlt, ls, st, ... (see st_opt.available_solvers(); default st)")
-    p.add_argument("--output", required=True, metavar="FILE", help="output file: .npz, .csv or .trc")
+    p.add_argument("--output", required=True, metavar="FILE",
+                   help="output file: .npz, .csv, .trc or .c3d (the .c3d needs ezc3d: pip install 'st_opt[c3d]')")
     p.add_argument("--n-steps", type=int, default=None, metavar="N", help="SCA steps for st (default 3)")
-    p.add_argument("--rate", type=float, default=60.0, help="frame rate written to .trc files (default 60)")
+    p.add_argument("--rate", type=float, default=60.0, help="frame rate written to .trc and .c3d files (default 60)")
     p.add_argument("--axes", choices=("opensim", "calibration"), default="opensim",
                    help=".trc axes: opensim (Y up, from a Z-up calibration, as Pose2Sim) or calibration")
     add_cluster_arguments(p, "solve chunks of frames on a local Dask cluster of K worker processes (default: serial)",

@@ -10,7 +10,8 @@ Keypoints -> :class:`Keypoints`: :func:`read_openpose` (JSON folders, subject se
 from files to an undistorted, skeleton-shaped :class:`Recording`.
 
 Results: :func:`write_npz` / :func:`read_npz`, :func:`write_csv` / :func:`read_csv`
-(aniposelib style), :func:`write_trc` / :func:`read_trc` (OpenSim / Pose2Sim).
+(aniposelib style), :func:`write_trc` / :func:`read_trc` (OpenSim / Pose2Sim),
+:func:`write_c3d` / :func:`read_c3d` (C3D, through ezc3d).
 Every writer writes a temporary file and renames it.
 """
 
@@ -18,6 +19,7 @@ from .calibration import read_calibration, read_projections, read_qca, read_toml
 from .keypoints import (DataWarning, Keypoints, camera_folders, read_keypoints_npz, read_openpose, select_subject,
                         write_keypoints_npz)
 from .recording import Recording, load_recording, read_keypoints
+from .c3d import read_c3d, write_c3d
 from .results import Poses, read_csv, read_npz, write_csv, write_npz, write_result, write_trc
 from .trc import TRC, read_trc
 
@@ -25,5 +27,5 @@ __all__ = [
     "read_calibration", "read_toml", "write_toml", "read_qca", "read_projections", "write_projections",
     "Keypoints", "DataWarning", "read_openpose", "read_keypoints_npz", "write_keypoints_npz", "select_subject",
     "camera_folders", "Recording", "load_recording", "read_keypoints", "Poses", "write_npz", "read_npz",
-    "write_csv", "read_csv", "write_trc", "read_trc", "TRC", "write_result",
+    "write_csv", "read_csv", "write_trc", "read_trc", "TRC", "write_result", "write_c3d", "read_c3d",
 ]

@@ -13,7 +13,7 @@ from pathlib import Path
 
 from ..exceptions import DataError
 
-__all__ = ["atomic_write"]
+__all__ = ["atomic_write", "atomic_path"]
 
 
 @contextlib.contextmanager
@@ -46,6 +46,39 @@ def atomic_write(path, mode: str = "w", **open_kwargs):
         with os.fdopen(fd, mode, **open_kwargs) as handle:
             yield handle
             handle.flush()
+            os.fsync(handle.fileno())
+        os.chmod(tmp, _file_mode(path))
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_path(path, suffix: str = ".tmp"):
+    """A temporary file name in ``path``'s folder for a library that writes files by name; on success
+    the file is synced and renamed to ``path``, on failure removed.
+
+    ``suffix`` ends the temporary name (some writers insist on their extension, e.g. ``".c3d"``).
+
+    Raises
+    ------
+    DataError
+        If the folder does not exist or is not writable; the message names the path.
+    """
+    path = Path(path)
+    folder = path.parent if str(path.parent) else Path(".")
+    if not folder.is_dir():
+        raise DataError(f"{path}: cannot write, the folder {folder} does not exist")
+    try:
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=folder)
+        os.close(fd)
+    except OSError as exc:
+        raise DataError(f"{path}: cannot write ({exc.strerror or exc})") from None
+    try:
+        yield tmp
+        with open(tmp, "rb+") as handle:
             os.fsync(handle.fileno())
         os.chmod(tmp, _file_mode(path))
         os.replace(tmp, path)

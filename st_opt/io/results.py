@@ -1,4 +1,4 @@
-"""Writers (and readers) of 3D results: npz, aniposelib-style CSV, OpenSim / Pose2Sim TRC.
+"""Writers (and readers) of 3D results: npz, aniposelib-style CSV, OpenSim / Pose2Sim TRC, C3D.
 
 Every writer writes a temporary file in the target folder and renames it, so an
 interrupted run leaves the old file or the new one, never a truncated file.
@@ -19,7 +19,10 @@ from ..exceptions import DataError, ProblemError
 from ._atomic import atomic_write, read_npz_arrays
 from .trc import AXES, TRC, read_trc, to_trc_axes
 
-__all__ = ["Poses", "write_npz", "read_npz", "write_csv", "read_csv", "write_trc", "write_result"]
+__all__ = ["Poses", "write_npz", "read_npz", "write_csv", "read_csv", "write_trc", "write_result", "RESULT_FORMATS"]
+
+#: Output formats of :func:`write_result`, by suffix.
+RESULT_FORMATS = (".npz", ".csv", ".trc", ".c3d")
 
 #: Length units the TRC writer converts from, to metres.
 _TO_METRES = {"m": 1.0, "mm": 1e-3, "cm": 1e-2}
@@ -60,6 +63,13 @@ def _check_joints(joints, joint_names):
     if len(names) != X.shape[1]:
         raise ProblemError(f"joint_names: expected {X.shape[1]} names (one per joint), got {len(names)}")
     return X, names
+
+
+def _check_rate(rate) -> float:
+    if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)) or \
+            not (np.isfinite(rate) and rate > 0):
+        raise ProblemError(f"rate: expected a positive frame rate (a number), got {rate!r}")
+    return float(rate)
 
 
 def _frames(frames, F):
@@ -236,9 +246,7 @@ def write_trc(path, joints, joint_names, rate: float = 60.0, units: str = "mm", 
     X, names = _check_joints(joints, joint_names)
     if units not in _TO_METRES:
         raise ProblemError(f"units: expected one of {sorted(_TO_METRES)} to convert to metres, got {units!r}")
-    if isinstance(rate, bool) or not isinstance(rate, (int, float, np.integer, np.floating)) or \
-            not (np.isfinite(rate) and rate > 0):
-        raise ProblemError(f"rate: expected a positive frame rate (a number), got {rate!r}")
+    _check_rate(rate)
     F, J = X.shape[:2]
     numbers = _frames(frames, F) if frames is not None else np.arange(1, F + 1)
     Y = to_trc_axes(X, axes) * _TO_METRES[units]
@@ -260,7 +268,11 @@ def write_trc(path, joints, joint_names, rate: float = 60.0, units: str = "mm", 
 # -- dispatch -------------------------------------------------------------------------------
 def write_result(path, skeleton, joints, status=None, bone_lengths=None, units: str = "mm", frames=None,
                  error=None, ncams=None, rate: float = 60.0, axes: str = "opensim", **extras) -> Path:
-    """Write a result in the format given by ``path``'s suffix: ``.npz``, ``.csv`` or ``.trc``."""
+    """Write a result in the format given by ``path``'s suffix: ``.npz``, ``.csv``, ``.trc`` or ``.c3d``.
+
+    ``.c3d`` (:func:`~st_opt.io.c3d.write_c3d`) holds the joints in ``units`` with their labels, ``rate``
+    and ``frames``; status, lengths, errors and extras go only to ``.npz`` (and partly ``.csv``).
+    """
     suffix = Path(path).suffix.lower()
     names = skeleton.names
     if suffix == ".npz":
@@ -274,7 +286,11 @@ def write_result(path, skeleton, joints, status=None, bone_lengths=None, units: 
     if suffix == ".trc":
         return write_trc(path, joints, names, rate=rate, units=units, axes=axes,
                          frames=None if frames is None else np.asarray(frames) + 1)
-    raise DataError(f"{path}: unknown output format {suffix or '(none)'!r}; expected .npz, .csv or .trc")
+    if suffix == ".c3d":
+        from .c3d import write_c3d
+        return write_c3d(path, joints, names, rate=rate, units=units, frames=frames)
+    raise DataError(f"{path}: unknown output format {suffix or '(none)'!r}; expected "
+                    f"{', '.join(RESULT_FORMATS[:-1])} or {RESULT_FORMATS[-1]}")
 
 
 __all__ += ["AXES", "TRC", "read_trc"]
