@@ -120,14 +120,15 @@ def resolve_bone_lengths(args, recording, output):
     return None
 
 
-def load(calibration, keypoints, skeleton, min_confidence=0.0, association_threshold=40.0, units=None, label=None):
-    """Read a recording with a progress bar on stderr."""
+def load(calibration, keypoints, skeleton, min_confidence=0.0, association_threshold=40.0, units=None, label=None,
+         **options):
+    """Read a recording with a progress bar on stderr (``options``: more of ``load_recording``'s arguments)."""
     from ..io import load_recording, read_calibration
     cams = read_calibration(calibration, units=units)
     bar = Progress(label or f"reading {Path(keypoints).name}", 1)
     try:
         return load_recording(cams, keypoints, skeleton, min_confidence=min_confidence, progress=bar,
-                              association_threshold=association_threshold)
+                              association_threshold=association_threshold, **options)
     finally:
         bar.close()
 

@@ -10,7 +10,7 @@ from ..exceptions import DataError
 
 
 def run(args) -> int:
-    from ..io import write_result
+    from ..io import write_npz, write_result
     from ..solvers import get_solver
     from ._common import (check_output_folder, joint_errors, load, resolve_bone_lengths, solve_with_progress,
                           summary_lines, warnings_to_stderr)
@@ -26,9 +26,11 @@ def run(args) -> int:
             raise DataError(f"--n-steps: method {args.method!r} has no n_steps option")
         options["n_steps"] = args.n_steps
     rec = load(args.calibration, args.keypoints, args.skeleton, args.min_confidence, args.association_threshold,
-               args.units)
+               args.units, candidates=args.candidates)
     skel = rec.skeleton
     lengths = resolve_bone_lengths(args, rec, output)
+    if args.candidates and lengths is not None:       # choose again, holding the bones to the given lengths
+        rec = rec.choose_candidates(lengths, threshold=args.association_threshold)
     problem = rec.problem(lengths)
     if args.workers is not None or args.scheduler is not None:
         from ..experiments.distributed import solve_chunked
@@ -43,6 +45,12 @@ def run(args) -> int:
     extras = {"reprojection_error": result.reprojection_error, "method": args.method}
     if getattr(result, "joint_status", None) is not None:
         extras["joint_status"] = np.asarray(result.joint_status, dtype=str)      # (F, J): observed, one_view, unseen
+    if rec.choice is not None:
+        extras.update(_candidate_arrays(rec))
+        if output.suffix.lower() != ".npz":                # the other formats hold joints only: a file beside
+            side = output.with_name(output.stem + ".candidates.npz")
+            write_npz(side, result.joints, skel.names, frames=rec.frames, units=rec.units, **_candidate_arrays(rec))
+            print(f"candidates used (per frame, camera and joint): {side}")
     write_result(output, skel, result.joints, status=[str(s) for s in result.status], bone_lengths=lengths,
                  units=rec.units, frames=rec.frames, error=error, ncams=ncams, rate=args.rate, axes=args.axes,
                  **extras)
@@ -50,7 +58,27 @@ def run(args) -> int:
           f"({'metres' if output.suffix.lower() == '.trc' else rec.units})")
     for line in summary_lines(rec, result, skel, lengths):
         print(line)
+    if rec.choice is not None:
+        print(_candidate_summary(rec))
     return 0
+
+
+def _candidate_arrays(rec) -> dict:
+    """What ``--candidates`` writes: ``candidate`` (F, C, J), the person index (in each view's frame file) whose
+    keypoint was used, -1 where the view was not used, and the ``camera_names`` of its camera axis."""
+    return {"candidate": rec.choice.chosen, "camera_names": np.array(rec.cameras.names)}
+
+
+def _candidate_summary(rec) -> str:
+    chosen = rec.choice.chosen                                                   # (F, C, J)
+    several = int((rec.raw.n_people > 1).any(axis=1).sum())
+    root = chosen[:, :, rec.skeleton.root][:, :, None]
+    other = (chosen >= 0) & (root >= 0) & (chosen != root)
+    available = int((rec.candidates[1] > 0).any(axis=2).sum())
+    return (f"candidates: several people in a view in {several} of {rec.n_frames} frames; "
+            f"{int((chosen >= 0).sum())} of {available} observations with a candidate used; "
+            f"{int(other.sum())} taken from another person than the view's root joint "
+            f"(in {int(other.any(axis=(1, 2)).sum())} frames)")
 
 
 def register(sub) -> None:
@@ -68,6 +96,11 @@ def register(sub) -> None:
     p.add_argument("--rate", type=float, default=60.0, help="frame rate written to .trc and .c3d files (default 60)")
     p.add_argument("--axes", choices=("opensim", "calibration"), default="opensim",
                    help=".trc axes: opensim (Y up, from a Z-up calibration, as Pose2Sim) or calibration")
+    p.add_argument("--candidates", action="store_true",
+                   help="keep every detected person of each view (OpenPose folders) and choose, per frame and joint, "
+                        "the detections most consistent with the views and the bones (st_opt.candidates), instead "
+                        "of one subject per view; the choice is written as 'candidate' (frame, camera, joint) in "
+                        ".npz outputs, beside the others as <name>.candidates.npz")
     add_cluster_arguments(p, "solve chunks of frames on a local Dask cluster of K worker processes (default: serial)",
                           "solve chunks of frames on a running Dask cluster (e.g. tcp://host:8786)")
     p.add_argument("--chunk-frames", type=int, default=2000, metavar="N",

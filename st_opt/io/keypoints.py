@@ -32,15 +32,17 @@ class DataWarning(UserWarning):
 
 @dataclass
 class Keypoints:
-    """2D detections of one subject in C views over F frames.
+    """2D detections of one subject in C views over F frames (or of every person: candidates).
 
     Attributes
     ----------
-    keypoints : ndarray, shape (F, C, K, 2)
-        Pixel coordinates as detected (lens distortion not removed); 0 where missing.
-    confidences : ndarray, shape (F, C, K)
+    keypoints : ndarray, shape (F, C, K, 2), or (F, C, P, K, 2) with candidates
+        Pixel coordinates as detected (lens distortion not removed); 0 where missing. With
+        candidates (``read_openpose(..., candidates=True)``) every person of a view is kept,
+        in the order of the frame file, on an axis of P = the most people in any view.
+    confidences : ndarray, shape (F, C, K), or (F, C, P, K) with candidates
         Detector confidences; 0 marks a missing observation (not detected, unreadable file,
-        or a view where the subject was not found).
+        a view where the subject was not found, or a person slot the view does not fill).
     camera_names : tuple of str, (C,)
         The folders (or the names stored in the npz file).
     frames : ndarray, shape (F,), int
@@ -48,7 +50,8 @@ class Keypoints:
     n_people : ndarray, shape (F, C), int
         People detected in each view (-1 where the frame file is missing or unreadable).
     subject : ndarray, shape (F, C), int
-        Index, in the frame file, of the person taken as the subject (-1: none used).
+        Index, in the frame file, of the person taken as the subject (-1: none used; -1
+        everywhere with candidates, which are chosen later, per joint).
     joint_names : tuple of str or None
         Names of the K keypoints when known.
     source : str
@@ -75,7 +78,12 @@ class Keypoints:
 
     @property
     def n_keypoints(self) -> int:
-        return int(self.keypoints.shape[2])
+        return int(self.keypoints.shape[-2])
+
+    @property
+    def has_candidates(self) -> bool:
+        """True when every person of each view is kept (a candidate axis after the cameras)."""
+        return self.keypoints.ndim == 5
 
 
 # -- OpenPose ------------------------------------------------------------------------------
@@ -112,7 +120,7 @@ def camera_folders(path) -> list[Path]:
 
 def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | None = None,
                   association_threshold: float = 40.0, association_min_confidence: float = 0.3,
-                  progress: Callable[[int, int], None] | None = None) -> Keypoints:
+                  progress: Callable[[int, int], None] | None = None, candidates: bool = False) -> Keypoints:
     """Read OpenPose JSON output: one folder per camera, one file per frame.
 
     Parameters
@@ -136,11 +144,17 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
         Keypoints used to decide the association need at least this confidence.
     progress : callable(done, total), optional
         Called as frame files are read.
+    candidates : bool
+        Keep every person of each view instead of selecting a subject: keypoints
+        (F, C, P, K, 2) in the order of the frame files, for :func:`st_opt.candidates.choose_candidates`
+        (``load_recording(..., candidates=True)`` does it). ``cameras`` and the association
+        options are then not used.
 
     Returns
     -------
     Keypoints
-        Raw detections (distorted pixels), shape (F, C, K, 2), of the chosen subject.
+        Raw detections (distorted pixels), shape (F, C, K, 2), of the chosen subject, or
+        (F, C, P, K, 2) of every person with ``candidates``.
 
     Raises
     ------
@@ -207,6 +221,10 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
                               f"frame {int(frames[f])} of this view is treated as missing", DataWarning)
                 arr = people[f][c] = None
             n_people[f, c] = -1 if arr is None else arr.shape[0]
+    if candidates:
+        xy, conf = _every_person(people, K, max(1, int(n_people.max(initial=0))))
+        return Keypoints(keypoints=xy, confidences=conf, camera_names=tuple(d.name for d in dirs), frames=frames,
+                         n_people=n_people, subject=np.full((F, C), -1, dtype=int), source=str(root))
     xy, conf, subject = select_subject(people, K, cameras, association_threshold, association_min_confidence)
     many = np.flatnonzero((n_people > 1).any(axis=1))
     if cameras is None and many.size:
@@ -214,6 +232,20 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
                       f"the most confident person of each view was taken", DataWarning)
     return Keypoints(keypoints=xy, confidences=conf, camera_names=tuple(d.name for d in dirs), frames=frames,
                      n_people=n_people, subject=subject, source=str(root))
+
+
+def _every_person(people, K: int, P: int):
+    """Every person of every view, padded: keypoints (F, C, P, K, 2) and confidences (F, C, P, K)."""
+    F = len(people)
+    C = len(people[0]) if F else 0
+    xy = np.zeros((F, C, P, K, 2))
+    conf = np.zeros((F, C, P, K))
+    for f, frame in enumerate(people):
+        for c, arr in enumerate(frame):
+            if arr is not None and arr.shape[0]:
+                xy[f, c, :arr.shape[0]] = arr[:, :, :2]
+                conf[f, c, :arr.shape[0]] = arr[:, :, 2]
+    return xy, conf
 
 
 def _read_openpose_file(path: Path, K: int | None):
