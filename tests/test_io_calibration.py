@@ -191,3 +191,13 @@ def test_camera_table_missing_a_key(tmp_path):
     path.write_text("[metadata]\nerror = 0.0\n")
     with pytest.raises(st_opt.DataError, match="no camera table"):
         io.read_calibration(path)
+
+
+def test_toml_without_image_sizes_reads_back_without_them(tmp_path):
+    """write_toml writes [0, 0] for an unknown size; reading it back must not make every image empty (which
+    would turn every detection into a missing observation)."""
+    cams = st_opt.cameras.Cameras.from_projections(st_opt.synthetic.camera_ring(3), units="mm")
+    assert cams.image_sizes is None
+    back = io.read_toml(io.write_toml(cams, tmp_path / "c.toml"))
+    assert back.image_sizes is None
+    np.testing.assert_allclose(back.projections, cams.projections, rtol=1e-12, atol=1e-9)

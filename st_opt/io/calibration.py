@@ -66,7 +66,8 @@ def read_calibration(path, units: str | None = None) -> Cameras:
 def read_toml(path, units: str | None = None) -> Cameras:
     """Read an aniposelib / Pose2Sim TOML calibration.
 
-    One table per camera with keys ``name``, ``size`` (width, height in pixels),
+    One table per camera with keys ``name``, ``size`` (width, height in pixels; ``[0, 0]``, as
+    :func:`write_toml` writes an unknown size, makes every camera's size unknown),
     ``matrix`` (3x3 K), ``distortions`` (OpenCV k1, k2, p1, p2[, k3]), ``rotation`` (an
     OpenCV Rodrigues vector, world to camera) and ``translation``. Tables without those
     keys (``metadata`` and the like) are ignored. A table with ``fisheye = true`` (aniposelib's
@@ -124,8 +125,10 @@ def read_toml(path, units: str | None = None) -> Cameras:
         meta = data.get("metadata")
         units = str(meta["units"]) if isinstance(meta, dict) and "units" in meta else "m"
     try:
+        sizes = np.array(sizes)         # write_toml writes [0, 0] for an unknown size: no size, not an empty image
         return Cameras.from_rotation_vectors(names, np.array(Ks), np.array(rvecs), np.array(ts), distortion=dist,
-                                             image_sizes=np.array(sizes), units=units, fisheye=fisheye)
+                                             image_sizes=sizes if np.all(sizes > 0) else None, units=units,
+                                             fisheye=fisheye)
     except StOptError as exc:
         raise DataError(f"{path}: invalid calibration ({exc})") from None
 
@@ -135,7 +138,8 @@ def write_toml(cameras: Cameras, path) -> Path:
 
     Tables ``[cam_0]``, ``[cam_1]``, ... then ``[metadata]`` with ``units`` (the unit of
     ``translation``, that of ``cameras.units``). Rotations are OpenCV Rodrigues vectors,
-    world to camera. Fisheye cameras get ``fisheye = true`` and their four coefficients, as
+    world to camera. An unknown image size is written ``[0, 0]``. Fisheye cameras get ``fisheye = true`` and
+    their four coefficients, as
     aniposelib writes them. Numbers are written with full precision (they read back exactly).
     """
     import tomli_w
