@@ -19,15 +19,14 @@ from .skeleton import Skeleton
 from .solvers import available_solvers, solve
 from . import metrics, synthetic  # noqa: E402
 from .diagnostics import Comparison, compare  # noqa: E402
-from . import bone_lengths, cameras, candidates, detectors, io  # noqa: E402  (real recordings)
+from . import bone_lengths, cameras, detectors, io  # noqa: E402  (real recordings: files, cameras, detectors)
 
 __version__ = "0.1.0"
 
 __all__ = [
     "Skeleton", "skeletons", "Problem", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior",
     "constraints", "solve", "available_solvers", "Result", "Status", "KKT", "metrics", "synthetic", "compare",
-    "Comparison", "io", "cameras", "candidates", "detectors", "bone_lengths", "StOptError", "ProblemError",
-    "DegenerateError",
+    "Comparison", "io", "cameras", "detectors", "bone_lengths", "StOptError", "ProblemError", "DegenerateError",
     "DataError", "SolverNotFound",
     "SolverError", "UnsupportedError",
 ]

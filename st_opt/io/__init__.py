@@ -19,6 +19,7 @@ from .calibration import read_calibration, read_projections, read_qca, read_toml
 from .keypoints import (DataWarning, Keypoints, camera_folders, read_keypoints_npz, read_openpose, select_subject,
                         write_keypoints_npz)
 from .recording import Recording, load_recording, read_keypoints
+from .. import candidates  # noqa: F401  (st_opt.candidates: load_recording(..., candidates=True) chooses with it)
 from .c3d import read_c3d, write_c3d
 from .results import Poses, read_csv, read_npz, write_csv, write_npz, write_result, write_trc
 from .trc import TRC, read_trc
