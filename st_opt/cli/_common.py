@@ -120,14 +120,15 @@ def resolve_bone_lengths(args, recording, output):
     return None
 
 
-def load(calibration, keypoints, skeleton, min_confidence=0.0, association_threshold=40.0, units=None, label=None):
-    """Read a recording with a progress bar on stderr."""
+def load(calibration, keypoints, skeleton, min_confidence=0.0, association_threshold=40.0, units=None, label=None,
+         **options):
+    """Read a recording with a progress bar on stderr (``options``: more of ``load_recording``'s arguments)."""
     from ..io import load_recording, read_calibration
     cams = read_calibration(calibration, units=units)
     bar = Progress(label or f"reading {Path(keypoints).name}", 1)
     try:
         return load_recording(cams, keypoints, skeleton, min_confidence=min_confidence, progress=bar,
-                              association_threshold=association_threshold)
+                              association_threshold=association_threshold, **options)
     finally:
         bar.close()
 
@@ -225,6 +226,8 @@ def check_output_folder(path) -> Path:
     folder = path.parent if str(path.parent) else Path(".")
     if not folder.is_dir():
         raise DataError(f"{path}: cannot write, the folder {folder} does not exist")
-    if path.suffix.lower() not in (".npz", ".csv", ".trc"):
-        raise DataError(f"{path}: unknown output format {path.suffix or '(none)'!r}; expected .npz, .csv or .trc")
+    from ..io.results import RESULT_FORMATS
+    if path.suffix.lower() not in RESULT_FORMATS:
+        raise DataError(f"{path}: unknown output format {path.suffix or '(none)'!r}; expected "
+                        f"{', '.join(RESULT_FORMATS[:-1])} or {RESULT_FORMATS[-1]}")
     return path
