@@ -21,7 +21,7 @@ from .drivers import Comparison, compare, solve
 from . import metrics, synthetic  # noqa: E402
 from . import bone_lengths, cameras, detectors, io  # noqa: E402  (real recordings: files, cameras, detectors)
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402
 
 __all__ = [
     "Skeleton", "skeletons", "Problem", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior",

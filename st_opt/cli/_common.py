@@ -133,24 +133,21 @@ def load(calibration, keypoints, skeleton, min_confidence=0.0, association_thres
         bar.close()
 
 
-def solve_with_progress(problem, method: str, label: str | None = None, **options):
-    """``st_opt.solve`` over blocks of frames, with a progress bar for long runs."""
-    from ..result import Result
+def solve_with_progress(problem, method: str, label: str | None = None, executor=None, chunk_frames=None,
+                        **options):
+    """``st_opt.solve`` in chunks of frames (:data:`CHUNK` by default) with a progress bar on stderr for long
+    runs, here or on a Dask executor (``executor``: workers or a scheduler address); the one chunking path
+    of the library. Frames of a chunk that failed are NaN with status ``failed`` (a warning says which)."""
     from ..drivers import solve
     F = problem.n_frames
-    if F <= CHUNK:
+    if F <= CHUNK and executor is None:
         return solve(problem, method, **options)
     bar = Progress(label or f"solving ({method})", F)
-    parts = []
     try:
-        for start in range(0, F, CHUNK):
-            parts.append(solve(problem.subset(slice(start, min(F, start + CHUNK))), method, **options))
-            bar.update(min(F, start + CHUNK))
+        return solve(problem, method, executor=executor, chunk_frames=chunk_frames or CHUNK, progress=bar,
+                     **options)
     finally:
         bar.close()
-    res = Result.concatenate(parts)
-    res.solve_time = sum(p.solve_time for p in parts)
-    return res
 
 
 def complete_frames(recording, result=None) -> np.ndarray:

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 
 from ..exceptions import DataError
@@ -32,15 +30,9 @@ def run(args) -> int:
     if args.candidates and lengths is not None:       # choose again, holding the bones to the given lengths
         rec = rec.choose_candidates(lengths, threshold=args.association_threshold)
     problem = rec.problem(lengths)
-    if args.workers is not None or args.scheduler is not None:
-        from ..experiments.distributed import solve_chunked
-        result = solve_chunked(problem, args.method, chunk_frames=args.chunk_frames, workers=args.workers,
-                               scheduler=args.scheduler, **options)
-        for failure in result.extras.get("chunk_failures", []):
-            print(f"st-opt: warning: chunk {failure.label} failed ({failure.error}); its frames are NaN, "
-                  f"status 'failed'", file=sys.stderr)
-    else:
-        result = solve_with_progress(problem, args.method, **options)
+    executor = args.workers if args.workers is not None else args.scheduler
+    result = solve_with_progress(problem, args.method, executor=executor,
+                                 chunk_frames=args.chunk_frames if executor is not None else None, **options)
     error, ncams = joint_errors(problem, result.joints)
     extras = {"reprojection_error": result.reprojection_error, "method": args.method}
     if getattr(result, "joint_status", None) is not None:

@@ -10,7 +10,9 @@ from pathlib import Path
 import numpy as np
 
 from ..exceptions import DataError, ProblemError
+from .._version import __version__
 from ._atomic import atomic_path
+from ._poses import Poses, _check_joints, _check_rate, _frames
 
 __all__ = ["write_c3d", "read_c3d", "C3D_MAX_FRAME"]
 
@@ -63,7 +65,6 @@ def write_c3d(path, joints, joint_names, rate: float = 60.0, units: str = "mm", 
     DataError
         The folder is missing or ezc3d is not installed.
     """
-    from .results import _check_joints, _check_rate, _frames
     X, names = _check_joints(joints, joint_names)
     rate = _check_rate(rate)
     F, J = X.shape[:2]
@@ -82,7 +83,6 @@ def write_c3d(path, joints, joint_names, rate: float = 60.0, units: str = "mm", 
     points = np.ones((4, J, span))
     points[:3] = np.where(valid[..., None], full, 0.0).transpose(2, 1, 0)
     ezc3d = require_ezc3d(path)
-    from .. import __version__
     c3d = ezc3d.c3d()
     point = c3d["parameters"]["POINT"]
     point["RATE"]["value"] = [rate]
@@ -116,7 +116,6 @@ def read_c3d(path):
         Missing, unreadable, truncated (fewer frames than the header announces) or non-C3D files
         (the message names the file), or ezc3d not installed.
     """
-    from .results import Poses
     path = Path(path)
     ezc3d = require_ezc3d(path)
     if not path.is_file():

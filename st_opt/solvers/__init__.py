@@ -5,8 +5,8 @@ module. Register your own with :func:`register` (a :class:`Solver` subclass).
 """
 
 from ..result import SolverOutput
-from .base import Solver, available_solvers, diagnose, get_solver, register, run, solvers_supporting
+from .base import Solver, available_solvers, diagnose, get_solver, register, run, solvers_supporting, unregister
 from . import linear, closed_form, dual_newton, ipopt, sqp, lagrangian, sdp  # noqa: F401  (registration)
 
-__all__ = ["Solver", "SolverOutput", "available_solvers", "get_solver", "register", "run", "diagnose",
-           "solvers_supporting"]
+__all__ = ["Solver", "SolverOutput", "available_solvers", "get_solver", "register", "unregister", "run",
+           "diagnose", "solvers_supporting"]

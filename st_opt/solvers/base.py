@@ -26,7 +26,7 @@ from ..exceptions import ProblemError, SolverError, SolverNotFound, StOptError, 
 from ..formulations.objectives import Algebraic
 from ..result import JointStatus, Result, SolverOutput, Status
 
-__all__ = ["Solver", "SolverOutput", "register", "get_solver", "available_solvers", "run", "diagnose",
+__all__ = ["Solver", "SolverOutput", "register", "unregister", "get_solver", "available_solvers", "run", "diagnose",
            "solvers_supporting"]
 
 _REGISTRY: dict[str, type["Solver"]] = {}
@@ -155,6 +155,14 @@ def register(cls: type[Solver] | None = None, *, replace: bool = False):
         _REGISTRY[key] = c
         return c
     return add(cls) if cls is not None else add
+
+
+def unregister(name: str) -> None:
+    """Remove the method ``name`` from the registry (for example a solver registered in a notebook)."""
+    key = str(name).strip().lower()
+    if key not in _REGISTRY:
+        raise SolverNotFound(f"unregister: unknown method {name!r}; expected one of {available_solvers()}")
+    del _REGISTRY[key]
 
 
 def available_solvers() -> list[str]:
