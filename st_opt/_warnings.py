@@ -106,8 +106,8 @@ def emit(notices, total: int | None = None) -> None:
         warn(n.text(total), n.category)
 
 
-def frame_ranges(indices, limit: int = 12) -> str:
-    """``"0-3, 7, 9-10"`` for [0, 1, 2, 3, 7, 9, 10]; at most ``limit`` ranges, then ``...``."""
+def frame_ranges(indices, limit: int | None = 12) -> str:
+    """``"0-3, 7, 9-10"`` for [0, 1, 2, 3, 7, 9, 10]; at most ``limit`` ranges (None: all), then ``...``."""
     idx = sorted(int(i) for i in np.atleast_1d(indices))
     out, start = [], None
     for k, i in enumerate(idx):
@@ -116,6 +116,6 @@ def frame_ranges(indices, limit: int = 12) -> str:
         if k + 1 == len(idx) or idx[k + 1] != i + 1:
             out.append(str(start) if start == i else f"{start}-{i}")
             start = None
-    if len(out) > limit:
+    if limit is not None and len(out) > limit:
         out = out[:limit] + [f"... ({len(out) - limit} more ranges)"]
     return ", ".join(out)

@@ -202,6 +202,113 @@ plotting.bone_lengths_over_time(skel, {"dlt": dlt.joints, "static lengths": with
 ]
 
 
+NOTEBOOKS["05_custom_constraints"] = [
+    new_markdown_cell("""# Your own constraints, objectives and solvers
+
+A constraint is one CasADi expression of one frame's joints `X` (a (J, 3) symbol, rows in skeleton
+order, calibration units). `st_opt.constraints.Expression(fn, lower, upper)` turns it into a
+constraint: its residual, Jacobian, Lagrangian Hessian, violation and cache key are derived from
+`fn`, and every solver that takes general constraints (`ipopt`, `sqp`) solves it. Data enter as
+parameters: `params=` (shared by all frames) and `frame_params=` (one value per frame).
+
+Virtual data: 4 cameras on a circle, 6 px noise, the subject's true bone lengths. Units: mm."""),
+    new_code_cell("""import casadi as ca
+import numpy as np
+import st_opt
+from st_opt.constraints import Expression
+
+scene = st_opt.synthetic.scene(n_cameras=4, layout="round", sigma=6.0, n_frames=20, seed=1)
+skel = scene.skeleton
+exact = st_opt.solve(scene.problem(), "newton")          # bones only: the reference below
+print(skel.names)"""),
+    new_markdown_cell("""## An equality: the right ankle on the floor plane
+
+The plane is given by its unit normal `n` and offset `d` (y up, mm): `n . X_ankle = d`, with the
+floor at the lowest true ankle height."""),
+    new_code_cell("""ankle = skel.joint_index("RAnkle")
+height = float(scene.joints[:, ankle, 1].min())
+floor = Expression(lambda X, n, d: ca.dot(X[ankle, :].T, n) - d,
+                   params={"n": [0.0, 1.0, 0.0], "d": height}, name="RAnkle on the floor")
+on_floor = st_opt.Problem(skel, scene.projections, scene.keypoints, bone_lengths=scene.bone_lengths,
+                          constraints=[floor])
+for method in ("ipopt", "sqp"):
+    r = st_opt.solve(on_floor, method)
+    print(f"{method:5s} {r.status_counts()}  max stationarity {r.kkt.stationarity.max():.1e}  "
+          f"floor violation {r.kkt.violations[repr(on_floor.constraints[-1])].max():.1e} mm  "
+          f"bones {r.kkt.feasibility.max():.1e} mm")
+print("ankle height above the floor without the constraint (mm):",
+      np.round(exact.joints[:, ankle, 1] - height, 1)[:8], "...")"""),
+    new_markdown_cell("""## An inequality: wrists at least 20 mm further apart than in the truth
+
+`upper=np.inf` makes it one-sided; the distance is a per-frame parameter."""),
+    new_code_cell("""rw, lw = skel.joint_index("RWrist"), skel.joint_index("LWrist")
+apart = np.linalg.norm(scene.joints[:, rw] - scene.joints[:, lw], axis=-1) + 20.0
+wrists = Expression(lambda X, d: ca.sumsqr(X[rw, :] - X[lw, :]) - d * d, lower=0.0, upper=np.inf,
+                    frame_params={"d": apart}, name="wrists apart")
+spread = st_opt.Problem(skel, scene.projections, scene.keypoints, bone_lengths=scene.bone_lengths,
+                        constraints=[wrists])
+out = {m: st_opt.solve(spread, m) for m in ("ipopt", "sqp")}
+for method, r in out.items():
+    dist = np.linalg.norm(r.joints[:, rw] - r.joints[:, lw], axis=-1)
+    print(f"{method:5s} {r.status_counts()}  max stationarity {r.kkt.stationarity.max():.1e}  "
+          f"min (distance - bound) {np.min(dist - apart):+.1e} mm")
+print("ipopt - sqp max joint distance (mm):", np.abs(out["ipopt"].joints - out["sqp"].joints).max())
+try:
+    st_opt.solve(spread, "st")
+except st_opt.StOptError as err:
+    print("st:", err)"""),
+    new_markdown_cell("""## A robust pixel loss against detector outliers
+
+`st_opt.objectives.Reprojection(loss=..., f_scale=...)` is the true pixel error of Eq. (1) with the
+losses of `scipy.optimize.least_squares`, applied to each observation's pixel distance. Here 10% of
+the detections of 6 cameras are gross errors (far points and left/right swaps)."""),
+    new_code_cell("""from st_opt.objectives import Reprojection
+
+six = st_opt.synthetic.scene(n_cameras=6, layout="round", sigma=4.0, n_frames=40, seed=4)
+noisy, outlier = st_opt.synthetic.add_outliers(six.keypoints, six.skeleton, 0.10, np.random.default_rng(4))
+print(f"outliers: {outlier.mean():.1%} of the observations")
+for objective in ("algebraic", Reprojection(loss="huber", f_scale=5.0)):
+    problem = st_opt.Problem(six.skeleton, six.projections, noisy, bone_lengths=six.bone_lengths, objective=objective)
+    r = st_opt.solve(problem, "ipopt")
+    print(f"{str(objective):42s} MPJPE {st_opt.metrics.mpjpe(r.joints, six.joints):6.2f} mm  {r.status_counts()}")"""),
+    new_markdown_cell("""## A solver of your own
+
+A solver is a `st_opt.Solver` subclass with a `run(problem, **options)` that returns a
+`st_opt.SolverOutput`; its options are the keyword arguments of `run`. Diagnostics are not its
+business: `st_opt.solve` measures every result the same way. A solver that declares
+`kkt_tolerance` promises those KKT residuals, and a frame that misses them is reported
+`inaccurate`, never `solved`. Here a naive method (least squares, then every bone scaled to its
+length) first claims to be exact, then honestly does not."""),
+    new_code_cell("""class ScaledBones(st_opt.Solver):
+    name = "scaled_bones"
+    supported_constraints = (st_opt.BoneLengths,)
+    requires_bone_lengths = True
+    kkt_tolerance = {"stationarity": 1e-6, "feasibility": 1e-6}     # a claim the diagnostics check
+
+    def run(self, problem, passes=1):
+        X = problem.reduced.joint_minimisers.copy()
+        for _ in range(passes):
+            for j in problem.skeleton.order[1:]:                      # root first: parents are final
+                k = problem.skeleton.bone_index(j)
+                p = problem.skeleton.parents[j]
+                b = X[:, j] - X[:, p]
+                X[:, j] = X[:, p] + b * (problem.bone_lengths[:, k] / np.linalg.norm(b, axis=-1))[:, None]
+        F = problem.n_frames
+        return st_opt.SolverOutput(joints=X, status=st_opt.Status.array("solved", F), iterations=np.zeros(F, int))
+
+st_opt.register(ScaledBones)
+r = st_opt.solve(scene.problem(), "scaled_bones")
+print(r.status_counts(), " MPJPE", round(st_opt.metrics.mpjpe(r.joints, scene.joints), 2), "mm",
+      " max stationarity", f"{r.kkt.stationarity.max():.1e}")
+
+ScaledBones.kkt_tolerance = None                                    # not a KKT method after all
+st_opt.register(ScaledBones, replace=True)
+print(st_opt.solve(scene.problem(), "scaled_bones").status_counts())
+print("options:", ScaledBones.defaults)
+st_opt.solvers.unregister("scaled_bones")"""),
+]
+
+
 def main():
     out = Path(__file__).resolve().parents[1] / "notebooks"
     out.mkdir(exist_ok=True)

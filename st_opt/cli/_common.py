@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from .. import metrics
+from .._warnings import frame_ranges
 from ..exceptions import DataError
 from ..result import Status
 
@@ -195,27 +196,15 @@ def summary_lines(recording, result, skeleton, reference_lengths=None) -> list[s
     bad = [i for i, st in enumerate(status) if not Status(st).ok]
     flagged = [i for i, st in enumerate(status) if Status(st) in (Status.PARTIAL, Status.ILL_CONDITIONED)]
     frames = np.asarray(recording.frames)
-    lines.append(f"frames without a usable solution: {len(bad)}" + (f" (frames {_ranges(frames[bad])})" if bad else ""))
+    lines.append(f"frames without a usable solution: {len(bad)}"
+                 + (f" (frames {frame_ranges(frames[bad], limit=None)})" if bad else ""))
     if flagged:
         lines.append(f"frames solved with flagged joints (partial / ill_conditioned): {len(flagged)} "
-                     f"(frames {_ranges(frames[flagged])})")
+                     f"(frames {frame_ranges(frames[flagged], limit=None)})")
     if reference_lengths is not None:
         lines.append(f"PIB (bones within 0.8-1.2 of the given lengths): "
                      f"{100 * metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
     return lines
-
-
-def _ranges(indices) -> str:
-    """``0-3, 7, 9-10`` for [0, 1, 2, 3, 7, 9, 10]."""
-    idx = sorted(int(i) for i in indices)
-    out, start = [], None
-    for k, i in enumerate(idx):
-        if start is None:
-            start = i
-        if k + 1 == len(idx) or idx[k + 1] != i + 1:
-            out.append(str(start) if start == i else f"{start}-{i}")
-            start = None
-    return ", ".join(out)
 
 
 def check_output_folder(path) -> Path:

@@ -294,24 +294,16 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
     if broken.any():
         notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no usable solution (frames {{frames}}); "
                               f"they are NaN and flagged in Result.status", np.flatnonzero(broken)))
-    if ill_frames.any():
-        rows = np.flatnonzero(ill_frames)
-        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have joints whose views are nearly parallel "
-                              f"(first: joint {{first}}, frame {{first_frame}}; frames {{frames}}); they are flagged "
-                              f"'ill_conditioned', see Result.joint_status", rows,
-                              labels=[repr(names[int(np.argmax(ill[f]))]) for f in rows]))
-    if partial.any():
-        rows = np.flatnonzero(partial)
-        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have joints seen by fewer than two views "
-                              f"(first: joint {{first}}, frame {{first_frame}}; frames {{frames}}); they are flagged "
-                              f"'partial', see Result.joint_status", rows,
-                              labels=[repr(names[int(np.argmax(~determined[f]))]) for f in rows]))
-    if behind_frames.any():
-        rows = np.flatnonzero(behind_frames)
-        notices.append(Notice(f"method {name!r}: {{count}} frame(s) place a joint behind a camera that observes it "
-                              f"(first: joint {{first}}, frame {{first_frame}}; frames {{frames}}); they are flagged "
-                              f"'inaccurate', see Result.joint_status", rows,
-                              labels=[repr(names[int(np.argmax(behind[f]))]) for f in rows]))
+    for frames, joints_flagged, what, flag in (
+            (ill_frames, ill, "have joints whose views are nearly parallel", "ill_conditioned"),
+            (partial, ~determined, "have joints seen by fewer than two views", "partial"),
+            (behind_frames, behind, "place a joint behind a camera that observes it", "inaccurate")):
+        if frames.any():
+            rows = np.flatnonzero(frames)
+            notices.append(Notice(f"method {name!r}: {{count}} frame(s) {what} (first: joint {{first}}, frame "
+                                  f"{{first_frame}}; frames {{frames}}); they are flagged '{flag}', see "
+                                  f"Result.joint_status", rows,
+                                  labels=[repr(names[int(np.argmax(joints_flagged[f]))]) for f in rows]))
 
     with np.errstate(invalid="ignore"):
         objective, reproj = diagnostics.objective_and_reprojection(problem, joints)
