@@ -79,7 +79,7 @@ def test_virtual_exact_agreement(virtual_results):
 
 def test_newton_first_step_is_the_st_step(noisy_scene):
     problem = noisy_scene.problem()
-    st = st_opt.solve(problem, "st", n_steps=1)
+    st = st_opt.solve(problem, "st", n_steps=1, max_violation=np.inf)       # the ST step, never re-solved
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         nw = st_opt.solve(problem, "newton", max_iterations=1, fallback="none")

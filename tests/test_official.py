@@ -37,7 +37,8 @@ def _problem(case):
 @pytest.mark.parametrize("case", CASES, ids=[c["name"] for c in CASES])
 def test_frame_by_frame(case):
     problem = _problem(case)
-    st = st_opt.solve(problem, "st", n_steps=case["n_steps"], interpolation="length")
+    # max_violation=inf: the official algorithm, which never compares its result with the lengths
+    st = st_opt.solve(problem, "st", n_steps=case["n_steps"], interpolation="length", max_violation=np.inf)
     ls = st_opt.solve(problem, "ls")
     assert st.joints.shape == (17, 3)
     assert relative_error(st.joints, case["x_st"]) < TOL, case["setting"]
@@ -57,7 +58,7 @@ def test_batched(key, cases):
     stack = lambda name: np.stack([c[name] for c in cases])
     problem = st_opt.Problem(skel, stack("projections"), stack("keypoints_2d"), stack("confidences"),
                              stack("bone_lengths"))
-    st = st_opt.solve(problem, "st", n_steps=key[1])
+    st = st_opt.solve(problem, "st", n_steps=key[1], max_violation=np.inf)       # the official algorithm
     ls = st_opt.solve(problem, "ls")
     assert st.joints.shape == (len(cases), 17, 3)
     for f, case in enumerate(cases):

@@ -37,7 +37,8 @@ def test_warnings_of_blocks_are_merged_with_true_totals():
     texts = sorted(str(w.message) for w in split)
     assert texts == sorted(str(w.message) for w in whole)
     assert len(texts) == len(set(texts))
-    flagged = int(np.count_nonzero(np.asarray([str(s) for s in res.status]) == "numerical_error"))
+    flagged = int(np.count_nonzero(np.isin(np.asarray([str(s) for s in res.status]), ["numerical_error",
+                                                                                     "inaccurate"])))
     assert flagged > 100                  # opposite cameras: SCA fails in many of the 600 frames, in both blocks
     counts = [int(t.split(" in ")[1].split(" frame")[0]) for t in texts if t.startswith("st: ")]
-    assert sum(counts) == flagged         # diverged + singular = every flagged frame, counted once
+    assert sum(counts) == flagged         # diverged + singular + lengths missed = every flagged frame, counted once

@@ -83,29 +83,51 @@ class StructuralTriangulation(Solver):
     Options
     -------
     n_steps : int, default 3
-        Number of SCA steps; 1 is plain ST (Eq. 14-15).
+        Number of SCA steps, from 1 (plain ST, Eq. 14-15) to :attr:`MAX_STEPS` (100). The
+        bound only stops a typo from running for minutes: each step costs about as much as
+        the first, and in the virtual study (docs/virtual-study) 9 steps already give the
+        same joints as 3 to 0.1 mm wherever SCA converges.
     interpolation : {"length", "squared"}, default "length"
         How the intermediate target lengths are interpolated (see the module docs).
     fallback : {"newton", "none"}, default "newton"
-        SCA is watched step by step: a frame *diverges* when a step grows the largest
-        bone-length error by more than half, when it ends with a larger error than the
-        unconstrained start, or when it turns non-finite. A frame with a joint seen by
-        fewer than two views, or by views whose rays are nearly parallel, makes A
-        (nearly) singular (Property 1), where the linearisation of Eq. (14) does not
-        hold. Such frames are re-solved with ``newton`` (recorded in
-        ``extras["fallback"]``); with ``"none"`` they keep the SCA result and the status
-        ``numerical_error``.
+        What happens to a frame whose SCA result cannot be trusted:
+
+        * SCA *diverged*: a step grew the largest bone-length error by more than half, the
+          last step ended with a larger error than the unconstrained start, or a value
+          turned non-finite;
+        * A is (nearly) singular (Property 1): a joint is seen by fewer than two views, or
+          by views whose rays are nearly parallel, where the linearisation of Eq. (14) does
+          not hold;
+        * the result misses the given lengths: some bone's relative error
+          ``| |b_j| - L_j | / L_j`` exceeds ``max_violation``.
+
+        With ``"newton"`` such frames are re-solved by the exact solver (recorded in
+        ``extras["fallback"]``). With ``"none"`` they keep the SCA result, flagged
+        ``numerical_error`` (diverged or singular) or ``inaccurate`` (lengths missed).
+    max_violation : float, default 0.05
+        The largest relative bone-length error a ``solved`` frame may keep: 0.05 is 5% of
+        that bone's given length. ``float("inf")`` turns the check off (the official
+        algorithm's behaviour). Each frame's worst relative error before any fallback is in
+        ``extras["relative_violation"]``.
     """
+
+    #: The largest number of SCA steps ``n_steps`` accepts.
+    MAX_STEPS = 100
 
     name = "st"
     supported_constraints = (BoneLengths,)
     requires_bone_lengths = True
     parallel_frames = True
-    defaults = {"n_steps": 3, "interpolation": "length", "fallback": "newton"}
+    defaults = {"n_steps": 3, "interpolation": "length", "fallback": "newton", "max_violation": 0.05}
 
-    def run(self, problem, n_steps=3, interpolation="length", fallback="newton") -> SolverOutput:
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) or n_steps < 1:
-            raise ProblemError(f"n_steps: expected an integer >= 1, got {n_steps!r}")
+    def run(self, problem, n_steps=3, interpolation="length", fallback="newton", max_violation=0.05) -> SolverOutput:
+        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) \
+                or not 1 <= n_steps <= self.MAX_STEPS:
+            raise ProblemError(f"n_steps: expected an integer from 1 to {self.MAX_STEPS}, got {n_steps!r}")
+        if isinstance(max_violation, bool) or not isinstance(max_violation, (int, float, np.integer, np.floating)) \
+                or not max_violation > 0:
+            raise ProblemError(f"max_violation: expected a relative bone-length error > 0 (0.05 = 5%; inf: no check), "
+                               f"got {max_violation!r}")
         if interpolation not in ("length", "squared"):
             raise ProblemError(f"interpolation: expected 'length' or 'squared', got {interpolation!r}")
         if fallback not in ("newton", "none"):
@@ -121,22 +143,29 @@ class StructuralTriangulation(Solver):
             bones[sl], lam[:, sl], violation[:, sl] = _sca(red, sl, L[sl], int(n_steps), interpolation)
         joints = red.joints(bones)
         diverged = _diverged(violation)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            relative = np.max(np.abs(np.linalg.norm(bones, axis=-1) - L) / L, axis=-1)      # (F,)
         # Property 1: where a joint is under-observed or its views are nearly parallel, A is (nearly)
         # singular and the linearisation behind Eq. (14) is not valid: those frames go to the exact solver.
         singular = ~problem.determined_joints().all(axis=1) | \
             (problem.joint_conditioning() < problem.ILL_CONDITIONED).any(axis=1)
         diverged |= singular & problem.determined_joints().any(axis=1)
-        status = Status.array(np.where(diverged, Status.NUMERICAL_ERROR.value, Status.SOLVED.value))
+        # The result is compared with the lengths it was given: a frame that still misses a bone by more
+        # than max_violation of its length is not a solution, however smoothly SCA got there.
+        missed = ~diverged & (relative > max_violation)
+        status = Status.array(np.where(diverged, Status.NUMERICAL_ERROR.value,
+                                       np.where(missed, Status.INACCURATE.value, Status.SOLVED.value)))
         multipliers = lam[-1].copy()
         extras = {"step_multipliers": lam.transpose(1, 0, 2).copy(), "step_feasibility": violation.T,
-                  "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool)}
+                  "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool),
+                  "relative_violation": relative, "max_violation": float(max_violation)}
         message = ""
         notices = []
-        if diverged.any():
-            idx = np.flatnonzero(diverged)
+        if (diverged | missed).any():
+            idx = np.flatnonzero(diverged | missed)
             parts = []
-            then = ("re-solved with newton (extras['fallback'])" if fallback == "newton"
-                    else "flagged 'numerical_error' (fallback='none')")
+            resolved = "re-solved with newton (extras['fallback'])"
+            then = resolved if fallback == "newton" else "flagged 'numerical_error' (fallback='none')"
             if (diverged & ~singular).any():
                 parts.append(f"SCA diverged in {int((diverged & ~singular).sum())} frame(s)")
                 notices.append(Notice(f"st: SCA diverged in {{count}} frame(s) (frames {{frames}}); {then}",
@@ -147,6 +176,14 @@ class StructuralTriangulation(Solver):
                 notices.append(Notice(f"st: A is (nearly) singular in {{count}} frame(s) (under-observed or "
                                       f"ill-conditioned joints; frames {{frames}}); {then}",
                                       np.flatnonzero(diverged & singular)))
+            if missed.any():
+                limit = f"{100 * float(max_violation):g}%"
+                parts.append(f"a bone misses its given length by more than {limit} in {int(missed.sum())} frame(s)")
+                notices.append(Notice(
+                    f"st: a bone misses its given length by more than {limit} (max_violation) in {{count}} frame(s) "
+                    f"(frames {{frames}}); " + (resolved if fallback == "newton"
+                                                 else "flagged 'inaccurate' (fallback='none')"),
+                    np.flatnonzero(missed)))
             message = "st: " + " and ".join(parts)
             if fallback == "newton":
                 out = get_solver("newton")
