@@ -12,7 +12,7 @@ import numpy as np
 
 from .exceptions import ProblemError
 
-__all__ = ["as_float_array", "check_finite", "check_shape", "describe"]
+__all__ = ["as_float_array", "check_finite", "check_shape", "describe", "check_int", "check_number"]
 
 
 def describe(value) -> str:
@@ -59,3 +59,26 @@ def check_finite(arr: np.ndarray, name: str) -> None:
     if bad.any():
         first = tuple(int(i) for i in np.argwhere(bad)[0])
         raise ProblemError(f"{name}: expected finite values, got {arr[first]} at index {first} ({int(bad.sum())} non-finite entries)")
+
+
+def check_int(value, name: str, minimum: int | None = None, maximum: int | None = None) -> int:
+    """Refuse anything but an integer (not a bool) within ``[minimum, maximum]``; return it as int."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, np.integer))
+    if not ok or (minimum is not None and value < minimum) or (maximum is not None and value > maximum):
+        bounds = (f"from {minimum} to {maximum}" if minimum is not None and maximum is not None else
+                  f">= {minimum}" if minimum is not None else f"<= {maximum}" if maximum is not None else "")
+        raise ProblemError(f"{name}: expected an integer {bounds}".rstrip() + f", got {describe(value)}")
+    return int(value)
+
+
+def check_number(value, name: str, minimum: float | None = None, exclusive: bool = False, what: str = "a number"
+                 ) -> float:
+    """Refuse anything but a finite real number (not a bool) ``>= minimum`` (``> minimum`` if exclusive)."""
+    ok = not isinstance(value, bool) and isinstance(value, (int, float, np.integer, np.floating)) \
+        and bool(np.isfinite(value))
+    if ok and minimum is not None:
+        ok = value > minimum if exclusive else value >= minimum
+    if not ok:
+        bound = "" if minimum is None else f" {'>' if exclusive else '>='} {minimum:g}"
+        raise ProblemError(f"{name}: expected {what}, finite{bound}, got {describe(value)}")
+    return float(value)

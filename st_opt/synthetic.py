@@ -21,7 +21,7 @@ from importlib import resources
 
 import numpy as np
 
-from ._validation import as_float_array
+from ._validation import as_float_array, check_int, check_number
 from .exceptions import ProblemError
 from .formulations.objectives import project as _project
 from .skeleton import Skeleton
@@ -54,8 +54,8 @@ def camera_ring(n_cameras: int, layout: str = "round", distance: float = 2000.0,
         ``K [R_k | t]`` with :math:`R_k` the rotation by :math:`\\theta_k` about Y
         and :math:`t = (0, 0, \\mathrm{distance})`.
     """
-    if isinstance(n_cameras, bool) or not isinstance(n_cameras, (int, np.integer)) or n_cameras < 2:
-        raise ProblemError(f"n_cameras: expected an integer >= 2, got {n_cameras!r}")
+    check_int(n_cameras, "n_cameras", 2)
+    check_number(distance, "distance", 0, exclusive=True, what="a distance in mm")
     if layout not in _LAYOUTS:
         raise ProblemError(f"layout: expected one of {sorted(_LAYOUTS)}, got {layout!r}")
     K = as_float_array(K, "K")
@@ -157,6 +157,7 @@ def _mirror(joints: np.ndarray, skeleton: Skeleton) -> np.ndarray:
 def sample_poses(n_frames: int, rng: np.random.Generator, rotate: bool = True, mirror: bool = True) -> np.ndarray:
     """Draw ``n_frames`` poses from the bundled set, varied by a random rotation about the vertical
     axis and a random left/right mirror; shape (n_frames, 17, 3), mm, pelvis at the origin."""
+    check_int(n_frames, "n_frames", 0)
     skel = skeletons.get("h36m")
     base = base_poses()
     X = base[rng.integers(0, base.shape[0], size=int(n_frames))]
@@ -202,7 +203,22 @@ class VirtualScene:
 
 def scene(n_cameras: int = 4, layout: str = "round", sigma: float = 4.0, n_frames: int = 100,
           seed: int = 0, distance: float = 2000.0) -> VirtualScene:
-    """A seeded virtual scene: sampled poses, a camera ring and noisy projections."""
+    """A seeded virtual scene: sampled poses, a camera ring and noisy projections.
+
+    Parameters
+    ----------
+    n_cameras : int, >= 2
+    layout : {"round", "half"}
+    sigma : float, >= 0
+        Pixel noise (standard deviation).
+    n_frames : int, >= 1
+    seed : int, >= 0
+        Seed of :func:`numpy.random.default_rng`.
+    distance : float, > 0
+        Camera distance to the origin, mm.
+    """
+    check_int(n_frames, "n_frames", 1)
+    check_int(seed, "seed", 0)
     rng = np.random.default_rng(seed)
     skel = skeletons.get("h36m")
     P = camera_ring(n_cameras, layout, distance)

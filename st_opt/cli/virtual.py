@@ -67,7 +67,8 @@ def run(args) -> int:
     # Every name and count is checked before a cluster starts or a directory is made.
     study.method_specs(methods, n_steps)
     check_executor(args.workers, args.scheduler)
-    study.check_grid(layouts, cameras, sigmas, lengths, args.frames, args.chunk_frames, args.static_frames)
+    study.check_grid(layouts, cameras, sigmas, lengths, args.frames, args.chunk_frames, args.static_frames,
+                     args.seed)
     out.mkdir(parents=True, exist_ok=True)
     where = (f"a local Dask cluster of {args.workers} workers" if args.workers else
              f"the Dask scheduler {args.scheduler}" if args.scheduler else "serially")

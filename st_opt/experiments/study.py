@@ -59,6 +59,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from .. import metrics, skeletons, synthetic
+from .._validation import check_int, check_number
 from ..exceptions import ProblemError
 from ..formulations.problem import Problem
 from ..solvers import get_solver, solve
@@ -409,10 +410,14 @@ class Study:
     config: dict = field(default_factory=dict)
 
 
-def check_grid(layouts, cameras, sigmas, lengths, frames, chunk_frames, static_frames):
+def check_grid(layouts, cameras, sigmas, lengths, frames, chunk_frames, static_frames, seed=DEFAULTS["seed"]):
+    """Refuse a grid no study can run, before any work (camera counts are left to their own chunks)."""
     for layout in layouts:
         if layout not in _LAYOUT_IDS:
             raise ProblemError(f"layouts: expected names from {sorted(_LAYOUT_IDS)}, got {layout!r}")
+    check_int(seed, "seed", 0)
+    for sigma in sigmas:
+        check_number(sigma, "sigmas", 0, what="pixel noise levels")
     for mode in lengths:
         if mode not in _LENGTH_MODES:
             raise ProblemError(f"lengths: expected 'gt' and/or 'estimated', got {mode!r}")
@@ -440,7 +445,7 @@ def run_study(layouts=DEFAULTS["layouts"], cameras=DEFAULTS["cameras"], sigmas=D
     cameras : sequence of int
         Camera counts. A count the library refuses (below 2) fails its own chunks only.
     sigmas : sequence of float
-        Pixel noise levels (a value the library refuses, such as a negative one, fails its chunks only).
+        Pixel noise levels, finite and >= 0 (checked before any work).
     methods : sequence of str
         Registered methods (checked before any work); ``st`` runs once per ``n_steps``.
     n_steps : sequence of int
@@ -464,7 +469,7 @@ def run_study(layouts=DEFAULTS["layouts"], cameras=DEFAULTS["cameras"], sigmas=D
     Study
     """
     layouts, cameras, sigmas, lengths = list(layouts), list(cameras), [float(s) for s in sigmas], list(lengths)
-    check_grid(layouts, cameras, sigmas, lengths, frames, chunk_frames, static_frames)
+    check_grid(layouts, cameras, sigmas, lengths, frames, chunk_frames, static_frames, seed)
     check_executor(workers, scheduler, client)
     specs = tuple(method_specs(methods, n_steps))
     threads = None if workers is None and scheduler is None and client is None else 1

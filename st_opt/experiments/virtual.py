@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 
 from .. import metrics, synthetic
+from .._validation import check_int, check_number
 from ..solvers import solve
 
 __all__ = ["setting_seed", "setting_data", "evaluate_setting", "format_table"]
@@ -19,6 +20,8 @@ _LAYOUT_IDS = {"round": 1, "half": 2}
 
 def setting_seed(seed: int, layout: str, n_cameras: int, sigma: float) -> np.random.SeedSequence:
     """The seed sequence of one setting (independent of every other setting)."""
+    check_int(seed, "seed", 0)
+    check_number(sigma, "sigma", 0, what="a pixel noise")
     return np.random.SeedSequence([int(seed), _LAYOUT_IDS[layout], int(n_cameras), int(round(float(sigma) * 1000))])
 
 
@@ -65,6 +68,7 @@ def evaluate_setting(layout: str, n_cameras: int, sigma: float, n_frames: int = 
         mpjpe_rel, mpble, mbls, pib, outperform_rate`` (share of frames whose MPJPE is not
         worse than dlt's), ``solved`` (share of frames with a usable status). Lengths in mm.
     """
+    check_int(n_frames, "n_frames", 1)
     P, truth, keypoints = setting_data(layout, n_cameras, sigma, n_frames, seed)
     scene = synthetic.VirtualScene(skeleton=_h36m(), projections=P, joints=truth,
                                    bone_lengths=_h36m().bone_lengths(truth), keypoints=keypoints, sigma=float(sigma))

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .._validation import check_int
 from ..exceptions import ProblemError
 from ..formulations.constraints import BoneLengths
 from .._warnings import Notice
@@ -121,9 +122,7 @@ class StructuralTriangulation(Solver):
     defaults = {"n_steps": 3, "interpolation": "length", "fallback": "newton", "max_violation": 0.05}
 
     def run(self, problem, n_steps=3, interpolation="length", fallback="newton", max_violation=0.05) -> SolverOutput:
-        if isinstance(n_steps, bool) or not isinstance(n_steps, (int, np.integer)) \
-                or not 1 <= n_steps <= self.MAX_STEPS:
-            raise ProblemError(f"n_steps: expected an integer from 1 to {self.MAX_STEPS}, got {n_steps!r}")
+        check_int(n_steps, "n_steps", 1, self.MAX_STEPS)
         if isinstance(max_violation, bool) or not isinstance(max_violation, (int, float, np.integer, np.floating)) \
                 or not max_violation > 0:
             raise ProblemError(f"max_violation: expected a relative bone-length error > 0 (0.05 = 5%; inf: no check), "
