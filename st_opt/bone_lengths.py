@@ -64,15 +64,30 @@ class NamedBoneLengths:
         parents = {n: skeleton.names[p] for n, p in zip(names, skeleton.bone_parents)}
         return cls({n: float(v) for n, v in zip(names, L)}, str(units), skeleton.name or "", parents, dict(source or {}))
 
-    def to_array(self, skeleton: Skeleton) -> np.ndarray:
+    def to_array(self, skeleton: Skeleton, units: str | None = None) -> np.ndarray:
         """Lengths in ``skeleton``'s bone order, shape (J-1,).
+
+        Parameters
+        ----------
+        skeleton : Skeleton
+            Where the lengths name a skeleton (``self.skeleton``), it must be this one.
+        units : str, optional
+            The length unit of the run (the calibration's); where the lengths state theirs, they
+            must agree.
 
         Raises
         ------
         DataError
-            If a bone of the skeleton has no length, a length is not positive and finite, or a
-            bone's recorded parent differs from the skeleton's.
+            If the lengths were measured for another skeleton or in other units, a bone of the
+            skeleton has no length, a length is not positive and finite, or a bone's recorded
+            parent differs from the skeleton's.
         """
+        if self.skeleton and skeleton.name and self.skeleton != skeleton.name:
+            raise DataError(f"bone lengths: measured for the skeleton {self.skeleton!r}, but the run uses "
+                            f"{skeleton.name!r}; expected lengths of the same skeleton")
+        if units is not None and self.units and self.units != str(units):
+            raise DataError(f"bone lengths: in {self.units!r}, but the calibration is in {str(units)!r}; expected "
+                            f"lengths in the calibration's units")
         missing = [n for n in skeleton.bone_names if n not in self.lengths]
         if missing:
             raise DataError(f"bone lengths: no length for bone(s) {missing} of skeleton {skeleton.name or ''!s}; "
@@ -117,10 +132,13 @@ class NamedBoneLengths:
         if not isinstance(bones, dict):
             raise DataError(f"{path}: 'bones' should map bone names to lengths")
         bones = {k: v for k, v in bones.items() if k not in ("units", "skeleton", "parents", "source")}
-        try:
-            lengths = {str(k): float(v) for k, v in bones.items()}
-        except (TypeError, ValueError):
-            raise DataError(f"{path}: every bone length should be a number") from None
+        wrong = {k: v for k, v in bones.items() if isinstance(v, bool) or not isinstance(v, (int, float))}
+        if wrong:
+            raise DataError(f"{path}: every bone length should be a number, got {wrong}")
+        lengths = {str(k): float(v) for k, v in bones.items()}
+        for key in ("units", "skeleton"):
+            if not isinstance(doc.get(key, ""), str):
+                raise DataError(f"{path}: {key!r} should be a string, got {doc[key]!r}")
         extra = {}
         for key in ("parents", "source"):
             value = doc.get(key, {})

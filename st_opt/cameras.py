@@ -29,7 +29,7 @@ class Cameras:
     names : sequence of str, shape (C,)
         Camera names, unique.
     K : array_like, shape (C, 3, 3)
-        Intrinsic matrices, in pixels.
+        Intrinsic matrices, in pixels; focal lengths ``K[c, 0, 0]`` and ``K[c, 1, 1]`` positive.
     R : array_like, shape (C, 3, 3)
         Rotations, world to camera.
     t : array_like, shape (C, 3)
@@ -57,6 +57,11 @@ class Cameras:
             raise ProblemError(f"names: expected unique camera names, got {names}")
         self.names = tuple(names)
         self.K = _shaped(K, "K", (C, 3, 3))
+        for c in range(C):                    # a zero focal length maps every point to the principal point
+            fx, fy = self.K[c, 0, 0], self.K[c, 1, 1]
+            if not (fx > 0 and fy > 0):
+                raise ProblemError(f"K: camera {names[c]!r} has focal lengths fx = {fx:g}, fy = {fy:g} px; "
+                                   f"expected positive focal lengths")
         self.R = _shaped(R, "R", (C, 3, 3))
         self.t = _shaped(t, "t", (C, 3))
         if distortion is None:
@@ -139,7 +144,8 @@ class Cameras:
         for c in range(C):
             M = P[c, :, :3]
             if abs(np.linalg.det(M)) < 1e-12 * np.abs(M).max() ** 3:
-                raise ProblemError(f"projections: camera {c} has a singular 3x3 block; expected a finite camera")
+                raise ProblemError(f"projections: camera {c} has a singular 3x3 block (a zero focal length?); "
+                                   f"expected a finite camera")
             if np.linalg.det(M) < 0:          # P is defined up to scale; pick the sign with det(M) > 0
                 M, p4 = -M, -P[c, :, 3]
             else:

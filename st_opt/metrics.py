@@ -11,7 +11,7 @@ import numpy as np
 from ._validation import as_float_array
 from .exceptions import ProblemError
 
-__all__ = ["mpjpe", "mpjpe_relative", "per_frame_mpjpe", "mpble", "mbls", "pib"]
+__all__ = ["mpjpe", "mpjpe_relative", "per_frame_mpjpe", "mpble", "mbls", "pib", "relative_bone_errors"]
 
 
 def _pair(estimate, truth):
@@ -88,3 +88,15 @@ def pib(skeleton, estimate, true_lengths, low: float = 0.8, high: float = 1.2) -
     L = np.broadcast_to(as_float_array(true_lengths, "true_lengths"), est.shape)
     ratio = est / L
     return float(np.mean((ratio >= low) & (ratio <= high)))
+
+
+def relative_bone_errors(skeleton, estimate, lengths) -> np.ndarray:
+    """Each bone's relative length error ``| |b_j| - L_j | / L_j`` (a share: 0.05 is 5%), shape (F, J-1).
+
+    ``lengths`` has shape (J-1,) or (F, J-1), positive, in the units of ``estimate``.
+    """
+    est = _lengths(skeleton, estimate)
+    L = np.broadcast_to(as_float_array(lengths, "lengths"), est.shape)
+    if not np.all(L > 0):
+        raise ProblemError("lengths: expected positive bone lengths, got a length <= 0 or NaN")
+    return np.abs(est - L) / L

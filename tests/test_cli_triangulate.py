@@ -51,7 +51,9 @@ def test_writes_each_format_and_prints_a_summary(small, tmp_path, capsys, suffix
     out = tmp_path / f"r{suffix}"
     assert main(list(map(str, _args(small, out, "--bone-lengths-from", small / "static", "--method", "st")))) == 0
     text = capsys.readouterr().out
-    assert "frames: 8 (solved 8)" in text and "median reprojection error:" in text and "MBLS" in text
+    # st re-solves with newton the frames SCA leaves more than 5% off a length (then optimal/uncertified)
+    assert "frames: 8 (" in text and "frames without a usable solution: 0" in text
+    assert "median reprojection error:" in text and "MBLS" in text
     assert (tmp_path / "r.bone_lengths.json").exists()
     if suffix == ".csv":
         back = io.read_csv(out)

@@ -31,7 +31,7 @@ def real():
 
 
 def _worst_relative_error(problem, joints, L):
-    return np.max(np.abs(problem.skeleton.bone_lengths(joints) - L) / L, axis=-1)
+    return st_opt.metrics.relative_bone_errors(problem.skeleton, joints, L).max(axis=-1)
 
 
 def _solve(problem, **options):

@@ -59,10 +59,10 @@ class Progress:
 
 
 def warnings_to_stderr() -> None:
-    """Show library warnings (a corrupt frame file, ...) as one line each: ``st-opt: warning: ...``."""
-    def show(message, category, filename, lineno, file=None, line=None):
-        sys.stderr.write(f"st-opt: warning: {message}\n")
-    warnings.showwarning = show
+    """Show library warnings (a corrupt frame file, ...) as one line each: ``st-opt: warning: ...``, and
+    numpy's floating-point warnings not at all. :func:`st_opt.cli.main` does this for every command."""
+    from ._safety import _show
+    warnings.showwarning = _show
 
 
 def add_input_arguments(p, keypoints_help: str = "folder of per-camera OpenPose JSON folders, or an .npz file"):
@@ -96,28 +96,55 @@ def add_bone_length_arguments(p):
                               "median, mirrored average) and write them next to the output")
 
 
+def derived_lengths_path(args, output) -> Path | None:
+    """Where ``--bone-lengths-from`` writes its estimate: ``<stem>.bone_lengths.json`` next to ``output``."""
+    if getattr(args, "bone_lengths_from", None) is None:
+        return None
+    return Path(output).with_name(Path(output).stem + ".bone_lengths.json")
+
+
+def check_run_outputs(args, *outputs) -> None:
+    """Before any work: refuse outputs that are inputs, check that every output can be written
+    (:func:`st_opt.cli._safety.check_outputs`). ``outputs``: ``(label, path)`` pairs."""
+    from ._safety import check_outputs
+    inputs = [("--calibration", args.calibration), ("--keypoints", args.keypoints)]
+    inputs += [(f"--{name.replace('_', '-')}", getattr(args, name, None)) for name in ("bone_lengths",
+                                                                                       "bone_lengths_from")]
+    check_outputs(list(outputs), inputs)
+
+
+class DerivedLengths:
+    """Lengths estimated from ``--bone-lengths-from``, written (atomically) only once the run succeeded."""
+
+    def __init__(self, named, path: Path, source):
+        self.named, self.path, self.source = named, path, source
+
+    def save(self) -> None:
+        self.named.save(self.path)
+        print(f"bone lengths ({self.named.units}) estimated from {self.source}: {self.path}")
+
+
 def resolve_bone_lengths(args, recording, output):
-    """The lengths given by ``--bone-lengths`` or estimated from ``--bone-lengths-from`` (written next to
-    ``output`` as ``<stem>.bone_lengths.json``); None when neither is given. Shape (J-1,), calibration units."""
+    """``(lengths, derived)``: the lengths given by ``--bone-lengths`` or estimated from ``--bone-lengths-from``,
+    shape (J-1,), calibration units (None when neither is given); ``derived`` is the estimate to write next to
+    ``output`` as ``<stem>.bone_lengths.json`` with :meth:`DerivedLengths.save` once the run succeeded (None when
+    there is nothing to write)."""
     from .. import bone_lengths as bl
     skel = recording.skeleton
     if args.bone_lengths is not None:
         named = bl.load(args.bone_lengths)
-        if named.units and named.units != recording.units:
-            raise DataError(f"{args.bone_lengths}: lengths in {named.units!r} but the calibration is in "
-                            f"{recording.units!r}")
-        return named.to_array(skel)
+        try:
+            return named.to_array(skel, recording.units), None
+        except DataError as exc:
+            raise DataError(f"{args.bone_lengths}: {str(exc).removeprefix('bone lengths: ')}") from None
     if args.bone_lengths_from is not None:
         static = load(args.calibration, args.bone_lengths_from, args.skeleton, args.min_confidence,
                       args.association_threshold, args.units)
         named = bl.from_static(skel, static.cameras.projections, static.keypoints, static.confidences,
                                recording.units)
         named.source["keypoints"] = str(args.bone_lengths_from)
-        path = Path(output).with_name(Path(output).stem + ".bone_lengths.json")
-        named.save(path)
-        print(f"bone lengths ({recording.units}) estimated from {args.bone_lengths_from}: {path}")
-        return named.to_array(skel)
-    return None
+        return named.to_array(skel), DerivedLengths(named, derived_lengths_path(args, output), args.bone_lengths_from)
+    return None, None
 
 
 def load(calibration, keypoints, skeleton, min_confidence=0.0, association_threshold=40.0, units=None, label=None):
@@ -204,7 +231,19 @@ def summary_lines(recording, result, skeleton, reference_lengths=None) -> list[s
     if reference_lengths is not None:
         lines.append(f"PIB (bones within 0.8-1.2 of the given lengths): "
                      f"{100 * metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
+        lines.append(largest_length_error(skeleton, result, reference_lengths, frames))
     return lines
+
+
+def largest_length_error(skeleton, result, lengths, frames) -> str:
+    """The summary line of the largest relative bone-length error left in a frame with a usable solution."""
+    usable = np.asarray(result.frame_ok, dtype=bool) & np.all(np.isfinite(result.joints), axis=(1, 2))
+    if not usable.any():
+        return "largest bone-length error of a usable frame: - (no usable frame)"
+    rel = metrics.relative_bone_errors(skeleton, result.joints[usable], lengths)
+    f, b = np.unravel_index(int(np.argmax(rel)), rel.shape)
+    return (f"largest bone-length error of a usable frame: {100 * rel[f, b]:.2f} % of the given length "
+            f"(bone {skeleton.bone_names[b]}, frame {int(np.asarray(frames)[usable][f])})")
 
 
 def _ranges(indices) -> str:

@@ -5,8 +5,9 @@ from __future__ import annotations
 
 def run(args) -> int:
     from .. import bone_lengths as bl
-    from ._common import load, warnings_to_stderr
-    warnings_to_stderr()
+    from ._common import check_run_outputs, load
+    if args.output:
+        check_run_outputs(args, ("--output", args.output))
     rec = load(args.calibration, args.keypoints, args.skeleton, args.min_confidence, args.association_threshold,
                args.units)
     named = bl.from_static(rec.skeleton, rec.cameras.projections, rec.keypoints, rec.confidences, rec.units,

@@ -12,9 +12,9 @@ from ..exceptions import DataError
 def run(args) -> int:
     from ..io import write_result
     from ..solvers import get_solver
-    from ._common import (check_output_folder, joint_errors, load, resolve_bone_lengths, solve_with_progress,
-                          summary_lines, warnings_to_stderr)
-    warnings_to_stderr()
+    from ._common import (check_output_folder, check_run_outputs, derived_lengths_path, joint_errors, load,
+                          resolve_bone_lengths, solve_with_progress, summary_lines)
+    from ._safety import frames_exit_code
     output = check_output_folder(args.output)
     solver = get_solver(args.method)                    # refuse an unknown method before reading anything
     options = {}
@@ -22,10 +22,12 @@ def run(args) -> int:
         if "n_steps" not in solver.defaults:
             raise DataError(f"--n-steps: method {args.method!r} has no n_steps option")
         options["n_steps"] = args.n_steps
+    derived = derived_lengths_path(args, output)
+    check_run_outputs(args, ("--output", output), *([("--bone-lengths-from", derived)] if derived else []))
     rec = load(args.calibration, args.keypoints, args.skeleton, args.min_confidence, args.association_threshold,
                args.units)
     skel = rec.skeleton
-    lengths = resolve_bone_lengths(args, rec, output)
+    lengths, estimate = resolve_bone_lengths(args, rec, output)
     problem = rec.problem(lengths)
     if args.workers is not None or args.scheduler is not None:
         from ..experiments.distributed import solve_chunked
@@ -36,25 +38,31 @@ def run(args) -> int:
                   f"status 'failed'", file=sys.stderr)
     else:
         result = solve_with_progress(problem, args.method, **options)
-    error, ncams = joint_errors(problem, result.joints)
-    extras = {"reprojection_error": result.reprojection_error, "method": args.method}
-    if getattr(result, "joint_status", None) is not None:
-        extras["joint_status"] = np.asarray(result.joint_status, dtype=str)      # (F, J): observed, one_view, unseen
-    write_result(output, skel, result.joints, status=[str(s) for s in result.status], bone_lengths=lengths,
-                 units=rec.units, frames=rec.frames, error=error, ncams=ncams, rate=args.rate, axes=args.axes,
-                 **extras)
-    print(f"{args.method} on {rec.cameras.n_cameras} cameras, skeleton {args.skeleton}: wrote {output} "
-          f"({'metres' if output.suffix.lower() == '.trc' else rec.units})")
+    ok = np.asarray(result.frame_ok, dtype=bool)
+    if ok.any():                                        # a run that solved nothing replaces no file
+        error, ncams = joint_errors(problem, result.joints)
+        extras = {"reprojection_error": result.reprojection_error, "method": args.method}
+        if getattr(result, "joint_status", None) is not None:
+            extras["joint_status"] = np.asarray(result.joint_status, dtype=str)   # (F, J): observed, one_view...
+        write_result(output, skel, result.joints, status=[str(s) for s in result.status], bone_lengths=lengths,
+                     units=rec.units, frames=rec.frames, error=error, ncams=ncams, rate=args.rate, axes=args.axes,
+                     **extras)
+        if estimate is not None:
+            estimate.save()
+        print(f"{args.method} on {rec.cameras.n_cameras} cameras, skeleton {args.skeleton}: wrote {output} "
+              f"({'metres' if output.suffix.lower() == '.trc' else rec.units})")
     for line in summary_lines(rec, result, skel, lengths):
         print(line)
-    return 0
+    return frames_exit_code(ok, rec.frames)
 
 
 def register(sub) -> None:
     from ._common import add_bone_length_arguments, add_cluster_arguments, add_input_arguments
+    from ._safety import EXIT_CODES
     p = sub.add_parser("triangulate", help="solve a recording with one method and write the 3D joints",
                        description="Read a calibration and 2D keypoints, solve every frame with one method, write "
-                                   ".npz, .csv (aniposelib) or .trc (OpenSim, metres) and print a summary.")
+                                   ".npz, .csv (aniposelib) or .trc (OpenSim, metres) and print a summary.",
+                       epilog=EXIT_CODES)
     add_input_arguments(p)
     add_bone_length_arguments(p)
     p.add_argument("--method", default="st", help="dlt, ls, st, ... (see st_opt.available_solvers(); default st)")

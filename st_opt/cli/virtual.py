@@ -10,14 +10,23 @@ Writes, in ``--output DIR``:
 - ``bone_metrics.md`` / ``bone_metrics.csv``: MPJPE, MPBLE, MBLS, PIB at one setting (Table 4);
 - ``summary.md``: the findings printed on stdout, a compact table and the command.
 
+Every file is first written to a hidden folder inside ``--output`` and moved into place once all
+of them are ready, so a run that fails or is interrupted leaves the folder as it was (no mix of
+old and new files); files of an earlier run that this run does not produce (a figure of a
+method no longer run) are removed.
+
 Exit status: 0; 1 when some chunks failed (their rows are marked in results.csv and listed);
 2 with a one-line message on a usage error.
 """
 
 from __future__ import annotations
 
+import contextlib
+import os
 import shlex
+import shutil
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -52,7 +61,7 @@ def _progress(quiet):
 
 
 def run(args) -> int:
-    from ..experiments import figures, study
+    from ..experiments import study
     from ..experiments.distributed import check_executor
     parse = lambda kind, name: _list(kind, name)(getattr(args, name.replace("-", "_")))
     layouts = parse(str, "layouts")
@@ -70,6 +79,12 @@ def run(args) -> int:
     study.check_grid(layouts, cameras, sigmas, lengths, args.frames, args.chunk_frames, args.static_frames,
                      args.seed)
     out.mkdir(parents=True, exist_ok=True)
+    with _staging(out) as stage:
+        return _run(args, layouts, cameras, sigmas, methods, n_steps, lengths, out, stage)
+
+
+def _run(args, layouts, cameras, sigmas, methods, n_steps, lengths, out, stage) -> int:
+    from ..experiments import figures, study
     where = (f"a local Dask cluster of {args.workers} workers" if args.workers else
              f"the Dask scheduler {args.scheduler}" if args.scheduler else "serially")
     n_settings = len(layouts) * len(cameras) * len(sigmas)
@@ -81,23 +96,24 @@ def run(args) -> int:
                           scheduler=args.scheduler, progress=_progress(args.quiet),
                           connect_timeout=args.connect_timeout)
     rows = res.rows
-    study.write_csv(rows, out / "results.csv")
+    study.write_csv(rows, stage / "results.csv")
     fig_c = figures.pick(cameras, args.fig_cameras)
     fig_s = figures.pick(sigmas, args.fig_sigma)
-    written = [out / "results.csv"] + figures.draw_all(rows, out, fig_c, fig_s)
+    written = [stage / "results.csv"] + figures.draw_all(rows, stage, fig_c, fig_s)
     table = study.bone_metrics_markdown(rows, fig_c, fig_s)
-    _write_text(out / "bone_metrics.md", table + "\n")
-    _write_bone_csv(study.bone_metrics_rows(rows, fig_c, fig_s), out / "bone_metrics.csv")
-    written += [out / "bone_metrics.md", out / "bone_metrics.csv"]
+    _write_text(stage / "bone_metrics.md", table + "\n")
+    _write_bone_csv(study.bone_metrics_rows(rows, fig_c, fig_s), stage / "bone_metrics.csv")
+    written += [stage / "bone_metrics.md", stage / "bone_metrics.csv"]
     findings = study.summarize(rows, res.failures)
     command = _command(args)
     compact = "\n\n".join(f"lengths = {mode}\n\n" + study.compact_table(rows, fig_s, mode) for mode in lengths)
     _write_text(
-        out / "summary.md",
+        stage / "summary.md",
         f"# Virtual study\n\nCommand: `{command}`\n\nRan {where} in {res.elapsed:.0f} s.\n\n"
         f"## Findings\n\n```\n{findings}\n```\n\n## MPJPE (mm) at sigma = {fig_s:g} px and the smallest share "
         f"of frames not worse than dlt over sigma\n\n{compact}\n\n## {table}\n")
-    written.append(out / "summary.md")
+    written.append(stage / "summary.md")
+    written = _commit(stage, out, [p.name for p in written])
     print(findings)
     print()
     print(table)
@@ -108,6 +124,36 @@ def run(args) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+#: Every file ``st-opt virtual`` may write (the figures also with a ``_<lengths>`` suffix).
+_OUTPUTS = ("results.csv", "bone_metrics.md", "bone_metrics.csv", "summary.md")
+_FIGURES = ("fig6_mpjpe", "fig6_outperform", "gap_vs_steps")
+
+
+@contextlib.contextmanager
+def _staging(out: Path):
+    """A hidden folder inside ``out`` for the files of this run, removed at the end whatever happens."""
+    try:
+        stage = Path(tempfile.mkdtemp(prefix=".st-opt-virtual-", dir=out))
+    except OSError as exc:
+        raise ProblemError(f"--output: cannot write in {str(out)!r} ({exc.strerror or exc})") from None
+    try:
+        yield stage
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
+
+
+def _commit(stage: Path, out: Path, names) -> list:
+    """Move the finished files into ``out``; remove the outputs of an earlier run that this one did not make."""
+    from ..experiments.study import _LENGTH_MODES
+    ours = set(_OUTPUTS) | {f"{f}{s}.png" for f in _FIGURES for s in [""] + [f"_{m}" for m in _LENGTH_MODES]}
+    for name in ours - set(names):
+        with contextlib.suppress(FileNotFoundError):
+            (out / name).unlink()
+    for name in names:
+        os.replace(stage / name, out / name)
+    return [out / name for name in names]
 
 
 def _command(args) -> str:

@@ -4,6 +4,8 @@ Every function takes the rows of :func:`~st_opt.experiments.study.run_study` (or
 results.csv read back with :func:`~st_opt.experiments.study.read_csv`) and writes one PNG.
 They use matplotlib's object API with the Agg canvas (no display, no global pyplot state).
 Singular settings (cameras collinear with the subject) are drawn like the others and marked.
+A figure with nothing to draw (every chunk failed, or no method besides dlt) is not written:
+its function returns None.
 """
 
 from __future__ import annotations
@@ -26,11 +28,13 @@ def _save(fig, path):
     about a quarter of the RGBA one (these figures are committed under docs/)."""
     import io
     from PIL import Image          # a dependency of matplotlib
+    from ..io._atomic import atomic_write
     buf = io.BytesIO()
     fig.savefig(buf, format="png")
     buf.seek(0)
-    with Image.open(buf) as im:
-        im.convert("RGB").convert("P", palette=Image.Palette.ADAPTIVE, colors=128).save(path, optimize=True)
+    with Image.open(buf) as im, atomic_write(path, "wb") as handle:
+        im.convert("RGB").convert("P", palette=Image.Palette.ADAPTIVE, colors=128).save(handle, format="PNG",
+                                                                                          optimize=True)
     return path
 
 
@@ -79,6 +83,8 @@ def _mark_singular(ax, rows, x_key, xs):
 
 def _grid_figure(rows, path, value, ylabel, cameras, sigma, lengths, log, hline=None, title=""):
     rows = [r for r in rows if r["lengths"] == lengths and r["frames"]]
+    if not rows:                  # nothing to draw: every chunk failed, or no method but dlt to compare
+        return None
     layouts = list(dict.fromkeys(r["layout"] for r in rows))
     cameras = pick([r["cameras"] for r in rows], cameras)
     sigma = pick([r["sigma"] for r in rows], sigma)
@@ -195,11 +201,11 @@ def draw_all(rows, directory, cameras: int = 4, sigma: float = 10.0) -> list:
     cameras = pick([r["cameras"] for r in rows], cameras)
     sigma = pick([r["sigma"] for r in rows], sigma)
     written = []
+    if not rows:
+        return written
     for mode in modes:
         suffix = "" if mode == modes[0] else f"_{mode}"
-        written.append(mpjpe_figure(rows, directory / f"fig6_mpjpe{suffix}.png", cameras, sigma, mode))
-        written.append(outperform_figure(rows, directory / f"fig6_outperform{suffix}.png", cameras, sigma, mode))
-        gap = gap_figure(rows, directory / f"gap_vs_steps{suffix}.png", sigma, mode)
-        if gap is not None:
-            written.append(gap)
-    return written
+        written += [mpjpe_figure(rows, directory / f"fig6_mpjpe{suffix}.png", cameras, sigma, mode),
+                    outperform_figure(rows, directory / f"fig6_outperform{suffix}.png", cameras, sigma, mode),
+                    gap_figure(rows, directory / f"gap_vs_steps{suffix}.png", sigma, mode)]
+    return [path for path in written if path is not None]

@@ -41,7 +41,9 @@ def run_sample(methods, output_dir=None, frame: int = 50, camera: int = 0, progr
     rows : list of dict
         Per method: ``method, mbls`` (mm), ``pib`` (share of bones within 0.8-1.2 of the static
         lengths), ``reprojection_error`` (median over frames of the mean pixel error),
-        ``certified`` (share of frames proven globally optimal), ``solved`` (share of usable frames).
+        ``certified`` (share of frames proven globally optimal), ``solved`` (share of usable frames),
+        ``max_bone_error`` (the largest relative bone-length error, against the static lengths, left in a
+        usable frame: 0.05 is 5%).
     figures : list of Path
     """
     from .. import bone_lengths, plotting
@@ -62,7 +64,8 @@ def run_sample(methods, output_dir=None, frame: int = 50, camera: int = 0, progr
         rows.append({"method": method, "mbls": metrics.mbls(skel, res.joints),
                      "pib": metrics.pib(skel, res.joints, lengths),
                      "reprojection_error": float(np.nanmedian(res.reprojection_error)),
-                     "certified": float(np.mean(res.certified)), "solved": float(np.mean(res.frame_ok))})
+                     "certified": float(np.mean(res.certified)), "solved": float(np.mean(res.frame_ok)),
+                     "max_bone_error": _max_bone_error(skel, res, lengths)})
         if progress is not None:
             progress(i + 1, len(methods))
     figures = []
@@ -86,11 +89,20 @@ def run_sample(methods, output_dir=None, frame: int = 50, camera: int = 0, progr
     return rows, figures
 
 
+def _max_bone_error(skeleton, result, lengths) -> float:
+    usable = result.frame_ok & np.all(np.isfinite(result.joints), axis=(1, 2))
+    if not usable.any():
+        return float("nan")
+    return float(metrics.relative_bone_errors(skeleton, result.joints[usable], lengths).max())
+
+
 def format_rows(rows) -> str:
-    """The demo table: method, MBLS (mm), PIB (%), reprojection error (px), certified share (%)."""
-    head = f"{'method':>8}  {'MBLS mm':>8}  {'PIB %':>6}  {'reproj px':>9}  {'certified %':>11}  {'solved %':>8}"
+    """The demo table: method, MBLS (mm), PIB (%), reprojection error (px), certified share (%), solved share
+    (%), and the largest relative bone-length error of a usable frame (%)."""
+    head = (f"{'method':>8}  {'MBLS mm':>8}  {'PIB %':>6}  {'reproj px':>9}  {'certified %':>11}  {'solved %':>8}  "
+            f"{'max bone error %':>16}")
     lines = [head]
     for r in rows:
         lines.append(f"{r['method']:>8}  {r['mbls']:8.2f}  {100 * r['pib']:6.1f}  {r['reprojection_error']:9.2f}  "
-                     f"{100 * r['certified']:11.1f}  {100 * r['solved']:8.1f}")
+                     f"{100 * r['certified']:11.1f}  {100 * r['solved']:8.1f}  {100 * r['max_bone_error']:16.2f}")
     return "\n".join(lines)

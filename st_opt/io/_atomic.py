@@ -30,7 +30,9 @@ def atomic_write(path, mode: str = "w", **open_kwargs):
     Raises
     ------
     DataError
-        If the folder does not exist or is not writable; the message names the path.
+        If the folder does not exist or is not writable, or writing fails (a full disk, a file
+        size limit...); the message names the path. The temporary file is removed in every case,
+        the old file (if any) is left as it was.
     """
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
@@ -49,9 +51,11 @@ def atomic_write(path, mode: str = "w", **open_kwargs):
             os.fsync(handle.fileno())
         os.chmod(tmp, _file_mode(path))
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
+        if isinstance(exc, OSError):        # writes to a descriptor name no file: "No space left on device"
+            raise DataError(f"{path}: cannot write ({exc.strerror or exc})") from exc
         raise
 
 

@@ -158,11 +158,35 @@ def _load_toml(path: Path) -> dict:
 
 
 def _numeric(value) -> bool:
+    """Whether ``value`` is finite numbers (nested lists or an array); booleans (JSON/TOML ``true``) are not."""
+    if _holds_bool(value):
+        return False
     try:
         arr = np.asarray(value, dtype=float)
     except (TypeError, ValueError):
         return False
     return bool(np.all(np.isfinite(arr)))
+
+
+def _what(value) -> str:
+    """What a value that should have been numbers holds, for messages."""
+    if _holds_bool(value):
+        return "booleans (true/false)"
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        return "ragged or non-numeric values"
+    return f"non-finite values (shape {arr.shape})" if not np.all(np.isfinite(arr)) else f"shape {arr.shape}"
+
+
+def _holds_bool(value) -> bool:
+    if isinstance(value, (bool, np.bool_)):
+        return True
+    if isinstance(value, np.ndarray):
+        return value.dtype == bool or (value.dtype == object and any(_holds_bool(v) for v in value.ravel()))
+    if isinstance(value, (list, tuple)):
+        return any(_holds_bool(v) for v in value)
+    return False
 
 
 def _array(path, table, key, value, shape) -> np.ndarray:
@@ -275,9 +299,9 @@ def read_projections(path, units: str | None = None) -> Cameras:
         else:
             P = doc
     if not _numeric(P) or np.ndim(P) != 3 or np.shape(P)[1:] != (3, 4):
-        raise DataError(f"{path}: expected projection matrices of shape (C, 3, 4), got shape {np.shape(P)}")
+        raise DataError(f"{path}: expected projection matrices, finite numbers of shape (C, 3, 4), got {_what(P)}")
     if sizes is not None and not _numeric(sizes):
-        raise DataError(f"{path}: 'image_sizes' should be numbers (C, 2), got {np.shape(sizes)}")
+        raise DataError(f"{path}: 'image_sizes' should be finite numbers (C, 2), got {_what(sizes)}")
     try:
         return Cameras.from_projections(np.asarray(P, dtype=float), names=names,
                                         image_sizes=None if sizes is None else np.asarray(sizes, dtype=float),

@@ -152,7 +152,8 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
     -----
     DataWarning
         For every corrupt or unreadable frame file (named): that observation is missing and the
-        other frames carry on.
+        other frames carry on. Once for all the keypoints whose confidence is negative or not
+        finite, or whose coordinates are not finite (counted): they are missing observations.
     """
     if isinstance(folders, (str, Path)):
         root = Path(folders)
@@ -186,16 +187,19 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
     people: list[list] = [[None] * C for _ in range(F)]          # per frame, per view: (P, K, 3) or None
     K = n_keypoints
     row = {n: i for i, n in enumerate(frames.tolist())}
+    invalid = _InvalidValues()
     for c, numbered in enumerate(per_camera):
         for number, f in numbered.items():
             arr = _read_openpose_file(f, K)
             if arr is not None:
+                arr[invalid.flag(arr[..., 2], f, arr[..., :2])] = 0.0
                 if K is None and arr.shape[0]:
                     K = arr.shape[1]
                 people[row[number]][c] = arr
             done += 1
             if progress is not None:
                 progress(done, total)
+    invalid.report(root)
     if K is None:
         raise DataError(f"{root}: no person in any readable frame file; expected OpenPose pose_keypoints_2d")
     n_people = np.full((F, C), -1, dtype=int)
@@ -223,8 +227,12 @@ def _read_openpose_file(path: Path, K: int | None):
         persons = doc["people"]
         rows = []
         for person in persons:
-            flat = np.asarray(person["pose_keypoints_2d"], dtype=float)
-            if flat.ndim != 1 or flat.size % 3 or not np.all(np.isfinite(flat)):
+            values = person["pose_keypoints_2d"]
+            if not isinstance(values, list) or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                                                   for v in values):
+                raise ValueError("pose_keypoints_2d should be a list of numbers (x, y, confidence triples)")
+            flat = np.asarray(values, dtype=float)
+            if flat.size % 3:
                 raise ValueError(f"pose_keypoints_2d of {flat.size} values is not x, y, confidence triples")
             rows.append(flat.reshape(-1, 3))
         if rows and len({r.shape[0] for r in rows}) > 1:
@@ -236,6 +244,34 @@ def _read_openpose_file(path: Path, K: int | None):
     if not rows:
         return np.zeros((0, K or 0, 3))
     return np.stack(rows)
+
+
+class _InvalidValues:
+    """Observations inside keypoint files whose confidence is negative or not finite (or, for files
+    that give coordinates with a confidence, whose coordinates are not finite while the confidence is
+    not 0): they become missing observations, and :meth:`report` warns once, counting them."""
+
+    def __init__(self):
+        self.count, self.files, self.first = 0, 0, None
+
+    def flag(self, confidences: np.ndarray, where, xy: np.ndarray | None = None) -> np.ndarray:
+        """The invalid observations (bool, the shape of ``confidences``), counted."""
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(confidences) | (confidences < 0)
+        if xy is not None:
+            bad |= ~np.all(np.isfinite(xy), axis=-1) & (confidences != 0)
+        if bad.any():
+            self.count += int(bad.sum())
+            self.files += 1
+            self.first = self.first or str(where)
+        return bad
+
+    def report(self, source) -> None:
+        if not self.count:
+            return
+        files = f" in {self.files} frame file(s) (first: {self.first})" if self.first != str(source) else ""
+        warn(f"{source}: {self.count} observation(s) with a negative or non-finite confidence or coordinate"
+             f"{files}; they are treated as missing observations", DataWarning)
 
 
 def select_subject(people, n_keypoints: int, cameras: Cameras | None = None, threshold: float = 40.0,
@@ -371,7 +407,8 @@ def read_keypoints_npz(path) -> Keypoints:
     Keys: ``keypoints`` (F, C, J, 2) pixels, or (F, C, J, 3) with the confidence last;
     optional ``confidences`` (F, C, J) (default: the third channel, else ones where the
     keypoints are finite), ``camera_names`` (C,), ``frames`` (F,), ``joint_names`` (J,).
-    Non-finite keypoints are missing observations (confidence 0).
+    Non-finite keypoints are missing observations (confidence 0). So are negative or non-finite
+    confidences of finite keypoints, with one :class:`DataWarning` that counts them.
 
     Raises
     ------
@@ -395,11 +432,12 @@ def read_keypoints_npz(path) -> Keypoints:
     else:
         w = np.ones((F, C, J))
     xy = x[..., :2].copy()
-    missing = ~np.all(np.isfinite(xy), axis=-1) | ~np.isfinite(w)
+    finite = np.all(np.isfinite(xy), axis=-1)            # a non-finite keypoint is missing, whatever its weight
+    invalid = _InvalidValues()
+    missing = ~finite | invalid.flag(np.where(finite, w, 0.0), path)
+    invalid.report(path)
     w = np.where(missing, 0.0, w)
     xy[missing] = 0.0
-    if np.any(w < 0):
-        raise DataError(f"{path}: 'confidences' holds negative values; expected weights >= 0")
     names = tuple(str(n) for n in arrays["camera_names"]) if "camera_names" in arrays else tuple(
         f"cam{i + 1}" for i in range(C))
     if len(names) != C:
