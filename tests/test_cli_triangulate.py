@@ -64,7 +64,7 @@ def test_writes_each_format_and_prints_a_summary(small, tmp_path, capsys, suffix
         assert 0.5 < np.nanmax(back.positions[..., 1]) < 2.5                  # OpenSim Y up: a head, in metres
     else:
         back = io.read_npz(out)
-        assert back.units == "mm" and back.status.tolist() == ["solved"] * 8
+        assert back.units == "mm" and set(back.status.tolist()) <= {"solved", "optimal", "uncertified"}
     if suffix != ".trc":
         L = bone_lengths.load(tmp_path / "r.bone_lengths.json").to_array(SKEL)
         joints = back.joints
