@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from ..cameras import Cameras, check_camera_count
+from .._validation import check_number
 from .._warnings import warn
 from ..exceptions import DataError
 from ._atomic import atomic_write, read_npz_arrays
@@ -155,6 +156,8 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
         other frames carry on. Once for all the keypoints whose confidence is negative or not
         finite, or whose coordinates are not finite (counted): they are missing observations.
     """
+    check_number(association_threshold, "association_threshold", 0, exclusive=True, what="a distance in pixels")
+    check_number(association_min_confidence, "association_min_confidence", 0, what="a confidence")
     if isinstance(folders, (str, Path)):
         root = Path(folders)
         dirs = camera_folders(root)
@@ -419,12 +422,12 @@ def read_keypoints_npz(path) -> Keypoints:
     arrays = read_npz_arrays(path, "keypoint file")
     if "keypoints" not in arrays:
         raise DataError(f"{path}: no 'keypoints' array; expected keys keypoints (F, C, J, 2|3) [, confidences]")
-    x = np.asarray(arrays["keypoints"], dtype=float)
+    x = _numbers(arrays["keypoints"], path, "keypoints")
     if x.ndim != 4 or x.shape[-1] not in (2, 3):
         raise DataError(f"{path}: 'keypoints' should have shape (F, C, J, 2) or (F, C, J, 3), got {x.shape}")
     F, C, J = x.shape[:3]
     if "confidences" in arrays:
-        w = np.asarray(arrays["confidences"], dtype=float)
+        w = _numbers(arrays["confidences"], path, "confidences")
         if w.shape != (F, C, J):
             raise DataError(f"{path}: 'confidences' should have shape {(F, C, J)}, got {w.shape}")
     elif x.shape[-1] == 3:
@@ -448,6 +451,13 @@ def read_keypoints_npz(path) -> Keypoints:
     return Keypoints(keypoints=xy, confidences=w, camera_names=names, frames=frames,
                      n_people=seen.astype(int), subject=np.where(seen, 0, -1), joint_names=joint_names,
                      source=str(path))
+
+
+def _numbers(array: np.ndarray, path, key: str) -> np.ndarray:
+    """A float copy of a numeric npz array; text, booleans and objects are a :class:`DataError` naming the key."""
+    if array.dtype.kind not in "iuf":
+        raise DataError(f"{path}: {key!r} should hold numbers, got dtype {array.dtype}")
+    return np.asarray(array, dtype=float)
 
 
 def write_keypoints_npz(keypoints: Keypoints, path, compress: bool = True, dtype=np.float64) -> Path:
