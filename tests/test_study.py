@@ -43,7 +43,9 @@ def test_rows_match_evaluate_setting_in_chunks():
     assert [r["method"] for r in ref] == list(got) == ["dlt", "ls", "st1", "st3"]
     for r in ref:
         g = got[r["method"]]
-        assert g["frames"] == 200 and g["solved"] == 1.0 and g["failed_frames"] == 0 and g["error"] == ""
+        assert g["frames"] == 200 and g["solved"] == r["solved"] and g["failed_frames"] == 0 and g["error"] == ""
+        # plain ST leaves some frames more than 5% off a length (flagged 'inaccurate'); the others solve all
+        assert g["solved"] == 1.0 or r["method"] == "st1"
         for key in ("mpjpe_abs", "mpjpe_rel", "mpble", "mbls", "pib", "outperform_rate"):
             assert close(g[key], r[key]), (r["method"], key, g[key], r[key])
 

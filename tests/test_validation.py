@@ -102,7 +102,8 @@ def test_unknown_method_lists_available(data):
 
 @pytest.mark.parametrize("options,exc,fragment", [
     ({"n_step": 3}, UnsupportedError, "unknown option(s) ['n_step']"),
-    ({"n_steps": 0}, ProblemError, "n_steps: expected an integer >= 1, got 0"),
+    ({"n_steps": 0}, ProblemError, "n_steps: expected an integer from 1 to 100, got 0"),
+    ({"n_steps": 101}, ProblemError, "n_steps: expected an integer from 1 to 100, got 101"),
     ({"n_steps": 2.5}, ProblemError, "n_steps"),
     ({"interpolation": "cubic"}, ProblemError, "interpolation: expected 'length' or 'squared', got 'cubic'"),
     ({"threads": 0}, ProblemError, "threads: expected a positive integer"),
