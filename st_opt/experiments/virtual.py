@@ -11,7 +11,7 @@ import numpy as np
 
 from .. import metrics, synthetic
 from .._validation import check_int, check_number
-from ..solvers import solve
+from ..drivers import solve
 
 __all__ = ["setting_seed", "setting_data", "evaluate_setting", "format_table"]
 

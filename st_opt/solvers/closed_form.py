@@ -119,7 +119,6 @@ class StructuralTriangulation(Solver):
     supported_constraints = (BoneLengths,)
     requires_bone_lengths = True
     parallel_frames = True
-    defaults = {"n_steps": 3, "interpolation": "length", "fallback": "newton", "max_violation": 0.05}
 
     def run(self, problem, n_steps=3, interpolation="length", fallback="newton", max_violation=0.05) -> SolverOutput:
         check_int(n_steps, "n_steps", 1, self.MAX_STEPS)
