@@ -33,7 +33,8 @@ class _Parser(argparse.ArgumentParser):
 def build_parser() -> argparse.ArgumentParser:
     from ._safety import EXIT_CODES
     parser = _Parser(prog="st-opt", description="Constrained multi-view 3D human pose estimation "
-                                     "(Structural Triangulation and exact solvers).", epilog=EXIT_CODES)
+                                     "(Structural Triangulation and exact solvers).",
+                     epilog=f"{EXIT_CODES}. st-opt virtual exits with 1 when some of its chunks failed.")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name in SUBCOMMANDS:
         importlib.import_module(f"{__name__}.{name}").register(sub)

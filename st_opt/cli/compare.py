@@ -53,11 +53,13 @@ def run(args) -> int:
 
 def register(sub) -> None:
     from ._common import add_bone_length_arguments, add_input_arguments
+    from ._safety import EXIT_CODES
     p = sub.add_parser("compare", help="run several methods on a recording and compare them",
                        description="Solve a recording with several methods and measure each against a reference "
                                    "(objective gap, joint distance, feasibility, KKT stationarity, lower bounds, "
                                    "certificates, time). Prints the table and writes one CSV row per method and "
-                                   "frame.")
+                                   "frame. A frame counts as solved when every method solved it.",
+                       epilog=EXIT_CODES)
     add_input_arguments(p)
     add_bone_length_arguments(p)
     p.add_argument("--methods", default="dlt,st,newton,ipopt", help="comma-separated methods (default dlt,st,newton,ipopt)")
