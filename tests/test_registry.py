@@ -126,7 +126,8 @@ def test_options_come_from_the_signature_of_run(scene, registered):
             return get_solver("st").run(problem, n_steps=steps)
     registered(WithOptions)
     assert WithOptions.defaults == {"steps": 3, "label": "x"}
-    assert get_solver("st").defaults == {"n_steps": 3, "interpolation": "length", "fallback": "newton"}
+    assert get_solver("st").defaults == {"n_steps": 3, "interpolation": "length", "fallback": "newton",
+                                         "max_violation": 0.05}
     with pytest.raises(st_opt.UnsupportedError, match=r"unknown option\(s\) \['step'\]; expected some of "
                                                       r"\['label', 'steps'\]"):
         st_opt.solve(scene.problem(), "with_options", step=2)

@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from ..cameras import Cameras, check_camera_count
+from .._validation import check_number
 from .._warnings import warn
 from ..exceptions import DataError
 from ._atomic import atomic_write, read_npz_arrays
@@ -166,8 +167,11 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
     -----
     DataWarning
         For every corrupt or unreadable frame file (named): that observation is missing and the
-        other frames carry on.
+        other frames carry on. Once for all the keypoints whose confidence is negative or not
+        finite, or whose coordinates are not finite (counted): they are missing observations.
     """
+    check_number(association_threshold, "association_threshold", 0, exclusive=True, what="a distance in pixels")
+    check_number(association_min_confidence, "association_min_confidence", 0, what="a confidence")
     if isinstance(folders, (str, Path)):
         root = Path(folders)
         dirs = camera_folders(root)
@@ -200,16 +204,19 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
     people: list[list] = [[None] * C for _ in range(F)]          # per frame, per view: (P, K, 3) or None
     K = n_keypoints
     row = {n: i for i, n in enumerate(frames.tolist())}
+    invalid = _InvalidValues()
     for c, numbered in enumerate(per_camera):
         for number, f in numbered.items():
             arr = _read_openpose_file(f, K)
             if arr is not None:
+                arr[invalid.flag(arr[..., 2], f, arr[..., :2])] = 0.0
                 if K is None and arr.shape[0]:
                     K = arr.shape[1]
                 people[row[number]][c] = arr
             done += 1
             if progress is not None:
                 progress(done, total)
+    invalid.report(root)
     if K is None:
         raise DataError(f"{root}: no person in any readable frame file; expected OpenPose pose_keypoints_2d")
     n_people = np.full((F, C), -1, dtype=int)
@@ -255,8 +262,12 @@ def _read_openpose_file(path: Path, K: int | None):
         persons = doc["people"]
         rows = []
         for person in persons:
-            flat = np.asarray(person["pose_keypoints_2d"], dtype=float)
-            if flat.ndim != 1 or flat.size % 3 or not np.all(np.isfinite(flat)):
+            values = person["pose_keypoints_2d"]
+            if not isinstance(values, list) or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                                                   for v in values):
+                raise ValueError("pose_keypoints_2d should be a list of numbers (x, y, confidence triples)")
+            flat = np.asarray(values, dtype=float)
+            if flat.size % 3:
                 raise ValueError(f"pose_keypoints_2d of {flat.size} values is not x, y, confidence triples")
             rows.append(flat.reshape(-1, 3))
         if rows and len({r.shape[0] for r in rows}) > 1:
@@ -268,6 +279,34 @@ def _read_openpose_file(path: Path, K: int | None):
     if not rows:
         return np.zeros((0, K or 0, 3))
     return np.stack(rows)
+
+
+class _InvalidValues:
+    """Observations inside keypoint files whose confidence is negative or not finite (or, for files
+    that give coordinates with a confidence, whose coordinates are not finite while the confidence is
+    not 0): they become missing observations, and :meth:`report` warns once, counting them."""
+
+    def __init__(self):
+        self.count, self.files, self.first = 0, 0, None
+
+    def flag(self, confidences: np.ndarray, where, xy: np.ndarray | None = None) -> np.ndarray:
+        """The invalid observations (bool, the shape of ``confidences``), counted."""
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(confidences) | (confidences < 0)
+        if xy is not None:
+            bad |= ~np.all(np.isfinite(xy), axis=-1) & (confidences != 0)
+        if bad.any():
+            self.count += int(bad.sum())
+            self.files += 1
+            self.first = self.first or str(where)
+        return bad
+
+    def report(self, source) -> None:
+        if not self.count:
+            return
+        files = f" in {self.files} frame file(s) (first: {self.first})" if self.first != str(source) else ""
+        warn(f"{source}: {self.count} observation(s) with a negative or non-finite confidence or coordinate"
+             f"{files}; they are treated as missing observations", DataWarning)
 
 
 def select_subject(people, n_keypoints: int, cameras: Cameras | None = None, threshold: float = 40.0,
@@ -403,7 +442,8 @@ def read_keypoints_npz(path) -> Keypoints:
     Keys: ``keypoints`` (F, C, J, 2) pixels, or (F, C, J, 3) with the confidence last;
     optional ``confidences`` (F, C, J) (default: the third channel, else ones where the
     keypoints are finite), ``camera_names`` (C,), ``frames`` (F,), ``joint_names`` (J,).
-    Non-finite keypoints are missing observations (confidence 0).
+    Non-finite keypoints are missing observations (confidence 0). So are negative or non-finite
+    confidences of finite keypoints, with one :class:`DataWarning` that counts them.
 
     Raises
     ------
@@ -414,12 +454,12 @@ def read_keypoints_npz(path) -> Keypoints:
     arrays = read_npz_arrays(path, "keypoint file")
     if "keypoints" not in arrays:
         raise DataError(f"{path}: no 'keypoints' array; expected keys keypoints (F, C, J, 2|3) [, confidences]")
-    x = np.asarray(arrays["keypoints"], dtype=float)
+    x = _numbers(arrays["keypoints"], path, "keypoints")
     if x.ndim != 4 or x.shape[-1] not in (2, 3):
         raise DataError(f"{path}: 'keypoints' should have shape (F, C, J, 2) or (F, C, J, 3), got {x.shape}")
     F, C, J = x.shape[:3]
     if "confidences" in arrays:
-        w = np.asarray(arrays["confidences"], dtype=float)
+        w = _numbers(arrays["confidences"], path, "confidences")
         if w.shape != (F, C, J):
             raise DataError(f"{path}: 'confidences' should have shape {(F, C, J)}, got {w.shape}")
     elif x.shape[-1] == 3:
@@ -427,11 +467,12 @@ def read_keypoints_npz(path) -> Keypoints:
     else:
         w = np.ones((F, C, J))
     xy = x[..., :2].copy()
-    missing = ~np.all(np.isfinite(xy), axis=-1) | ~np.isfinite(w)
+    finite = np.all(np.isfinite(xy), axis=-1)            # a non-finite keypoint is missing, whatever its weight
+    invalid = _InvalidValues()
+    missing = ~finite | invalid.flag(np.where(finite, w, 0.0), path)
+    invalid.report(path)
     w = np.where(missing, 0.0, w)
     xy[missing] = 0.0
-    if np.any(w < 0):
-        raise DataError(f"{path}: 'confidences' holds negative values; expected weights >= 0")
     names = tuple(str(n) for n in arrays["camera_names"]) if "camera_names" in arrays else tuple(
         f"cam{i + 1}" for i in range(C))
     if len(names) != C:
@@ -442,6 +483,13 @@ def read_keypoints_npz(path) -> Keypoints:
     return Keypoints(keypoints=xy, confidences=w, camera_names=names, frames=frames,
                      n_people=seen.astype(int), subject=np.where(seen, 0, -1), joint_names=joint_names,
                      source=str(path))
+
+
+def _numbers(array: np.ndarray, path, key: str) -> np.ndarray:
+    """A float copy of a numeric npz array; text, booleans and objects are a :class:`DataError` naming the key."""
+    if array.dtype.kind not in "iuf":
+        raise DataError(f"{path}: {key!r} should hold numbers, got dtype {array.dtype}")
+    return np.asarray(array, dtype=float)
 
 
 def write_keypoints_npz(keypoints: Keypoints, path, compress: bool = True, dtype=np.float64) -> Path:
