@@ -1,7 +1,7 @@
 """Accuracy metrics of estimated poses against ground truth.
 
 All take joints of shape (F, J, 3) (or (J, 3) for one frame) in the units of
-the calibration and return values in those units, except :func:`pib`, a share.
+the calibration and return values in those units, except :func:`pib`, a percentage.
 """
 
 from __future__ import annotations
@@ -83,8 +83,9 @@ def mbls(skeleton, estimate, true_lengths=None) -> float:
 
 
 def pib(skeleton, estimate, true_lengths, low: float = 0.8, high: float = 1.2) -> float:
-    """Percentage of inlier bones: share of (frame, bone) whose length is within [low, high] x the truth."""
+    """Percentage of inlier bones (0-100): the percentage of (frame, bone) pairs whose length is within
+    [low, high] x the truth. ``true_lengths`` has shape (J-1,) or (F, J-1)."""
     est = _lengths(skeleton, estimate)
     L = np.broadcast_to(as_float_array(true_lengths, "true_lengths"), est.shape)
     ratio = est / L
-    return float(np.mean((ratio >= low) & (ratio <= high)))
+    return 100.0 * float(np.mean((ratio >= low) & (ratio <= high)))

@@ -1,4 +1,17 @@
-"""Shared fixtures: paths to the read-only development data and small reference problems."""
+"""Shared fixtures: the data the tests read, and small reference problems.
+
+Everything the default run needs ships with the repository:
+
+- the real Pose2Sim recording in its raw formats is the package's own bundled sample
+  (``st_opt/data/pose2sim-demo``: ``Calib.qca.txt``, ``balancing/`` and ``static/`` OpenPose JSON
+  folders), found where st_opt is installed;
+- ``tests/data`` holds what only the tests need: the official implementation's 40 reference cases
+  and Pose2Sim's own triangulations (TRC) of the same recording (see tests/data/NOTICE.txt).
+
+The development data (``../shared/data``) feeds optional cross-checks only: they run when the
+environment variable ``ST_OPT_SHARED_DATA`` names that folder, and skip with one line otherwise
+(:func:`shared_data`).
+"""
 
 from __future__ import annotations
 
@@ -9,18 +22,58 @@ import numpy as np
 import pytest
 
 import st_opt
+from st_opt.experiments.real_sample import sample_files
 
 ROOT = Path(__file__).resolve().parents[1]
-SHARED = Path(os.environ.get("ST_OPT_SHARED_DATA", ROOT.parent / "shared" / "data"))
+DATA = ROOT / "tests" / "data"
+
+#: The bundled real sample (raw files): Calib.qca.txt, balancing/, static/, LICENSE.txt.
+_SAMPLE = sample_files()
+QCA = _SAMPLE["calibration"]
+BALANCING = _SAMPLE["balancing"]
+STATIC = _SAMPLE["static"]
+#: Pose2Sim's own triangulations of the balancing trial (100 frames) and of a standing trial.
+PEER_TRC = DATA / "pose2sim-output" / "Balancing_for_IK.trc"
+STANDING_TRC = DATA / "pose2sim-output" / "Standing_for_Scaling.trc"
+
 #: The official implementation's outputs; point ST_OPT_OFFICIAL_VECTORS at another file with the
 #: same layout (for example the held-back cases) to check those the same way.
-OFFICIAL = Path(os.environ.get("ST_OPT_OFFICIAL_VECTORS", SHARED / "official-st" / "vectors.npz"))
+OFFICIAL = Path(os.environ.get("ST_OPT_OFFICIAL_VECTORS", DATA / "official-st" / "vectors.npz"))
+
+#: The environment variable that enables the optional cross-checks on the development data.
+SHARED_ENV = "ST_OPT_SHARED_DATA"
+_SKIP_REASON = f"optional cross-check on the development data: set {SHARED_ENV}=/path/to/shared/data"
+#: Mark of an optional cross-check: skipped, with one line naming the variable, unless it is set.
+needs_shared = pytest.mark.skipif(not os.environ.get(SHARED_ENV), reason=_SKIP_REASON)
+
+
+def shared_data(*parts) -> Path:
+    """A path inside the development data folder named by ``$ST_OPT_SHARED_DATA`` (use in a test marked
+    :data:`needs_shared`). Skips when the variable is unset; fails, naming the path, when the variable
+    is set but the file is missing."""
+    root = os.environ.get(SHARED_ENV)
+    if not root:
+        pytest.skip(_SKIP_REASON)
+    path = Path(root).joinpath(*parts)
+    if not path.exists():
+        pytest.fail(f"{SHARED_ENV}={root}: {path} does not exist")
+    return path
+
+
+def frame_files(folder, n: int | None = None) -> list[Path]:
+    """The ``*.json`` frame files of one camera folder, sorted; at least ``n`` of them, else a failure that
+    names the folder (never an IndexError further down)."""
+    files = sorted(Path(folder).glob("*.json"))
+    if not files or (n is not None and len(files) < n):
+        pytest.fail(f"{folder}: expected at least {n or 1} OpenPose frame file(s), found {len(files)}")
+    return files
 
 
 def official_cases():
-    """The cases of the official vectors file: a list of dicts."""
+    """The cases of the official vectors file: parents, joint names and a list of dicts."""
     if not OFFICIAL.exists():
-        pytest.fail(f"the official vectors are missing: {OFFICIAL} (set ST_OPT_OFFICIAL_VECTORS)")
+        pytest.fail(f"the official vectors are missing: {OFFICIAL} (tests/data/official-st/vectors.npz, or set "
+                    f"ST_OPT_OFFICIAL_VECTORS)")
     data = np.load(OFFICIAL)
     names = sorted({k.split(".")[0] for k in data.files if "." in k})
     cases = []

@@ -10,21 +10,20 @@ import pytest
 import st_opt
 from st_opt import bone_lengths, io
 
-from conftest import SHARED
+from conftest import QCA, STATIC
 
-DEMO = SHARED / "pose2sim-demo"
 SKEL = st_opt.skeletons.get("body25b")
 
 
 @pytest.fixture(scope="module")
 def cams():
-    return io.read_qca(DEMO / "calibration" / "Calib.qca.txt")
+    return io.read_qca(QCA)
 
 
 @pytest.fixture(scope="module")
 def static_pose(cams):
     """A realistic pose: the DLT of the real static trial's first frame (mm)."""
-    rec = io.load_recording(cams, DEMO / "static", "body25b")
+    rec = io.load_recording(cams, STATIC, "body25b")
     return st_opt.solve(rec.problem(frames=slice(0, 1)), "dlt").joints[0]
 
 
@@ -94,7 +93,7 @@ def test_plain_mapping_and_errors(tmp_path):
 
 def test_real_static_trial_gives_human_lengths(cams):
     """The real static trial: plausible adult lengths (mm) and exactly symmetric pairs."""
-    rec = io.load_recording(cams, DEMO / "static", "body25b")
+    rec = io.load_recording(cams, STATIC, "body25b")
     est = bone_lengths.from_static(SKEL, cams.projections, rec.keypoints, rec.confidences, "mm")
     L = est.lengths
     assert 330 < L["RKnee"] < 520 and 330 < L["RAnkle"] < 520                 # thigh, shank

@@ -9,9 +9,7 @@ import st_opt
 from st_opt.cameras import Cameras
 from st_opt.io import read_qca
 
-from conftest import SHARED
-
-QCA = SHARED / "pose2sim-demo" / "calibration" / "Calib.qca.txt"
+from conftest import QCA
 
 
 @pytest.fixture(scope="module")

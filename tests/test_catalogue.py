@@ -17,10 +17,7 @@ import pytest
 import st_opt
 from st_opt import StOptError
 
-from conftest import ROOT, SHARED
-
-DEMO = SHARED / "pose2sim-demo"
-QCA = DEMO / "calibration" / "Calib.qca.txt"
+from conftest import BALANCING, QCA, ROOT, frame_files
 
 
 def _scene():
@@ -82,36 +79,36 @@ def bad_files(tmp_path_factory):
     (root / "lengths.json").write_text("{not json")
     (root / "one_cam").mkdir()
     (root / "one_cam" / "cam1_json").mkdir()
-    src = sorted((DEMO / "balancing" / "cam1_json").glob("*.json"))[:2]
+    src = frame_files(BALANCING / "cam1_json", 2)[:2]
     for f in src:
         (root / "one_cam" / "cam1_json" / f.name).write_bytes(f.read_bytes())
     return root
 
 
 CLI_CASES = [
-    ("missing calibration", lambda r: ["triangulate", "--calibration", r / "nope.toml", "--keypoints", DEMO / "balancing",
+    ("missing calibration", lambda r: ["triangulate", "--calibration", r / "nope.toml", "--keypoints", BALANCING,
                                        "--skeleton", "body25b", "--output", r / "o.npz"], "nope.toml"),
     ("truncated calibration", lambda r: ["triangulate", "--calibration", r / "truncated.toml", "--keypoints",
-                                         DEMO / "balancing", "--skeleton", "body25b", "--output", r / "o.npz"],
+                                         BALANCING, "--skeleton", "body25b", "--output", r / "o.npz"],
      "truncated.toml"),
-    ("garbage qca", lambda r: ["triangulate", "--calibration", r / "garbage.qca.txt", "--keypoints", DEMO / "balancing",
+    ("garbage qca", lambda r: ["triangulate", "--calibration", r / "garbage.qca.txt", "--keypoints", BALANCING,
                                "--skeleton", "body25b", "--output", r / "o.npz"], "garbage.qca.txt"),
     ("empty keypoint folder", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", r / "empty", "--skeleton",
                                          "body25b", "--output", r / "o.npz"], "empty"),
     ("camera count", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", r / "one_cam", "--skeleton",
                                 "body25b", "--output", r / "o.npz"], "camera"),
-    ("unknown skeleton", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+    ("unknown skeleton", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", BALANCING,
                                     "--skeleton", "body26", "--output", r / "o.npz"], "body26"),
-    ("unknown method", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+    ("unknown method", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", BALANCING,
                                   "--skeleton", "body25b", "--method", "svd", "--output", r / "o.npz"], "svd"),
-    ("bad output folder", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+    ("bad output folder", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", BALANCING,
                                      "--skeleton", "body25b", "--output", r / "no" / "o.npz"], "does not exist"),
-    ("bad output format", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+    ("bad output format", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", BALANCING,
                                      "--skeleton", "body25b", "--output", r / "o.xlsx"], ".xlsx"),
-    ("corrupt lengths", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+    ("corrupt lengths", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", BALANCING,
                                    "--skeleton", "body25b", "--bone-lengths", r / "lengths.json", "--output",
                                    r / "o.npz"], "lengths.json"),
-    ("n-steps without steps", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", DEMO / "balancing",
+    ("n-steps without steps", lambda r: ["triangulate", "--calibration", QCA, "--keypoints", BALANCING,
                                          "--skeleton", "body25b", "--method", "dlt", "--n-steps", "3", "--output",
                                          r / "o.npz"], "n-steps"),
     ("not a number", lambda r: ["demo", "--virtual", "--frames", "many"], "many"),

@@ -8,15 +8,13 @@ import numpy as np
 
 from st_opt.cli import main
 
-from conftest import SHARED
-
-DEMO = SHARED / "pose2sim-demo"
+from conftest import BALANCING, QCA, STATIC
 
 
 def test_compare_prints_the_table_and_writes_csv(tmp_path, capsys):
     out = tmp_path / "cmp.csv"
-    code = main(["compare", "--calibration", str(DEMO / "calibration" / "Calib.qca.txt"), "--keypoints",
-                 str(DEMO / "balancing"), "--skeleton", "body25b", "--bone-lengths-from", str(DEMO / "static"),
+    code = main(["compare", "--calibration", str(QCA), "--keypoints",
+                 str(BALANCING), "--skeleton", "body25b", "--bone-lengths-from", str(STATIC),
                  "--methods", "dlt,st,newton", "--reference", "ipopt", "--output", str(out)])
     assert code == 0
     text = capsys.readouterr().out
@@ -32,8 +30,8 @@ def test_compare_prints_the_table_and_writes_csv(tmp_path, capsys):
 
 
 def test_compare_unknown_method_is_one_line(tmp_path, capsys):
-    code = main(["compare", "--calibration", str(DEMO / "calibration" / "Calib.qca.txt"), "--keypoints",
-                 str(DEMO / "balancing"), "--skeleton", "body25b", "--methods", "dlt,nope", "--output",
+    code = main(["compare", "--calibration", str(QCA), "--keypoints",
+                 str(BALANCING), "--skeleton", "body25b", "--methods", "dlt,nope", "--output",
                  str(tmp_path / "x.csv")])
     assert code == 2
     err = capsys.readouterr().err.strip()

@@ -15,10 +15,8 @@ import pytest
 from st_opt import bone_lengths, io, skeletons
 from st_opt.cli import main
 
-from conftest import ROOT, SHARED
+from conftest import BALANCING, QCA, ROOT, STATIC, frame_files
 
-DEMO = SHARED / "pose2sim-demo"
-QCA = DEMO / "calibration" / "Calib.qca.txt"
 SKEL = skeletons.get("body25b")
 
 
@@ -26,11 +24,11 @@ SKEL = skeletons.get("body25b")
 def small(tmp_path_factory):
     """The first 8 frames of the real balancing trial and the static trial, copied."""
     root = tmp_path_factory.mktemp("small")
-    for trial, n in (("balancing", 8), ("static", 12)):
-        for cam in sorted((DEMO / trial).iterdir()):
-            (root / trial / cam.name).mkdir(parents=True)
-            for f in sorted(cam.glob("*.json"))[:n]:
-                shutil.copy(f, root / trial / cam.name / f.name)
+    for trial, n in ((BALANCING, 8), (STATIC, 12)):
+        for cam in sorted(trial.iterdir()):
+            (root / trial.name / cam.name).mkdir(parents=True)
+            for f in frame_files(cam, n)[:n]:
+                shutil.copy(f, root / trial.name / cam.name / f.name)
     return root
 
 
@@ -130,7 +128,7 @@ def test_unknown_method_and_bad_output(small, tmp_path):
 def test_corrupt_keypoint_json_warns_and_carries_on(small, tmp_path):
     root = tmp_path / "kp"
     shutil.copytree(small / "balancing", root)
-    bad = sorted((root / "cam2_json").glob("*.json"))[3]
+    bad = frame_files(root / "cam2_json", 4)[3]
     bad.write_text(bad.read_text()[:150])
     out = tmp_path / "r.npz"
     proc = _cli(*_args(small, out, "--method", "dlt", keypoints=root))

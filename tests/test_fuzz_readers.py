@@ -18,14 +18,21 @@ from hypothesis import HealthCheck, given, settings, strategies as hst
 
 from st_opt import StOptError, io
 
-from conftest import ROOT, SHARED
+from conftest import BALANCING, QCA, STANDING_TRC, frame_files
 
 FUZZ = dict(max_examples=40, deadline=None, derandomize=True,
             suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
-TOML = ROOT / "st_opt" / "data" / "pose2sim-demo" / "Calib.toml"
-QCA = SHARED / "pose2sim-demo" / "calibration" / "Calib.qca.txt"
-NPZ = ROOT / "st_opt" / "data" / "pose2sim-demo" / "balancing.npz"
-JSON_FRAME = sorted((SHARED / "pose2sim-demo" / "balancing" / "cam1_json").glob("*.json"))[0]
+
+
+@pytest.fixture(scope="module")
+def sources(tmp_path_factory):
+    """Valid files of each format to mutate: the real Qualisys calibration and Pose2Sim TRC, and the
+    TOML and keypoint npz that st_opt writes from the real recording."""
+    root = tmp_path_factory.mktemp("sources")
+    cams = io.read_qca(QCA)
+    return {"toml": io.write_toml(cams, root / "Calib.toml"), "qca": QCA, "trc": STANDING_TRC,
+            "npz": io.write_keypoints_npz(io.read_openpose(BALANCING, cameras=cams), root / "balancing.npz",
+                                          dtype=np.float32)}
 
 
 def _only_stopt_errors(fn, *args, **kwargs):
@@ -55,18 +62,15 @@ def _mutate(data: bytes, mutation) -> bytes:
     return junk
 
 
-TRC = SHARED / "pose2sim-demo" / "pose2sim-output" / "Standing_for_Scaling.trc"
-
-
 @pytest.mark.parametrize("source,reader,suffix", [
-    (TOML, io.read_toml, ".toml"), (QCA, io.read_qca, ".qca.txt"), (TOML, io.read_calibration, ".toml"),
-    (NPZ, io.read_keypoints_npz, ".npz"), (TRC, io.read_trc, ".trc"),
+    ("toml", io.read_toml, ".toml"), ("qca", io.read_qca, ".qca.txt"), ("toml", io.read_calibration, ".toml"),
+    ("npz", io.read_keypoints_npz, ".npz"), ("trc", io.read_trc, ".trc"),
 ], ids=["toml", "qca", "calibration", "keypoints-npz", "trc"])
 @settings(**FUZZ)
 @given(mutation=_mutations())
-def test_calibration_and_npz_readers(tmp_path, source, reader, suffix, mutation):
+def test_calibration_and_npz_readers(tmp_path, sources, source, reader, suffix, mutation):
     path = tmp_path / f"fuzz{suffix}"
-    path.write_bytes(_mutate(source.read_bytes(), mutation))
+    path.write_bytes(_mutate(sources[source].read_bytes(), mutation))
     _only_stopt_errors(reader, path)
 
 
@@ -105,7 +109,7 @@ def test_result_readers(tmp_path, mutation):
 def test_openpose_reader(tmp_path, mutation):
     root = tmp_path / "kp"
     shutil.rmtree(root, ignore_errors=True)
-    frames = sorted((SHARED / "pose2sim-demo" / "balancing" / "cam1_json").glob("*.json"))[:3]
+    frames = frame_files(BALANCING / "cam1_json", 3)[:3]
     for cam in ("cam1_json", "cam2_json"):
         (root / cam).mkdir(parents=True)
         for f in frames:

@@ -12,12 +12,9 @@ import st_opt
 from st_opt import io
 from st_opt.cameras import Cameras
 
-from conftest import SHARED
+from conftest import BALANCING, PEER_TRC, QCA
 
-DEMO = SHARED / "pose2sim-demo"
-QCA = DEMO / "calibration" / "Calib.qca.txt"
-
-#: BODY_25B ids of the Pose2Sim markers (README of the shared data).
+#: OpenPose BODY_25B ids of the Pose2Sim markers, written out here independently of st_opt/detectors.py.
 BODY25B_IDS = {"RHip": 12, "RKnee": 14, "RAnkle": 16, "RBigToe": 22, "RSmallToe": 23, "RHeel": 24, "LHip": 11,
                "LKnee": 13, "LAnkle": 15, "LBigToe": 19, "LSmallToe": 20, "LHeel": 21, "Neck": 17, "Head": 18,
                "Nose": 0, "RShoulder": 6, "RElbow": 8, "RWrist": 10, "LShoulder": 5, "LElbow": 7, "LWrist": 9}
@@ -46,9 +43,8 @@ def test_qca_intrinsics_follow_the_documented_conversion(cams):
                                rtol=1e-12)
 
 
-def _detections(trial="balancing"):
-    kp = io.read_openpose(DEMO / trial, cameras=io.read_qca(QCA), n_keypoints=25)
-    return kp
+def _detections():
+    return io.read_openpose(BALANCING, cameras=io.read_qca(QCA), n_keypoints=25)
 
 
 def test_qca_conversion_agrees_with_pose2sims_triangulation(cams):
@@ -60,7 +56,7 @@ def test_qca_conversion_agrees_with_pose2sims_triangulation(cams):
     (the rotation read by row, or the camera frame not rotated about x) put them hundreds of pixels off.
     """
     kp = _detections()
-    trc = io.read_trc(DEMO / "pose2sim-output" / "Balancing_for_IK.trc")
+    trc = io.read_trc(PEER_TRC)
     world = trc.world("mm", axes="opensim")                                     # (F, 21, 3)
     ids = [BODY25B_IDS[m] for m in trc.markers]
     seen = cams.undistort(kp.keypoints)[:, :, ids]                              # (F, C, 21, 2)
@@ -82,7 +78,7 @@ def test_qca_conversion_agrees_with_pose2sims_triangulation(cams):
 
 
 def test_dlt_nose_reprojects_as_documented(cams):
-    """The shared data's README: with this conversion the DLT nose reprojects within about 2.4 px (median
+    """The data's documentation: with this conversion the DLT nose reprojects within about 2.4 px (median
     over views). Measured with detections of confidence >= 0.3 (Pose2Sim's threshold): 2.3 px; bound 3 px."""
     kp = _detections()
     x = cams.undistort(kp.keypoints[:, :, :1])                                  # nose only, (F, C, 1, 2)

@@ -14,28 +14,27 @@ import st_opt
 from st_opt import io
 from st_opt.io import DataWarning
 
-from conftest import SHARED
+from conftest import BALANCING, PEER_TRC, QCA, STATIC, frame_files
 from test_io_calibration import BODY25B_IDS
-
-DEMO = SHARED / "pose2sim-demo"
 
 
 @pytest.fixture(scope="module")
 def cams():
-    return io.read_qca(DEMO / "calibration" / "Calib.qca.txt")
+    return io.read_qca(QCA)
 
 
 @pytest.fixture(scope="module")
 def balancing(cams):
-    return io.read_openpose(DEMO / "balancing", cameras=cams)
+    return io.read_openpose(BALANCING, cameras=cams)
 
 
-def _copy_frames(tmp_path, frames, trial="balancing"):
-    """A copy of some frames of the real recording, same folder layout."""
-    root = tmp_path / trial
-    for cam in sorted((DEMO / trial).iterdir()):
+def _copy_frames(tmp_path, frames):
+    """A copy of some frames of the real balancing trial, same folder layout."""
+    root = tmp_path / "balancing"
+    frames = list(frames)
+    for cam in sorted(BALANCING.iterdir()):
         (root / cam.name).mkdir(parents=True)
-        files = sorted(cam.glob("*.json"))
+        files = frame_files(cam, max(frames) + 1)
         for f in frames:
             shutil.copy(files[f], root / cam.name / files[f].name)
     return root
@@ -54,10 +53,10 @@ def test_subject_is_the_person_pose2sim_triangulated(balancing, cams):
     """Independent truth: Pose2Sim's own triangulation of this trial, projected into each view, lies on
     the chosen person. For every frame and view the chosen person is the one nearest to it (median
     pixel distance over the confident keypoints), and clearly so for the bystanders."""
-    trc = io.read_trc(DEMO / "pose2sim-output" / "Balancing_for_IK.trc")
+    trc = io.read_trc(PEER_TRC)
     world = trc.world("mm")
     ids = [BODY25B_IDS[m] for m in trc.markers]
-    files = {c: sorted((DEMO / "balancing" / name).glob("*.json")) for c, name in enumerate(balancing.camera_names)}
+    files = {c: frame_files(BALANCING / name, 100) for c, name in enumerate(balancing.camera_names)}
     checked = 0
     for f in range(0, 100, 3):
         proj = cams.project(world[f])                                          # (C, 21, 2) undistorted
@@ -81,7 +80,7 @@ def test_a_view_with_only_a_bystander_is_not_used(tmp_path, cams, balancing):
     unused in those frames (confidence 0) and the other views still are; the other frames are unchanged."""
     root = _copy_frames(tmp_path, range(6))
     for f in (2, 3):
-        path = sorted((root / "cam1_json").glob("*.json"))[f]
+        path = frame_files(root / "cam1_json", 6)[f]
         doc = json.loads(path.read_text())
         subject = balancing.subject[f, 0]
         doc["people"] = [p for i, p in enumerate(doc["people"]) if i != subject]
@@ -105,9 +104,9 @@ def test_a_view_with_only_a_bystander_is_not_used(tmp_path, cams, balancing):
 
 def test_corrupt_frame_file_is_missing_with_a_warning(tmp_path, cams, balancing):
     root = _copy_frames(tmp_path, range(4))
-    bad = sorted((root / "cam3_json").glob("*.json"))[1]
+    bad = frame_files(root / "cam3_json", 4)[1]
     bad.write_text(bad.read_text()[:200])                                      # truncated JSON
-    worse = sorted((root / "cam2_json").glob("*.json"))[2]
+    worse = frame_files(root / "cam2_json", 4)[2]
     worse.write_bytes(b"\xff\xfe\x00garbage")
     with pytest.warns(DataWarning) as record:
         kp = io.read_openpose(root, cameras=cams)
@@ -121,7 +120,7 @@ def test_corrupt_frame_file_is_missing_with_a_warning(tmp_path, cams, balancing)
 
 def test_a_frame_missing_in_one_view_is_a_missing_observation(tmp_path, cams):
     root = _copy_frames(tmp_path, range(3))
-    sorted((root / "cam4_json").glob("*.json"))[1].unlink()
+    frame_files(root / "cam4_json", 3)[1].unlink()
     kp = io.read_openpose(root, cameras=cams)
     assert kp.keypoints.shape[0] == 3 and kp.n_people[1, 3] == -1 and not kp.confidences[1, 3].any()
 
@@ -176,4 +175,4 @@ def test_npz_with_two_channels_and_nan_for_missing(tmp_path):
 def test_no_warning_on_clean_files(cams):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        io.read_openpose(DEMO / "static", cameras=cams)
+        io.read_openpose(STATIC, cameras=cams)

@@ -9,7 +9,7 @@ import st_opt
 from st_opt import io
 from st_opt.io._atomic import atomic_write
 
-from conftest import SHARED
+from conftest import PEER_TRC
 
 SKEL = st_opt.skeletons.get("body25b")
 
@@ -63,7 +63,7 @@ def test_trc_round_trip_in_metres(tmp_path, poses, axes):
 
 def test_trc_written_like_pose2sims_is_read_like_it(tmp_path):
     """Our reader reads Pose2Sim's file; written back by us and re-read, the positions agree to 1e-9."""
-    ref = io.read_trc(SHARED / "pose2sim-demo" / "pose2sim-output" / "Balancing_for_IK.trc")
+    ref = io.read_trc(PEER_TRC)
     world = ref.world("mm")
     path = io.write_trc(tmp_path / "copy.trc", world, ref.markers, rate=ref.rate, units="mm")
     again = io.read_trc(path)

@@ -32,8 +32,8 @@ def test_bone_metrics(chain):
     assert metrics.mpble(chain, frames, lengths) == pytest.approx((0 + 0 + 0.3 + 0.6) / 4)
     var = np.array([np.var([1.0, 1.3]), np.var([2.0, 2.6])])
     assert metrics.mbls(chain, frames) == pytest.approx(np.sqrt(var.mean()))
-    assert metrics.pib(chain, frames, lengths) == pytest.approx(0.5)        # 1.3 and 1.3x are out
-    assert metrics.pib(chain, frames, lengths, high=1.31) == pytest.approx(1.0)
+    assert metrics.pib(chain, frames, lengths) == pytest.approx(50.0)       # 1.3 and 1.3x are out
+    assert metrics.pib(chain, frames, lengths, high=1.31) == pytest.approx(100.0)
 
 
 def test_metric_shapes_are_checked(chain):

@@ -1,12 +1,13 @@
 """The issue's acceptance numbers on the real Pose2Sim recording, through the command line.
 
-``st-opt triangulate --calibration calibration/Calib.qca.txt --keypoints balancing --skeleton body25b
---bone-lengths-from static --method st`` (and ``--method dlt``) on ../shared/data/pose2sim-demo:
+``st-opt triangulate --calibration Calib.qca.txt --keypoints balancing --skeleton body25b
+--bone-lengths-from static --method st`` (and ``--method dlt``) on the bundled raw sample
+(st_opt/data/pose2sim-demo, what ``st-opt demo --export`` writes):
 
 - all 100 frames, the body joints complete in at least 98;
 - MBLS of st at most 0.1 x that of dlt;
 - median reprojection error of st at most 3 px above dlt's;
-- median distance to Pose2Sim's own triangulation (Balancing_for_IK.trc) at most 40 mm after a rigid
+- median distance to Pose2Sim's own triangulation (Balancing_for_IK.trc in tests/data) at most 40 mm after a rigid
   alignment (rotation + translation, least squares over all markers and frames).
 
 The bounds are the issue's requirements, not tolerances; the peer result is independent (Pose2Sim's
@@ -21,17 +22,15 @@ import pytest
 from st_opt import io, metrics, skeletons
 from st_opt.cli import main
 
-from conftest import SHARED
+from conftest import BALANCING, PEER_TRC, QCA, STATIC
 
-DEMO = SHARED / "pose2sim-demo"
 SKEL = skeletons.get("body25b")
 
 
 def _triangulate(tmp_path, method):
     out = tmp_path / f"{method}.npz"
-    code = main(["triangulate", "--calibration", str(DEMO / "calibration" / "Calib.qca.txt"),
-                 "--keypoints", str(DEMO / "balancing"), "--skeleton", "body25b",
-                 "--bone-lengths-from", str(DEMO / "static"), "--method", method, "--output", str(out)])
+    code = main(["triangulate", "--calibration", str(QCA), "--keypoints", str(BALANCING), "--skeleton", "body25b",
+                 "--bone-lengths-from", str(STATIC), "--method", method, "--output", str(out)])
     assert code == 0
     return io.read_npz(out)
 
@@ -69,7 +68,7 @@ def test_reprojection_error_close_to_dlt(runs):
 
 
 def test_close_to_pose2sims_triangulation(runs):
-    trc = io.read_trc(DEMO / "pose2sim-output" / "Balancing_for_IK.trc")
+    trc = io.read_trc(PEER_TRC)
     peer = trc.world("mm", axes="opensim")                                   # (100, 21, 3)
     idx = [SKEL.joint_index(m) for m in trc.markers]
     ours = runs["st"].joints[:, idx]

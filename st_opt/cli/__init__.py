@@ -29,8 +29,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .. import __version__
     parser = _Parser(prog="st-opt", description="Constrained multi-view 3D human pose estimation "
                                      "(Structural Triangulation and exact solvers).")
+    parser.add_argument("--version", action="version", version=f"st-opt {__version__}",
+                        help="print the version of st_opt and exit")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND", parser_class=_Parser)
     for name in SUBCOMMANDS:
         importlib.import_module(f"{__name__}.{name}").register(sub)

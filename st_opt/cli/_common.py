@@ -35,18 +35,25 @@ class Progress:
         self.start = time.monotonic()
         self.drawn = False
         self._last = 0.0
+        self._width = 0
 
-    def update(self, done: int, total: int | None = None) -> None:
+    def update(self, done: int, total: int | None = None, label: str | None = None) -> None:
+        """``done`` of ``total`` steps; ``label`` (optional) names the step now under way."""
         if total is not None:
             self.total = max(int(total), 1)
+        relabel = label is not None and label != self.label
+        if label is not None:
+            self.label = label
         now = time.monotonic()
-        if now - self.start < self.delay or (now - self._last < 0.1 and done < self.total):
+        if now - self.start < self.delay or (now - self._last < 0.1 and done < self.total and not relabel):
             return
         self._last = now
         frac = min(max(done / self.total, 0.0), 1.0)
         fill = int(round(frac * self.width))
-        self.stream.write(f"\r{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {done}/{self.total} "
-                          f"{now - self.start:5.1f}s")
+        text = f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {done}/{self.total} {now - self.start:5.1f}s"
+        pad = max(0, self._width - len(text))             # a shorter label must not leave the old one's tail
+        self.stream.write("\r" + text + " " * pad)
+        self._width = len(text)
         self.stream.flush()
         self.drawn = True
 
@@ -65,10 +72,12 @@ def warnings_to_stderr() -> None:
     warnings.showwarning = show
 
 
-def add_input_arguments(p, keypoints_help: str = "folder of per-camera OpenPose JSON folders, or an .npz file"):
+def add_input_arguments(p, keypoints_help: str = "2D keypoints: a folder holding one OpenPose JSON folder per camera "
+                                                 "(in the calibration's camera order), or an .npz file of arrays "
+                                                 "(F, C, J, 2|3)"):
     p.add_argument("--calibration", required=True, metavar="FILE",
                    help="calibration: .toml (aniposelib/Pose2Sim), .qca.txt (Qualisys), .npz/.json (projections)")
-    p.add_argument("--keypoints", required=True, metavar="DIR", help=keypoints_help)
+    p.add_argument("--keypoints", required=True, metavar="DIR|FILE.npz", help=keypoints_help)
     p.add_argument("--skeleton", required=True, metavar="NAME",
                    help="skeleton preset: body25b, coco17, halpe26 (detector presets) or another preset name")
     p.add_argument("--min-confidence", type=float, default=0.0, metavar="X",
@@ -91,9 +100,10 @@ def add_cluster_arguments(p, workers_help: str, scheduler_help: str):
 def add_bone_length_arguments(p):
     lengths = p.add_mutually_exclusive_group()
     lengths.add_argument("--bone-lengths", metavar="FILE", help="JSON of named bone lengths (calibration units)")
-    lengths.add_argument("--bone-lengths-from", metavar="DIR",
-                         help="estimate the bone lengths from this static-trial keypoint folder (DLT, per-bone "
-                              "median, mirrored average) and write them next to the output")
+    lengths.add_argument("--bone-lengths-from", metavar="DIR|FILE.npz",
+                         help="estimate the bone lengths from this static trial's keypoints (an OpenPose folder or "
+                              "an .npz file; DLT, per-bone median, mirrored average) and write them next to the "
+                              "output")
 
 
 def resolve_bone_lengths(args, recording, output):
@@ -203,7 +213,7 @@ def summary_lines(recording, result, skeleton, reference_lengths=None) -> list[s
                      f"(frames {_ranges(frames[flagged])})")
     if reference_lengths is not None:
         lines.append(f"PIB (bones within 0.8-1.2 of the given lengths): "
-                     f"{100 * metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
+                     f"{metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
     return lines
 
 

@@ -36,9 +36,10 @@ def register(sub) -> None:
                    help="frames of the per-frame solvers ipopt and sdp (default 20)")
     p.add_argument("--repeats", type=int, default=5, help="runs per method; the median is reported (default 5)")
     p.add_argument("--cameras", type=int, default=4, help="virtual cameras (default 4)")
-    p.add_argument("--layout", choices=("round", "half"), default="round")
-    p.add_argument("--sigma", type=float, default=4.0, help="pixel noise (default 4)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--layout", choices=("round", "half"), default="round",
+                   help="cameras on a full circle around the subject or on a half circle (default round)")
+    p.add_argument("--sigma", type=float, default=4.0, help="pixel noise, standard deviation in pixels (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the virtual poses and noise (default 0)")
     p.add_argument("--threads", type=int, default=1,
                    help="threads of the batched solvers (default 1, one core for every method; 0: the library default)")
     p.set_defaults(func=run)

@@ -27,7 +27,8 @@ def register(sub) -> None:
     p = sub.add_parser("bone-lengths", help="estimate bone lengths from a static trial",
                        description="Triangulate a static trial with DLT, take each bone's median length, average "
                                    "mirrored bones, print them and optionally write a JSON file.")
-    add_input_arguments(p, keypoints_help="static-trial keypoints: per-camera OpenPose folders or an .npz file")
+    add_input_arguments(p, keypoints_help="the static trial's 2D keypoints: a folder holding one OpenPose JSON folder "
+                                          "per camera, or an .npz file of arrays (F, C, J, 2|3)")
     p.add_argument("--output", metavar="FILE", help="JSON file to write (calibration units)")
     p.add_argument("--no-mirror", action="store_true", help="do not average mirrored bones")
     p.set_defaults(func=run)

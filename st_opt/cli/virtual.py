@@ -128,7 +128,7 @@ def _write_text(path, text):
 
 
 def _write_bone_csv(items, path):
-    """Bone metrics of the study (mm; pib a share), written atomically."""
+    """Bone metrics of the study (mm; pib in %), written atomically."""
     import csv
     from ..io._atomic import atomic_write
     with atomic_write(path, "w", newline="") as fh:

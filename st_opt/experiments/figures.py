@@ -58,31 +58,66 @@ _PALETTE = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple", "tab
 _ORDER = ("dlt", "ls", "st1", "st2", "st3", "st5", "st9", "newton", "ipopt", "sdp")
 
 
-def _style(method):
-    """The same colour and marker for a method in every figure."""
-    k = _ORDER.index(method) if method in _ORDER else len(_ORDER) + sum(map(ord, method))
-    style = {"color": _PALETTE[k % len(_PALETTE)]}
+def _style(method, k: int = 0, n: int = 1):
+    """The same colour, marker and dash pattern for a method in every figure; the k-th of n methods
+    drawn on one axes is thinner and has a smaller marker than the ones drawn before it, so that a
+    method lying on another (st3 ... st9 and newton often coincide) leaves the earlier one visible as
+    a ring around the later marker."""
+    i = _ORDER.index(method) if method in _ORDER else len(_ORDER) + sum(map(ord, method))
+    style = {"color": _PALETTE[i % len(_PALETTE)]}
     if method.startswith("st") and method[2:].isdigit():
         style.update(marker="o", linestyle="-")
-    else:
+    elif method in ("dlt", "ls"):
         style.update(marker="s", linestyle="--")
+    else:
+        style.update(marker="D", linestyle=":")
+    t = k / max(n - 1, 1)
+    # hollow markers, each smaller than the one drawn before: coinciding points nest as rings
+    style.update(markersize=15.0 - 11.0 * t, markerfacecolor="none", markeredgewidth=1.4,
+                 linewidth=2.4 - 1.4 * t)
     return style
+
+
+def _legend(fig, axes, extra=()):
+    """One legend for the whole figure, below the panels: every method drawn in any panel (in the order
+    drawn) and every other drawn element (``extra``: handles with labels)."""
+    seen = {}
+    for ax in axes.ravel():
+        for line in ax.get_lines():
+            label = line.get_label()
+            if not label.startswith("_") and label not in seen:
+                seen[label] = line
+    handles = list(seen.values()) + list(extra)
+    if handles:
+        fig.legend(handles=handles, loc="outside lower center", ncol=min(len(handles), 6), fontsize=8)
+
+
+def _singular_handle():
+    from matplotlib.patches import Patch
+    return Patch(color="0.85", label="singular layout: collinear cameras")
+
+
+def _cap_handle():
+    from matplotlib.lines import Line2D
+    return Line2D([], [], marker="^", color="0.3", markersize=9, linestyle="none",
+                  label="above the axis (value printed beside it)")
 
 
 def _mark_singular(ax, rows, x_key, xs):
     sing = sorted({r[x_key] for r in rows if r.get("singular") is True and r[x_key] in xs})
     for x in sing:
         ax.axvspan(x - 0.4, x + 0.4, color="0.85", zorder=0)
-        ax.annotate("singular:\ncollinear\ncameras", (x, 0.0), xycoords=("data", "axes fraction"),
-                    xytext=(-24, 4), textcoords="offset points", fontsize=7, va="bottom")
+    return bool(sing)
 
 
-def _grid_figure(rows, path, value, ylabel, cameras, sigma, lengths, log, hline=None, title=""):
+def _grid_figure(rows, path, value, ylabel, cameras, sigma, lengths, log, hline=None, hline_label="", title=""):
+    from matplotlib.lines import Line2D
     rows = [r for r in rows if r["lengths"] == lengths and r["frames"]]
     layouts = list(dict.fromkeys(r["layout"] for r in rows))
     cameras = pick([r["cameras"] for r in rows], cameras)
     sigma = pick([r["sigma"] for r in rows], sigma)
-    fig, axes = _figure(len(layouts), 2)
+    fig, axes = _figure(len(layouts), 2, height=3.3 * len(layouts) + 1.2)
+    any_singular = any_capped = False
     for i, layout in enumerate(layouts):
         sel = [r for r in rows if r["layout"] == layout]
         for j, (x_key, fixed, xlabel) in enumerate(((("sigma", {"cameras": cameras}, "noise sigma (px)")),
@@ -102,10 +137,10 @@ def _grid_figure(rows, path, value, ylabel, cameras, sigma, lengths, log, hline=
             cap = 5.0 * max(base) if log and base else None
             if cap is not None and not any(y > cap for pts in series.values() for _, y in pts):
                 cap = None
-            for k, (m, pts) in enumerate(series.items()):
-                if not pts:
-                    continue
-                style = _style(m)
+            drawn = [m for m, pts in series.items() if pts]
+            for k, m in enumerate(drawn):
+                pts = series[m]
+                style = _style(m, k, len(drawn))
                 line, = ax.plot(*zip(*[(x, min(y, cap) if cap else y) for x, y in pts]), label=m, **style)
                 xs_all.update(x for x, _ in pts)
                 over = [(x, y) for x, y in pts if cap and y > cap]
@@ -113,10 +148,11 @@ def _grid_figure(rows, path, value, ylabel, cameras, sigma, lengths, log, hline=
                     ax.plot([x], [cap], marker="^", color=line.get_color(), markersize=9, linestyle="none")
                     ax.annotate(f"{m}: {y:.0e}", (x, cap), xytext=(6, -10 - 9 * (k % 4)), textcoords="offset points",
                                 fontsize=7, color=line.get_color())
+                    any_capped = True
             if cap:
                 ax.set_ylim(top=cap * 1.3)
             if x_key == "cameras":
-                _mark_singular(ax, [r for r in sel if r["sigma"] == sigma], "cameras", xs_all)
+                any_singular |= _mark_singular(ax, [r for r in sel if r["sigma"] == sigma], "cameras", xs_all)
             elif any(r.get("singular") is True for r in sel if r["cameras"] == cameras):
                 ax.text(0.02, 0.98, "singular: collinear cameras", transform=ax.transAxes, fontsize=8, va="top")
             if hline is not None:
@@ -126,7 +162,14 @@ def _grid_figure(rows, path, value, ylabel, cameras, sigma, lengths, log, hline=
             ax.set_xlabel(xlabel)
             ax.set_ylabel(ylabel)
             ax.grid(True, which="both", alpha=0.3)
-    axes[0, -1].legend(fontsize=8, loc="best")
+    extra = []
+    if hline is not None:
+        extra.append(Line2D([], [], color="k", linewidth=0.8, linestyle=":", label=hline_label))
+    if any_singular:
+        extra.append(_singular_handle())
+    if any_capped:
+        extra.append(_cap_handle())
+    _legend(fig, axes, extra)
     if title:
         fig.suptitle(title, fontsize=11)
     return _save(fig, path)
@@ -143,7 +186,7 @@ def outperform_figure(rows, path, cameras: int = 4, sigma: float = 10.0, lengths
     the dotted line is the paper's 82%."""
     rows = [r for r in rows if r["method"] != "dlt"]
     return _grid_figure(rows, path, lambda r: 100.0 * r["outperform_rate"], "frames not worse than dlt (%)",
-                        cameras, sigma, lengths, log=False, hline=82.0,
+                        cameras, sigma, lengths, log=False, hline=82.0, hline_label="the paper's 82%",
                         title=f"Virtual study: share of frames not worse than dlt (lengths: {lengths})")
 
 
@@ -156,14 +199,16 @@ def gap_figure(rows, path, sigma: float = 10.0, lengths: str = "gt"):
         return None
     sigma = pick([r["sigma"] for r in rows], sigma)
     layouts = list(dict.fromkeys(r["layout"] for r in rows))
-    fig, axes = _figure(len(layouts), 2)
+    fig, axes = _figure(len(layouts), 2, height=3.3 * len(layouts) + 1.0)
+    counts = sorted({r["cameras"] for r in rows})
     for i, layout in enumerate(layouts):
         sel = [r for r in rows if r["layout"] == layout and r["sigma"] == sigma]
         for c in sorted({r["cameras"] for r in sel}):
             rs = sorted((r for r in sel if r["cameras"] == c), key=lambda r: r["n_steps"])
             singular = any(r.get("singular") is True for r in rs)
             label = f"c = {c}" + (" (singular)" if singular else "")
-            style = {"marker": "o", "linestyle": ":" if singular else "-"}
+            style = {"marker": "o", "linestyle": ":" if singular else "-",
+                     "color": _PALETTE[counts.index(c) % len(_PALETTE)]}         # one colour per c in every panel
             for j, value in enumerate((lambda r: r["distance_to_exact"], lambda r: abs(r["gap_to_exact"]))):
                 pts = [(r["n_steps"], value(r)) for r in rs if _finite(value(r)) and value(r) > 0]
                 if pts:
@@ -178,7 +223,7 @@ def gap_figure(rows, path, sigma: float = 10.0, lengths: str = "gt"):
             steps = sorted({r["n_steps"] for r in sel})
             if steps:
                 ax.set_xticks(steps)
-    axes[0, -1].legend(fontsize=8, loc="best")
+    _legend(fig, axes)
     fig.suptitle(f"ST/SCA against the certified exact optimum (newton; lengths: {lengths})", fontsize=11)
     return _save(fig, path)
 

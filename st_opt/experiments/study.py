@@ -25,7 +25,7 @@ change the study frames.
 Measures (lengths in mm)
 ------------------------
 Per method: ``mpjpe_abs`` and ``mpjpe_median`` (mean and median over frames of the
-per-frame MPJPE), ``mpjpe_rel`` (root-aligned), ``mpble``, ``mbls``, ``pib`` (as in
+per-frame MPJPE), ``mpjpe_rel`` (root-aligned), ``mpble``, ``mbls``, ``pib`` (a percentage; as in
 :mod:`st_opt.metrics`, against each frame's *true* lengths), all over the frames with a
 usable solution; ``solved`` is the share of those frames. ``outperform_rate``: share of
 frames whose MPJPE is not worse than ``dlt``'s (an unusable frame does not outperform).
@@ -328,7 +328,7 @@ def _row_measures(run: dict, true_lengths: np.ndarray, dlt_error: np.ndarray, ce
         # The definitions of st_opt.metrics.mpble / mbls / pib, over the frames with an answer:
         "mpble": float(np.abs(est - L).mean()) if n else float("nan"),
         "mbls": float(np.sqrt((est - L).var(axis=0).mean())) if n else float("nan"),
-        "pib": float(np.mean((est / L >= 0.8) & (est / L <= 1.2))) if n else float("nan"),
+        "pib": 100.0 * float(np.mean((est / L >= 0.8) & (est / L <= 1.2))) if n else float("nan"),   # %
         "outperform_rate": float(np.mean(run["error"] <= dlt_error)) if ok.size else float("nan"),
         "solved": float(ok.mean()) if ok.size else float("nan"),
     }
@@ -596,7 +596,7 @@ def bone_metrics_markdown(rows, cameras: int, sigma: float) -> str:
     items = bone_metrics_rows(rows, cameras, sigma)
     header = ["layout", "method", "MPJPE abs (mm)", "MPJPE rel (mm)", "MPBLE (mm)", "MBLS (mm)", "PIB (%)"]
     body = [[r["layout"], r["method"], _fmt(r["mpjpe_abs"]), _fmt(r["mpjpe_rel"]), _fmt(r["mpble"]),
-             _fmt(r["mbls"]), _fmt(100 * r["pib"] if isinstance(r["pib"], float) else None)] for r in items]
+             _fmt(r["mbls"]), _fmt(r["pib"] if isinstance(r["pib"], float) else None)] for r in items]
     return (f"Bone metrics at c = {cameras}, sigma = {sigma:g} px (\"*\": lengths estimated from a simulated "
             f"static trial)\n\n" + _markdown(header, body))
 

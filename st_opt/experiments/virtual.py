@@ -12,7 +12,7 @@ import numpy as np
 from .. import metrics, synthetic
 from ..solvers import solve
 
-__all__ = ["setting_seed", "setting_data", "evaluate_setting", "format_table"]
+__all__ = ["setting_seed", "setting_data", "run_setting", "setting_rows", "evaluate_setting", "format_table"]
 
 _LAYOUT_IDS = {"round": 1, "half": 2}
 
@@ -42,6 +42,56 @@ def _method_label(method: str, n_steps: int | None) -> str:
     return method if n_steps is None else f"{method}{n_steps}"
 
 
+def run_setting(layout: str, n_cameras: int, sigma: float, n_frames: int = 500, seed: int = 0,
+                methods=("dlt", "ls", "st"), n_steps=(3,)):
+    """Solve one virtual setting with ``methods``: the scene and each method's :class:`~st_opt.Result`.
+
+    Parameters are those of :func:`evaluate_setting`.
+
+    Returns
+    -------
+    scene : st_opt.synthetic.VirtualScene
+        The setting's cameras, true joints (mm), true per-frame lengths and noisy keypoints.
+    runs : list of (str, Result)
+        One per method run, labelled ``dlt``, ``ls``, ``st3``, ...
+    """
+    P, truth, keypoints = setting_data(layout, n_cameras, sigma, n_frames, seed)
+    scene = synthetic.VirtualScene(skeleton=_h36m(), projections=P, joints=truth,
+                                   bone_lengths=_h36m().bone_lengths(truth), keypoints=keypoints, sigma=float(sigma))
+    problem = scene.problem()
+    runs = []
+    for method in methods:
+        for steps in (n_steps if method == "st" else (None,)):
+            # st as the paper runs it (no fallback to newton): the study shows SCA's own behaviour
+            opts = {} if steps is None else {"n_steps": int(steps), "fallback": "none"}
+            res = solve(problem, method, **opts)
+            runs.append((_method_label(method, steps), res))
+    return scene, runs
+
+
+def setting_rows(layout: str, scene, runs) -> list:
+    """The rows of :func:`evaluate_setting` from the output of :func:`run_setting`."""
+    truth, skel = scene.joints, scene.skeleton
+    per_frame = {label: metrics.per_frame_mpjpe(res.joints, truth) for label, res in runs}
+    reference = per_frame.get("dlt")
+    if reference is None:
+        reference = metrics.per_frame_mpjpe(solve(scene.problem(), "dlt").joints, truth)
+    rows = []
+    for label, res in runs:
+        rows.append({
+            "layout": layout, "cameras": int(scene.projections.shape[-3]), "sigma": float(scene.sigma),
+            "method": label, "frames": int(truth.shape[0]),
+            "mpjpe_abs": float(np.nanmean(per_frame[label])),
+            "mpjpe_rel": metrics.mpjpe_relative(res.joints, truth, root=skel.root),
+            "mpble": metrics.mpble(skel, res.joints, scene.bone_lengths),
+            "mbls": metrics.mbls(skel, res.joints, scene.bone_lengths),
+            "pib": metrics.pib(skel, res.joints, scene.bone_lengths),
+            "outperform_rate": float(np.mean(per_frame[label] <= reference)),
+            "solved": float(np.mean(res.frame_ok)),
+        })
+    return rows
+
+
 def evaluate_setting(layout: str, n_cameras: int, sigma: float, n_frames: int = 500, seed: int = 0,
                      methods=("dlt", "ls", "st"), n_steps=(3,)):
     """Run ``methods`` on one virtual setting.
@@ -62,39 +112,10 @@ def evaluate_setting(layout: str, n_cameras: int, sigma: float, n_frames: int = 
     -------
     list of dict
         One row per method run with ``layout, cameras, sigma, method, frames, mpjpe_abs,
-        mpjpe_rel, mpble, mbls, pib, outperform_rate`` (share of frames whose MPJPE is not
-        worse than dlt's), ``solved`` (share of frames with a usable status). Lengths in mm.
+        mpjpe_rel, mpble, mbls`` (mm), ``pib`` (%), ``outperform_rate`` (share of frames whose
+        MPJPE is not worse than dlt's), ``solved`` (share of frames with a usable status).
     """
-    P, truth, keypoints = setting_data(layout, n_cameras, sigma, n_frames, seed)
-    scene = synthetic.VirtualScene(skeleton=_h36m(), projections=P, joints=truth,
-                                   bone_lengths=_h36m().bone_lengths(truth), keypoints=keypoints, sigma=float(sigma))
-    problem = scene.problem()
-    skel = scene.skeleton
-    runs = []
-    for method in methods:
-        for steps in (n_steps if method == "st" else (None,)):
-            # st as the paper runs it (no fallback to newton): the study shows SCA's own behaviour
-            opts = {} if steps is None else {"n_steps": int(steps), "fallback": "none"}
-            res = solve(problem, method, **opts)
-            runs.append((_method_label(method, steps), res))
-    per_frame = {label: metrics.per_frame_mpjpe(res.joints, truth) for label, res in runs}
-    reference = per_frame.get("dlt")
-    if reference is None:
-        reference = metrics.per_frame_mpjpe(solve(problem, "dlt").joints, truth)
-    rows = []
-    for label, res in runs:
-        rows.append({
-            "layout": layout, "cameras": int(n_cameras), "sigma": float(sigma), "method": label,
-            "frames": int(n_frames),
-            "mpjpe_abs": float(np.nanmean(per_frame[label])),
-            "mpjpe_rel": metrics.mpjpe_relative(res.joints, truth, root=skel.root),
-            "mpble": metrics.mpble(skel, res.joints, scene.bone_lengths),
-            "mbls": metrics.mbls(skel, res.joints, scene.bone_lengths),
-            "pib": metrics.pib(skel, res.joints, scene.bone_lengths),
-            "outperform_rate": float(np.mean(per_frame[label] <= reference)),
-            "solved": float(np.mean(res.frame_ok)),
-        })
-    return rows
+    return setting_rows(layout, *run_setting(layout, n_cameras, sigma, n_frames, seed, methods, n_steps))
 
 
 def _h36m():
