@@ -43,12 +43,20 @@ OFFICIAL = Path(os.environ.get("ST_OPT_OFFICIAL_VECTORS", DATA / "official-st" /
 #: The environment variable that enables the optional cross-checks on the development data.
 SHARED_ENV = "ST_OPT_SHARED_DATA"
 _SKIP_REASON = f"optional cross-check on the development data: set {SHARED_ENV}=/path/to/shared/data"
-#: Mark of an optional cross-check: skipped, with one line naming the variable, unless it is set.
-needs_shared = pytest.mark.skipif(not os.environ.get(SHARED_ENV), reason=_SKIP_REASON)
+#: Mark of an optional cross-check (``pytest -m shared`` selects them): skipped, with one line naming
+#: the variable, unless it is set.
+needs_shared = pytest.mark.shared
+
+
+def pytest_collection_modifyitems(config, items):
+    if not os.environ.get(SHARED_ENV):
+        for item in items:
+            if item.get_closest_marker("shared") is not None:
+                item.add_marker(pytest.mark.skip(reason=_SKIP_REASON))
 
 
 def shared_data(*parts) -> Path:
-    """A path inside the development data folder named by ``$ST_OPT_SHARED_DATA`` (use in a test marked
+    """A path inside the development data folder named by ``$ST_OPT_SHARED_DATA`` (for a test marked
     :data:`needs_shared`). Skips when the variable is unset; fails, naming the path, when the variable
     is set but the file is missing."""
     root = os.environ.get(SHARED_ENV)

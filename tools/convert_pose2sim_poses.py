@@ -1,6 +1,6 @@
 """Build st_opt/data/pose2sim_poses_h36m.npz from the Pose2Sim demo triangulations.
 
-Run from the project root:  python tools/convert_pose2sim_poses.py [../shared/data/pose2sim-demo]
+Run from the project root:  python tools/convert_pose2sim_poses.py [tests/data]   (a folder holding pose2sim-output/)
 
 The 21 Pose2Sim markers are mapped onto the 17-joint Human3.6M layout
 (learnable-triangulation order):
@@ -22,7 +22,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from st_opt import skeletons  # noqa: E402
 from st_opt.io.trc import read_trc  # noqa: E402
 
-src = Path(sys.argv[1] if len(sys.argv) > 1 else "../shared/data/pose2sim-demo")
+src = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parents[1] / "tests" / "data")
 out = Path(__file__).resolve().parents[1] / "st_opt" / "data" / "pose2sim_poses_h36m.npz"
 skel = skeletons.get("h36m")
 frames, trials = [], []

@@ -1,7 +1,11 @@
-"""The issue's acceptance numbers on ../shared/data/pose2sim-demo, measured through the command line.
+"""The issue's acceptance numbers on the real Pose2Sim recording, measured through the command line.
 
 Run from the project root:
-    python tools/measure_pose2sim_demo.py [../shared/data/pose2sim-demo] [--methods dlt,st] [extra st-opt args]
+    python tools/measure_pose2sim_demo.py [SAMPLE] [--methods dlt,st] [extra st-opt args]
+
+SAMPLE: a folder holding Calib.qca.txt (or calibration/Calib.qca.txt), balancing/ and static/, as written by
+``st-opt demo --export SAMPLE`` (default: the bundled sample); Pose2Sim's Balancing_for_IK.trc is read from
+SAMPLE/pose2sim-output/ if there, else from tests/data/pose2sim-output/.
 
 Runs `st-opt triangulate ... --method dlt`, `... --method st` and, when registered, `--method newton`
 (npz outputs in a temporary folder)
@@ -23,10 +27,17 @@ MBLS_NOTE = ("MBLS: sqrt of the mean over bones of each bone's length variance o
 from st_opt import available_solvers, io, skeletons  # noqa: E402
 from st_opt.cli import main  # noqa: E402
 
-src = Path(sys.argv[1] if len(sys.argv) > 1 else "../shared/data/pose2sim-demo")
-extra = sys.argv[2:]
+from st_opt.experiments.real_sample import sample_files  # noqa: E402
+
+given = len(sys.argv) > 1 and not sys.argv[1].startswith("--")
+src = Path(sys.argv[1]) if given else sample_files()["calibration"].parent
+extra = sys.argv[2:] if given else sys.argv[1:]
+calibration = next(p for p in (src / "Calib.qca.txt", src / "calibration" / "Calib.qca.txt") if p.exists())
+peer_file = src / "pose2sim-output" / "Balancing_for_IK.trc"
+if not peer_file.exists():
+    peer_file = Path(__file__).resolve().parents[1] / "tests" / "data" / "pose2sim-output" / "Balancing_for_IK.trc"
 skel = skeletons.get("body25b")
-trc = io.read_trc(src / "pose2sim-output" / "Balancing_for_IK.trc")
+trc = io.read_trc(peer_file)
 peer = trc.world("mm", axes="opensim")
 idx = [skel.joint_index(m) for m in trc.markers]
 rows = {}
@@ -37,7 +48,7 @@ with tempfile.TemporaryDirectory() as tmp:
         methods, extra = extra[i + 1].split(","), extra[:i] + extra[i + 2:]
     for method in methods:
         out = Path(tmp) / f"{method}.npz"
-        args = ["triangulate", "--calibration", str(src / "calibration" / "Calib.qca.txt"), "--keypoints",
+        args = ["triangulate", "--calibration", str(calibration), "--keypoints",
                 str(src / "balancing"), "--skeleton", "body25b", "--bone-lengths-from", str(src / "static"),
                 "--method", method, "--output", str(out), *extra]
         print("+ st-opt " + " ".join(args))

@@ -17,7 +17,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import st_opt  # noqa: E402
 
-path = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parents[2] / "shared/data/official-st/vectors.npz")
+path = Path(sys.argv[1] if len(sys.argv) > 1 else Path(__file__).resolve().parents[1] / "tests/data/official-st/vectors.npz")
 data = np.load(path)
 skel = st_opt.skeletons.get("h36m-root-first")
 names = sorted({k.split(".")[0] for k in data.files if "." in k})
