@@ -165,3 +165,18 @@ def test_triangulate_on_dask_workers_gives_the_serial_result(small, tmp_path):
     assert main([str(a) for a in base + ["--output", chunked, "--workers", "2", "--chunk-frames", "3"]]) == 0
     a, b = io.read_npz(serial), io.read_npz(chunked)
     assert np.array_equal(a.joints, b.joints, equal_nan=True)
+
+
+def test_a_warning_during_a_progress_bar_gets_a_line_of_its_own(capsys, monkeypatch):
+    import warnings
+    from st_opt.cli._common import Progress, warnings_to_stderr
+    monkeypatch.setattr(warnings, "showwarning", warnings.showwarning)      # restored after the test
+    warnings_to_stderr()
+    bar = Progress("reading", 4, delay=0.0)
+    bar.update(1)
+    warnings.warn("a corrupt frame file", RuntimeWarning)
+    bar.update(4)
+    bar.close()
+    lines = capsys.readouterr().err.replace("\r", "\n").splitlines()
+    assert "st-opt: warning: a corrupt frame file" in lines                 # not glued to the bar's text
+    assert lines[-1].startswith("reading [") and "4/4" in lines[-1]

@@ -19,6 +19,8 @@ __all__ = ["Progress", "add_input_arguments", "add_bone_length_arguments", "reso
 
 #: Frames solved per call when showing progress (results do not depend on it: methods work per frame).
 CHUNK = 2000
+#: The progress bar whose line is on stderr now, if any (a warning first ends that line).
+_OPEN_BAR = None
 
 
 class Progress:
@@ -56,11 +58,25 @@ class Progress:
         self._width = len(text)
         self.stream.flush()
         self.drawn = True
+        global _OPEN_BAR
+        _OPEN_BAR = self
 
-    def close(self) -> None:
-        if self.drawn:
+    def break_line(self) -> None:
+        """End the bar's line, so that other output starts on a line of its own; the next update redraws it."""
+        global _OPEN_BAR
+        if _OPEN_BAR is self:
             self.stream.write("\n")
             self.stream.flush()
+            self._width = 0
+            _OPEN_BAR = None
+
+    def close(self) -> None:
+        global _OPEN_BAR
+        if self.drawn and _OPEN_BAR is self:
+            self.stream.write("\n")
+            self.stream.flush()
+        if _OPEN_BAR is self:
+            _OPEN_BAR = None
 
     __call__ = update
 
@@ -68,6 +84,8 @@ class Progress:
 def warnings_to_stderr() -> None:
     """Show library warnings (a corrupt frame file, ...) as one line each: ``st-opt: warning: ...``."""
     def show(message, category, filename, lineno, file=None, line=None):
+        if _OPEN_BAR is not None:
+            _OPEN_BAR.break_line()
         sys.stderr.write(f"st-opt: warning: {message}\n")
     warnings.showwarning = show
 
