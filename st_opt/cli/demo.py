@@ -77,7 +77,8 @@ def run_virtual(args) -> int:
     for line in ("mpjpe_abs, mpjpe_rel: mean per-joint position error to the truth, absolute and root-aligned, "
                  "in mm",
                  "mpble: mean per-bone length error to the true lengths, in mm",
-                 "mbls: mean bone-length standard deviation of the length error over the frames, in mm",
+                 "mbls: bone-length stability, sqrt(mean over bones of the variance of the length error over "
+                 "the frames), in mm",
                  "pib: percentage of inlier bones, lengths within 0.8-1.2 x the true ones, in %",
                  "outperform_rate: share of frames (0-1) whose MPJPE is not worse than dlt's"):
         print("  " + line)

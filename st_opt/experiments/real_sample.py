@@ -21,10 +21,10 @@ from ..exceptions import DataError
 
 __all__ = ["sample_files", "export_sample", "run_sample", "format_rows", "METRIC_DEFINITIONS"]
 
-#: One line each for the columns of the demo table (and of ``st-opt triangulate``'s summary).
+#: One line each for the MBLS and PIB columns of the demo table (:func:`st_opt.metrics.mbls`, ``pib``).
 METRIC_DEFINITIONS = (
-    "MBLS: mean bone-length standard deviation over the frames, sqrt(mean over bones of each bone's "
-    "length variance), in mm; 0 = rigid bones",
+    "MBLS: bone-length stability, sqrt(mean over bones of each bone's length variance over the frames), "
+    "in mm; 0 = rigid bones",
     "PIB: percentage of inlier bones, the (frame, bone) pairs whose length is within 0.8-1.2 x the static "
     "trial's, in %",
 )
