@@ -98,9 +98,8 @@ def test_unreadable_c3d_files_are_data_errors(tmp_path, poses):
 def test_cli_c3d_output_equals_its_npz_output(tmp_path, capsys):
     """st-opt triangulate on the bundled real sample, once to .npz and once to .c3d: the c3d file read back
     with ezc3d holds the npz joints as float32 exactly, with the skeleton's labels, the units and the rate."""
-    common = ["triangulate", "--calibration", str(DEMO / "Calib.toml"), "--keypoints", str(DEMO / "balancing.npz"),
-              "--skeleton", "body25b", "--bone-lengths-from", str(DEMO / "static.npz"), "--units", "mm",
-              "--rate", "30"]
+    common = ["triangulate", "--calibration", str(DEMO / "Calib.qca.txt"), "--keypoints", str(DEMO / "balancing"),
+              "--skeleton", "body25b", "--bone-lengths-from", str(DEMO / "static"), "--rate", "30"]
     assert main(common + ["--output", str(tmp_path / "r.npz")]) == 0
     assert main(common + ["--output", str(tmp_path / "r.c3d")]) == 0
     assert "wrote" in capsys.readouterr().out

@@ -59,10 +59,12 @@ def data(tmp_path_factory):
     """Copies of the sample: the calibration, 10 frames of the balancing trial (npz and OpenPose JSON),
     the static trial, its lengths (JSON) and a projection-matrix calibration."""
     root = tmp_path_factory.mktemp("hostile")
-    files = sample_files()
-    shutil.copy(files["calibration"], root / "calib.toml")
-    shutil.copy(files["static"], root / "static.npz")
-    balancing = io.read_keypoints_npz(files["balancing"])
+    files = sample_files()                               # raw files: Qualisys calibration, OpenPose folders
+    io.write_toml(io.read_calibration(files["calibration"]), root / "calib.toml")
+    qca = io.read_calibration(files["calibration"])
+    static = io.read_openpose(files["static"], cameras=qca)
+    io.write_keypoints_npz(static, root / "static.npz")
+    balancing = io.read_openpose(files["balancing"], cameras=qca)
     raw = np.concatenate([balancing.keypoints, balancing.confidences[..., None]], -1)[:FRAMES]
     np.savez(root / "bal.npz", keypoints=raw, camera_names=np.array(balancing.camera_names))
     _write_openpose(raw, root / "openpose")
