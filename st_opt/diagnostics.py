@@ -108,12 +108,15 @@ def length_scale(problem, joints: np.ndarray | None = None) -> np.ndarray:
     """Per frame, the median given bone length, or (without fixed lengths) the median bone length of
     ``joints``; 1 where neither is finite and positive. Shape (F,), calibration units."""
     L = problem.bone_lengths
-    if L is None:
-        with np.errstate(invalid="ignore"):
-            L = problem.skeleton.bone_lengths(joints) if joints is not None else np.full((problem.n_frames, 1), np.nan)
+    if L is not None:                                   # validated: finite and positive
+        return np.median(L, axis=1)
+    if joints is None:
+        return np.ones(problem.n_frames)
     with np.errstate(invalid="ignore"):
-        ell = np.nanmedian(np.where(np.isfinite(L), L, np.nan), axis=1) if np.isfinite(L).any() else \
-            np.full(L.shape[0], np.nan)
+        L = problem.skeleton.bone_lengths(joints)
+        finite = np.isfinite(L)
+        ell = np.median(L, axis=1) if finite.all() else np.array(
+            [np.median(row[ok]) if ok.any() else np.nan for row, ok in zip(L, finite)])
     return np.where(np.isfinite(ell) & (ell > 0), ell, 1.0)
 
 

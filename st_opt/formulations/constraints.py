@@ -150,6 +150,9 @@ class BoneLengths(Constraint):
     def _subset_extra(self, frames):
         self.lengths = self._frame_data["lengths"]
 
+    def _structure(self):
+        return self.skeleton._key()
+
     def expression(self, X, p):
         import casadi as ca
         return _squared_norms(ca, _bone_vectors(self.skeleton, X)) - p.lengths * p.lengths
@@ -219,6 +222,9 @@ class Symmetry(Constraint):
                 f"constraints: Symmetry contradicts bone_lengths: {skel.bone_names[a]!r} = {L[f, a]:g} and "
                 f"{skel.bone_names[b]!r} = {L[f, b]:g}; expected equal mirrored lengths (or bone_lengths=None)")
 
+    def _structure(self):
+        return (self.skeleton._key(), tuple(map(tuple, self.pairs.tolist())))
+
     def _squares(self, X):
         import casadi as ca
         sq = _squared_norms(ca, _bone_vectors(self.skeleton, X))
@@ -257,6 +263,9 @@ class SharedLengths(Constraint):
             raise ProblemError(f"constraints: SharedLengths needs a batched problem with at least 2 frames, "
                                f"got {problem.n_frames}")
         return {"n_shared": problem.skeleton.n_bones}
+
+    def _structure(self):
+        return self.skeleton._key()
 
     def expression(self, X, p):
         import casadi as ca
@@ -329,6 +338,9 @@ class JointAngle(Constraint):
     def name(self) -> str:
         n = self.skeleton.names if self.skeleton is not None else None
         return "-".join(n[i] for i in self.ids) if n else "-".join(map(str, self.joints_raw))
+
+    def _structure(self):
+        return (self.skeleton._key(), tuple(self.ids))
 
     def bounds(self):
         return np.array([np.cos(np.radians(self.max_deg))]), np.array([np.cos(np.radians(self.min_deg))])
@@ -511,6 +523,9 @@ class BoneLengthPrior(ObjectiveTerm):
     def _subset_extra(self, frames):
         self.lengths, self.kappa = self._frame_data["lengths"], self._frame_data["kappa"]
         self.sigma = self._data["sigma"]
+
+    def _structure(self):
+        return self.skeleton._key()
 
     def expression(self, X, p):
         import casadi as ca

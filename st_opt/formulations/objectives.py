@@ -201,6 +201,9 @@ class Algebraic(ObjectiveTerm):
         n, J = H.shape[:2]
         return np.concatenate([H.reshape(n, 9 * J), Xhat.reshape(n, 3 * J), np.reshape(fmin, (n, 1))], axis=1)[frames]
 
+    def _structure(self):
+        return self.skeleton._key()
+
     def expression(self, X, p):
         import casadi as ca
         f = p.minimum
@@ -306,6 +309,9 @@ class Reprojection(ObjectiveTerm):
         F, C, J = problem.n_frames, problem.n_cameras, problem.n_joints
         return {"P": problem.projections.reshape(F, C, 12), "x": problem.keypoints.reshape(F, C, 2 * J),
                 "w": problem.confidences}
+
+    def _structure(self):
+        return (self.skeleton._key(), self.loss)
 
     def expression(self, X, p):
         import casadi as ca

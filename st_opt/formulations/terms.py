@@ -157,7 +157,8 @@ class Compiled:
         return self._get("hessians", build)
 
 
-_COMPILED: dict[str, Compiled] = {}
+_COMPILED: dict[str, Compiled] = {}           # structural key -> compiled form
+_KNOWN: dict[tuple, Compiled] = {}            # built-in structure descriptions -> compiled form
 _COMPILED_LOCK = threading.Lock()
 
 
@@ -184,6 +185,15 @@ class Term:
         """The term's data for ``problem``: ``{"frame_params": {...}, "params": {...}, "n_shared": int}``
         (all optional). Per-frame arrays have a leading axis of ``problem.n_frames``."""
         return {}
+
+    def _structure(self):
+        """A hashable description of what the expression is, besides the parameter shapes, or None.
+
+        Built-in classes whose expression is fixed by a few attributes (the skeleton, joint ids, pairs)
+        return them, so that binding another instance finds the compiled form without building the
+        expression again; None (the default, and for ``Expression``) builds it, and the structural key of
+        the built expression decides what is shared."""
+        return None
 
     def _observation_data(self, problem) -> dict:
         """Per-frame data the term reads from the problem's observations (keypoints, confidences,
@@ -237,6 +247,12 @@ class Term:
             state["_compiled"] = None
         return state
 
+    def __copy__(self):
+        # copy.copy would go through __getstate__ and drop the compiled form: a copy shares it.
+        out = object.__new__(type(self))
+        out.__dict__.update(self.__dict__)
+        return out
+
     def _refreshed(self, problem) -> "Term":
         """This bound term carried over to ``problem`` (same frames): its observation data re-read."""
         extra = self._observation_data(problem)
@@ -276,7 +292,19 @@ class Term:
         """The compiled form of the bound term (cached by structure, see :meth:`key`)."""
         self._require_bound()
         if self._compiled is None:
-            self._compiled = _compile_term(self)
+            structure = self._structure()
+            if structure is None:
+                self._compiled = _compile_term(self)
+            else:
+                known = (type(self), structure, self.skeleton.n_joints, tuple(self.frame_shapes().items()),
+                         tuple(self.shared_shapes().items()), self.shared_size())
+                with _COMPILED_LOCK:
+                    comp = _KNOWN.get(known)
+                if comp is None:
+                    comp = _compile_term(self)
+                    with _COMPILED_LOCK:
+                        _KNOWN[known] = comp
+                self._compiled = comp
         return self._compiled
 
     def key(self) -> str:
