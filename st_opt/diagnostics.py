@@ -30,6 +30,8 @@ whose measures exceed its solver's declared ``kkt_tolerance`` is never reported 
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from .formulations.constraints import BoneLengths
@@ -112,11 +114,10 @@ def length_scale(problem, joints: np.ndarray | None = None) -> np.ndarray:
         return np.median(L, axis=1)
     if joints is None:
         return np.ones(problem.n_frames)
-    with np.errstate(invalid="ignore"):
+    with np.errstate(invalid="ignore"), warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)          # all-NaN frames: no scale, 1 below
         L = problem.skeleton.bone_lengths(joints)
-        finite = np.isfinite(L)
-        ell = np.median(L, axis=1) if finite.all() else np.array(
-            [np.median(row[ok]) if ok.any() else np.nan for row, ok in zip(L, finite)])
+        ell = np.median(L, axis=1) if np.isfinite(L).all() else np.nanmedian(L, axis=1)
     return np.where(np.isfinite(ell) & (ell > 0), ell, 1.0)
 
 
