@@ -30,8 +30,6 @@ whose measures exceed its solver's declared ``kkt_tolerance`` is never reported 
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 
 from .formulations.constraints import BoneLengths
@@ -114,10 +112,13 @@ def length_scale(problem, joints: np.ndarray | None = None) -> np.ndarray:
         return np.median(L, axis=1)
     if joints is None:
         return np.ones(problem.n_frames)
-    with np.errstate(invalid="ignore"), warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)          # all-NaN frames: no scale, 1 below
+    with np.errstate(invalid="ignore"):
         L = problem.skeleton.bone_lengths(joints)
-        ell = np.median(L, axis=1) if np.isfinite(L).all() else np.nanmedian(L, axis=1)
+    finite = np.isfinite(L)
+    if finite.all():
+        ell = np.median(L, axis=1)
+    else:                                                # frames with no finite bone get the scale 1
+        ell = np.nanmedian(np.where(finite.any(axis=1, keepdims=True), L, 1.0), axis=1)
     return np.where(np.isfinite(ell) & (ell > 0), ell, 1.0)
 
 
