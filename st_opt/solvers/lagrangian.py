@@ -85,6 +85,7 @@ import numpy as np
 from ..exceptions import ProblemError
 from ..formulations.constraints import BoneLengths
 from .._warnings import Notice
+from ..diagnostics import bone_length_multipliers
 from ..result import SolverOutput, Status
 from .base import Solver, register
 
@@ -142,8 +143,7 @@ class LagrangianIteration(Solver):
             from .base import get_solver
             st = get_solver("st").run(problem, n_steps=3)
             b_start = problem.skeleton.bone_vectors(st.joints)
-            g = red.gradient(b_start)
-            lam_start = -np.einsum("fja,fja->fj", b_start, g) / (2.0 * np.einsum("fja,fja->fj", b_start, b_start))
+            lam_start = bone_length_multipliers(b_start, red.gradient(b_start))
 
         bones = np.empty((F, nb, 3))
         lam = np.empty((F, nb))

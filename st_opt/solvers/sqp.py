@@ -6,11 +6,10 @@ The problem is stated in joint coordinates, as for ``ipopt``:
 
     \min_X \; f(X) + s(X) \quad \text{s.t.} \quad \ell \le c(X) \le u,
 
-with :math:`f(X) = f_{\min} + \sum_i (X_i - \hat X_i)^T H_i (X_i - \hat X_i)` the algebraic
-objective of Eq. (4) (``problem.reduced``), :math:`s` the soft terms (``BoneLengthPrior``) and
-:math:`c` every hard constraint's :meth:`~st_opt.constraints.Constraint.residual`, stacked in
-constraint order (equalities have :math:`\ell = u`). The Lagrangian is
-:math:`\mathcal L = f + s + \mu^T c`.
+with :math:`f` the problem's objective (Eq. 4 by default, any objective term), :math:`s` its soft
+terms (``BoneLengthPrior``, ...) and :math:`c` every constraint's
+:meth:`~st_opt.constraints.Constraint.residual`, stacked in constraint order (equalities have
+:math:`\ell = u`). The Lagrangian is :math:`\mathcal L = f + s + \mu^T c`.
 
 Iteration k linearises the constraints at :math:`X_k` and solves, with OSQP,
 
@@ -20,10 +19,9 @@ Iteration k linearises the constraints at :math:`X_k` and solves, with OSQP,
     \text{s.t.} \quad \ell \le c(X_k) + J_c(X_k)\, d \le u,
 
 where :math:`W_k = \nabla^2_{XX} \mathcal L(X_k, \mu_k)` is the exact Hessian of the Lagrangian:
-the 2H blocks of the objective plus each constraint's and soft term's curvature, derived
-analytically below for every supported class (bone lengths and symmetry: multiples of the bone
-Laplacian; joint angles: the Hessian of the cosine; the prior: the Hessian of
-:math:`(\|b\| - \mu)^2`). The QP's multipliers are the next :math:`\mu_{k+1}`; they are
+the objective's Hessian (the 2H blocks of Eq. 4) plus each constraint's and soft term's curvature,
+all derived from the terms' expressions (:mod:`st_opt.formulations.terms`), with their exact
+sparsity patterns: nothing here knows a constraint class. The QP's multipliers are the next :math:`\mu_{k+1}`; they are
 multipliers of the residual forms, with OSQP's sign convention (positive at an upper bound).
 
 Regularisation
