@@ -100,10 +100,24 @@ def _multistart_ipopt(problem, starts=6, seed=0):
             warnings.simplefilter("ignore")
             out = nlp.solve(problem, start)
         ok = np.array([x.ok for x in out.status])
-        f = problem.objective.value(out.joints)
+        # Bounds are compared with exactly feasible points: IPOPT's point is feasible to its tolerance
+        # (~1e-9 mm), and a point that violates the lengths a little can sit below the constrained optimum.
+        X = _onto_the_lengths(problem, out.joints)
+        f = problem.objective.value(X)
         feas = problem.bone_length_constraint.violation(out.joints) <= 1e-6
         best = np.where(ok & feas, np.minimum(best, f), best)
     return best
+
+
+def _onto_the_lengths(problem, joints):
+    """The joints with every bone rescaled to its exact length, root first (an exactly feasible point)."""
+    skel, L = problem.skeleton, problem.bone_lengths
+    X = np.array(joints, dtype=float)
+    for j in skel.order[1:]:
+        k, p = skel.bone_index(j), skel.parents[j]
+        b = X[:, j] - X[:, p]
+        X[:, j] = X[:, p] + b * (L[:, k] / np.linalg.norm(b, axis=-1))[:, None]
+    return X
 
 
 def test_certificates_and_bounds_hold_against_multistart_ipopt():

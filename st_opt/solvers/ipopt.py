@@ -183,7 +183,9 @@ class _FrameFunctions:
 def _ipopt_options(tol, max_iterations):
     return {"ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes", "ipopt.tol": tol,
             "ipopt.max_iter": max_iterations, "ipopt.acceptable_tol": max(tol * 1e3, 1e-9),
-            "ipopt.constr_viol_tol": 1e-2 * tol, "error_on_fail": False}   # rows are distances in length scales
+            # rows are first-order distances in length scales, about 3x looser than the relative squared
+            # lengths |b|^2 / L^2 - 1 for bones: tol / 3 keeps feasibility to ~1e-9 mm on human data
+            "ipopt.constr_viol_tol": tol / 3.0, "error_on_fail": False}
 
 
 def _status(stats):
