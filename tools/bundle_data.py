@@ -9,8 +9,9 @@ Writes, as byte-identical copies of the source files (nothing converted):
   ``balancing/camN_json/*.json`` (100 frames of OpenPose BODY_25B detections; camera 1 also
   holds 1-2 bystanders and camera 2 one), ``static/camN_json/*.json`` (12 frames of the static trial) and
   ``LICENSE.txt`` (BSD-3-Clause, perfanalytics). From Pose2Sim's demo session S00.
-- ``tests/data/``: what only the tests need: ``official-st/vectors.npz`` (the official
-  implementation's 40 reference cases), ``pose2sim-output/*.trc`` (Pose2Sim's own triangulations
+- ``st_opt/data/reference/official-st.npz``: the official implementation's 40 reference cases
+  (the development data's ``official-st/vectors.npz``), package data of ``st_opt.testing``.
+- ``tests/data/``: what only the tests need: ``pose2sim-output/*.trc`` (Pose2Sim's own triangulations
   of the same session, the independent peer result) and ``LICENSE-pose2sim.txt``.
 
 The README.txt / NOTICE.txt files next to them are written by hand and left alone.
@@ -33,10 +34,12 @@ for trial in ("balancing", "static"):
 shutil.copyfile(demo / "calibration" / "Calib.qca.txt", sample / "Calib.qca.txt")
 shutil.copyfile(demo / "LICENSE", sample / "LICENSE.txt")
 
+reference = ROOT / "st_opt" / "data" / "reference"
+reference.mkdir(parents=True, exist_ok=True)
+shutil.copyfile(src / "official-st" / "vectors.npz", reference / "official-st.npz")
+
 tests = ROOT / "tests" / "data"
-(tests / "official-st").mkdir(parents=True, exist_ok=True)
-(tests / "pose2sim-output").mkdir(exist_ok=True)
-shutil.copyfile(src / "official-st" / "vectors.npz", tests / "official-st" / "vectors.npz")
+(tests / "pose2sim-output").mkdir(parents=True, exist_ok=True)
 for name in ("Balancing_for_IK.trc", "Standing_for_Scaling.trc"):
     shutil.copyfile(demo / "pose2sim-output" / name, tests / "pose2sim-output" / name)
 shutil.copyfile(demo / "LICENSE", tests / "LICENSE-pose2sim.txt")

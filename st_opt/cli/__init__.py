@@ -20,7 +20,7 @@ from ..exceptions import StOptError
 __all__ = ["main", "build_parser"]
 
 #: Subcommand modules, in the order ``--help`` lists them.
-SUBCOMMANDS = ["triangulate", "compare", "bone_lengths", "demo", "virtual", "bench"]
+SUBCOMMANDS = ["triangulate", "compare", "bone_lengths", "demo", "virtual", "bench", "regress"]
 
 
 class _Parser(argparse.ArgumentParser):

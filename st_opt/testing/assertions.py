@@ -11,7 +11,7 @@ import numpy as np
 from ..exceptions import StOptError
 from ..solvers import get_solver
 
-__all__ = ["assert_kkt", "assert_agree", "kkt_tolerances", "objective_floor"]
+__all__ = ["assert_kkt", "assert_agree", "agreement", "kkt_tolerances", "objective_floor"]
 
 #: Frames listed in a failure message (the worst first).
 SHOWN = 10
@@ -177,6 +177,40 @@ def _reference_parts(reference):
     return joints, _per_frame(reference.objective), label, names
 
 
+def agreement(result, reference, *, problem=None) -> dict:
+    """Frame-by-frame agreement of ``result`` with ``reference`` (a Result or a reference case): what
+    :func:`assert_agree` tests, and what ``st-opt regress`` records.
+
+    Returns
+    -------
+    dict
+        ``distance`` (F,): the largest joint distance per frame, calibration units (0 where both are NaN,
+        inf where one is); ``worst_joint`` (F,): its joint; ``objective_difference`` (F,): the signed
+        relative difference ``(f - f_ref) / max(|f_ref|, floor)`` (0 where both are NaN,
+        inf where one is); ``objective``, ``reference_objective`` (F,); ``label`` and ``joint_names`` of the
+        reference.
+    """
+    ref_joints, ref_obj, label, names = _reference_parts(reference)
+    joints = np.asarray(result.joints, dtype=float)
+    J = joints.shape[-2]
+    joints, ref_joints = joints.reshape(-1, J, 3), ref_joints.reshape(-1, ref_joints.shape[-2], 3)
+    obj = _per_frame(result.objective)
+    if joints.shape != ref_joints.shape or len(obj) != len(ref_obj):
+        raise AssertionError(f"Results are not comparable: result joints {joints.shape}, objectives {obj.shape}; "
+                             f"reference {label!r} joints {ref_joints.shape}, objectives {ref_obj.shape}")
+    with np.errstate(invalid="ignore"):
+        a_nan, b_nan = np.isnan(joints).any(-1), np.isnan(ref_joints).any(-1)
+        d = np.linalg.norm(joints - ref_joints, axis=-1)
+        d = np.where(a_nan & b_nan, 0.0, np.where(a_nan | b_nan, np.inf, d))           # (F, J)
+        both = np.isnan(obj) & np.isnan(ref_obj)
+        problem = problem if problem is not None else getattr(reference, "problem", None)
+        floor = objective_floor(problem) if problem is not None else 0.0
+        rel = (obj - ref_obj) / np.maximum(np.maximum(np.abs(ref_obj), floor), np.finfo(float).tiny)
+        rel = np.where(both, 0.0, np.where(np.isnan(rel), np.inf, rel))
+    return {"distance": d.max(axis=1), "worst_joint": d.argmax(axis=1), "objective_difference": rel,
+            "objective": obj, "reference_objective": ref_obj, "label": label, "joint_names": names}
+
+
 def assert_agree(result, reference, atol: float = 1e-4, objective_rtol: float = 1e-8, *, problem=None):
     """Assert that ``result`` agrees with ``reference`` frame by frame: joints and objectives.
 
@@ -211,26 +245,10 @@ def assert_agree(result, reference, atol: float = 1e-4, objective_rtol: float = 
     for name, value in (("atol", atol), ("objective_rtol", objective_rtol)):
         if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)) or not value >= 0:
             raise StOptError(f"{name}: expected a non-negative tolerance, got {value!r}")
-    ref_joints, ref_obj, label, names = _reference_parts(reference)
-    joints = np.asarray(result.joints, dtype=float)
-    J = joints.shape[-2]
-    joints, ref_joints = joints.reshape(-1, J, 3), ref_joints.reshape(-1, ref_joints.shape[-2], 3)
-    obj = _per_frame(result.objective)
-    if joints.shape != ref_joints.shape or len(obj) != len(ref_obj):
-        raise AssertionError(f"Results are not comparable: result joints {joints.shape}, objectives {obj.shape}; "
-                             f"reference {label!r} joints {ref_joints.shape}, objectives {ref_obj.shape}")
-    F = len(joints)
-    with np.errstate(invalid="ignore"):
-        a_nan, b_nan = np.isnan(joints).any(-1), np.isnan(ref_joints).any(-1)
-        d = np.linalg.norm(joints - ref_joints, axis=-1)
-        d = np.where(a_nan & b_nan, 0.0, np.where(a_nan | b_nan, np.inf, d))           # (F, J)
-        distance = d.max(axis=1)
-        worst_joint = d.argmax(axis=1)
-        both = np.isnan(obj) & np.isnan(ref_obj)
-        problem = problem if problem is not None else getattr(reference, "problem", None)
-        floor = objective_floor(problem) if problem is not None else 0.0
-        rel = np.abs(obj - ref_obj) / np.maximum(np.maximum(np.abs(ref_obj), floor), np.finfo(float).tiny)
-        rel = np.where(both, 0.0, np.where(np.isnan(rel), np.inf, rel))
+    a = agreement(result, reference, problem=problem)
+    distance, worst_joint, rel = a["distance"], a["worst_joint"], np.abs(a["objective_difference"])
+    obj, ref_obj, label, names = a["objective"], a["reference_objective"], a["label"], a["joint_names"]
+    F = len(distance)
     bad_j, bad_o = ~(distance <= atol), ~(rel <= objective_rtol)
     bad = bad_j | bad_o
     if not bad.any():

@@ -31,7 +31,9 @@ Clauses, in the order they are checked
     frame mixed with another differs by millimetres.
 ``independent``
     A frame's answer does not depend on the other frames of the batch: the frames in reverse order,
-    next to a frame with missing and under-observed joints, give the same answers (same tolerance).
+    next to a frame with missing and under-observed joints and a frame of garbage (keypoints of order
+    1e7 px, some NaN), give the same answers (same tolerance); the garbage frame gets a status (whatever
+    it is) and a row of its own, never an exception.
 ``missing``
     In that frame, a joint seen by one view is flagged ``one_view``, a joint seen by none (a NaN
     keypoint and zero confidences) ``unseen``, and the frame is not reported ``solved``, ``optimal`` or
@@ -145,8 +147,8 @@ def _registered(name_or_class):
 
 def _scene_problems(solver, n_frames, seed):
     """The well-posed problem the solver supports (bone lengths fixed if it can use them, else none), and
-    the problem of the ``independent``/``missing`` clauses: its frames reversed plus one with missing
-    observations."""
+    the problem of the ``independent``/``missing`` clauses: its frames reversed, then a frame with missing
+    observations, then a frame of garbage (keypoints of order 1e7 px, some NaN)."""
     from .. import synthetic
     from ..formulations.problem import Problem
     scene = synthetic.scene(4, "round", 6.0, n_frames, seed=seed)
@@ -158,13 +160,15 @@ def _scene_problems(solver, n_frames, seed):
             solver.check(problem)
         except StOptError:
             continue
-        x = np.concatenate([scene.keypoints[::-1], scene.keypoints[:1]]).copy()
+        x = np.concatenate([scene.keypoints[::-1], scene.keypoints[:2]]).copy()
         w = np.ones(x.shape[:-1])
         one, unseen = skel.joint_index(_ONE_VIEW), skel.joint_index(_UNSEEN)
-        w[-1, 1:, one] = 0.0                          # one view left
-        w[-1, :, unseen] = 0.0                        # no view left ...
-        x[-1, 1, unseen] = np.nan                     # ... and a NaN keypoint
-        L = None if lengths is None else np.concatenate([lengths[::-1], lengths[:1]])
+        w[-2, 1:, one] = 0.0                          # one view left
+        w[-2, :, unseen] = 0.0                        # no view left ...
+        x[-2, 1, unseen] = np.nan                     # ... and a NaN keypoint
+        x[-1] = 1e7 * np.random.default_rng(seed).normal(size=x[-1].shape)      # garbage: far off every image,
+        x[-1, 0, :4] = np.nan                                                   # partly missing
+        L = None if lengths is None else np.concatenate([lengths[::-1], lengths[:2]])
         mixed = Problem(skel, scene.projections, x, w, bone_lengths=L)
         return problem, mixed
     return None, None
@@ -182,7 +186,8 @@ def check_solver(name_or_class, options: dict | None = None, *, n_frames: int = 
     options : dict, optional
         Options to solve with (the keyword arguments of its ``run``).
     n_frames : int, default 3
-        Frames of the well-posed problem (the check solves about ``3 * n_frames + 3`` frames in all).
+        Frames of the well-posed problem (the check solves ``3 * n_frames + 4`` frames in all, plus those of
+    the refusals when a solver does not refuse).
     seed : int, default 0
         Seed of the virtual scene.
     batch_tol : float, default 1e-7
@@ -275,13 +280,17 @@ def _check(method, options, n_frames, seed, batch_tol):
     try:
         other = _solve(mixed, method, options, notices)
     except Exception as exc:  # noqa: BLE001
-        _fail(method, "independent", f"solving the frames reversed, next to a frame with missing joints, raised "
+        _fail(method, "independent", f"solving the frames reversed, next to a frame with missing joints and one "
+                                     f"of garbage, raised "
                                      f"{type(exc).__name__}: {exc}")
+    if np.shape(other.joints) != (mixed.n_frames, mixed.n_joints, 3) or np.shape(other.status) != (mixed.n_frames,):
+        _fail(method, "independent", f"a batch of {mixed.n_frames} frames (one of garbage) returned joints of shape "
+                                     f"{np.shape(other.joints)}: every frame must keep its row")
     for k in range(n_frames):
         f = n_frames - 1 - k
         _same_frame(method, "independent", f"frame {f} solved in another batch (the frames reversed, next to a "
-                    f"frame with missing joints)", other.joints[k], other.status[k], res.joints[f], res.status[f],
-                    ell[f], batch_tol)
+                    f"frame with missing joints and one of garbage)", other.joints[k], other.status[k], res.joints[f],
+                    res.status[f], ell[f], batch_tol)
     report.clauses["independent"] = "passed"
     _check_missing(method, other, mixed)
     report.clauses["missing"] = "passed"
@@ -466,7 +475,7 @@ def _check_bounds(method, res, problem):
 
 def _check_missing(method, res, problem):
     skel = problem.skeleton
-    f = problem.n_frames - 1
+    f = problem.n_frames - 2
     one, unseen = skel.joint_index(_ONE_VIEW), skel.joint_index(_UNSEEN)
     js = np.asarray(res.joint_status)[f]
     expected = {one: JointStatus.ONE_VIEW.value, unseen: JointStatus.UNSEEN.value}
