@@ -5,8 +5,14 @@ Everything the default run needs ships with the repository:
 - the real Pose2Sim recording in its raw formats is the package's own bundled sample
   (``st_opt/data/pose2sim-demo``: ``Calib.qca.txt``, ``balancing/`` and ``static/`` OpenPose JSON
   folders), found where st_opt is installed;
-- ``tests/data`` holds what only the tests need: the official implementation's 40 reference cases
-  and Pose2Sim's own triangulations (TRC) of the same recording (see tests/data/NOTICE.txt).
+- the official implementation's 40 reference cases are package data of ``st_opt.testing``
+  (``st_opt/data/reference/official-st.npz``, read by :func:`st_opt.testing.read_official`);
+- ``tests/data`` holds what only the tests need: Pose2Sim's own triangulations (TRC) of the same
+  recording (see tests/data/NOTICE.txt).
+
+The virtual scenes come from st_opt's own pytest plugin (``st_opt.testing.plugin``: the
+``virtual_scene`` factory, the ``reference_case`` fixture, ``kkt_solve``), which any project that
+installs st_opt gets too.
 
 The development data (``../shared/data``) feeds optional cross-checks only: they run when the
 environment variable ``ST_OPT_SHARED_DATA`` names that folder, and skip with one line otherwise
@@ -23,6 +29,7 @@ import pytest
 
 import st_opt
 from st_opt.experiments.real_sample import sample_files
+from st_opt.testing import read_official
 
 ROOT = Path(__file__).resolve().parents[1]
 DATA = ROOT / "tests" / "data"
@@ -36,9 +43,9 @@ STATIC = _SAMPLE["static"]
 PEER_TRC = DATA / "pose2sim-output" / "Balancing_for_IK.trc"
 STANDING_TRC = DATA / "pose2sim-output" / "Standing_for_Scaling.trc"
 
-#: The official implementation's outputs; point ST_OPT_OFFICIAL_VECTORS at another file with the
-#: same layout (for example the held-back cases) to check those the same way.
-OFFICIAL = Path(os.environ.get("ST_OPT_OFFICIAL_VECTORS", DATA / "official-st" / "vectors.npz"))
+#: The official implementation's outputs (None: the bundled ones); point ST_OPT_OFFICIAL_VECTORS at another
+#: file with the same layout (for example the held-back cases) to check those the same way.
+OFFICIAL = os.environ.get("ST_OPT_OFFICIAL_VECTORS") or None
 
 #: The environment variable that enables the optional cross-checks on the development data.
 SHARED_ENV = "ST_OPT_SHARED_DATA"
@@ -78,19 +85,12 @@ def frame_files(folder, n: int | None = None) -> list[Path]:
 
 
 def official_cases():
-    """The cases of the official vectors file: parents, joint names and a list of dicts."""
-    if not OFFICIAL.exists():
-        pytest.fail(f"the official vectors are missing: {OFFICIAL} (tests/data/official-st/vectors.npz, or set "
-                    f"ST_OPT_OFFICIAL_VECTORS)")
-    data = np.load(OFFICIAL)
-    names = sorted({k.split(".")[0] for k in data.files if "." in k})
-    cases = []
-    for name in names:
-        case = {key.split(".", 1)[1]: data[key] for key in data.files if key.startswith(name + ".")}
-        case["name"] = name
-        case["n_steps"] = int(case["n_steps"])
-        cases.append(case)
-    return data["parents"], data["joint_names"], cases
+    """The cases of the official vectors file (the bundled one, or ``$ST_OPT_OFFICIAL_VECTORS``): parents,
+    joint names and a list of dicts (:func:`st_opt.testing.read_official`)."""
+    try:
+        return read_official(OFFICIAL)
+    except st_opt.DataError as exc:
+        pytest.fail(f"ST_OPT_OFFICIAL_VECTORS: {exc}")
 
 
 def relative_error(x, ref) -> float:
@@ -99,12 +99,12 @@ def relative_error(x, ref) -> float:
 
 
 @pytest.fixture(scope="session")
-def clean_scene():
+def clean_scene(virtual_scene):
     """Noise-free virtual data: 4 cameras on a circle, 20 frames, exact lengths."""
-    return st_opt.synthetic.scene(n_cameras=4, layout="round", sigma=0.0, n_frames=20, seed=3)
+    return virtual_scene(n_cameras=4, layout="round", sigma=0.0, n_frames=20, seed=3)
 
 
 @pytest.fixture(scope="session")
-def noisy_scene():
+def noisy_scene(virtual_scene):
     """Virtual data with 6 px noise: 4 cameras, 30 frames."""
-    return st_opt.synthetic.scene(n_cameras=4, layout="half", sigma=6.0, n_frames=30, seed=5)
+    return virtual_scene(n_cameras=4, layout="half", sigma=6.0, n_frames=30, seed=5)

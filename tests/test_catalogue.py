@@ -126,26 +126,5 @@ def test_cli_bad_input(bad_files, name, args, fragment):
     assert "Traceback" not in proc.stderr and fragment in lines[0], lines[0]
 
 
-def test_garbage_frame_changes_no_other_frame():
-    """One frame of garbage (huge, NaN and missing values) leaves every other frame's result unchanged
-    to 1e-12 relative, for every vectorised method and for ipopt."""
-    s = st_opt.synthetic.scene(4, "round", 5.0, 12, seed=8)
-    x = s.keypoints.copy()
-    w = np.ones(x.shape[:-1])
-    x[5] = 1e7 * np.random.default_rng(0).normal(size=x[5].shape)
-    x[5, 0, :4] = np.nan
-    w[5, 1:, 6] = 0.0
-    clean = st_opt.Problem(s.skeleton, s.projections, s.keypoints, bone_lengths=s.bone_lengths)
-    dirty = st_opt.Problem(s.skeleton, s.projections, x, w, bone_lengths=s.bone_lengths)
-    others = np.arange(12) != 5
-    import warnings
-    for method in ("dlt", "ls", "st", "newton", "ipopt"):
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            a = st_opt.solve(clean, method)
-            b = st_opt.solve(dirty, method)
-        assert b.joints.shape == a.joints.shape                        # every input frame has an output row
-        rel = np.linalg.norm(a.joints[others] - b.joints[others]) / np.linalg.norm(a.joints[others])
-        assert rel <= 1e-12, (method, rel)
-        assert [str(v) for v in a.status[others]] == [str(v) for v in b.status[others]]
-        assert b.status[5] != st_opt.Status.SOLVED or b.joint_status[5].tolist().count("observed") < 17
+# A frame of garbage (keypoints of order 1e7 px, NaN and missing values) changes no other frame's result: the
+# clause 'independent' of st_opt.testing.check_solver, run for every registered solver in tests/test_solvers_core.py.

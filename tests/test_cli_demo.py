@@ -75,13 +75,13 @@ def test_bundled_sample_is_the_raw_recording():
 
 @needs_shared
 def test_bundled_copies_equal_the_development_data():
-    """Optional: every bundled file (the sample in the package, the TRC files and official vectors in
+    """Optional: every bundled file (the sample and the official vectors in the package, the TRC files in
     tests/data) is a byte-identical copy of its source in the development data (tools/bundle_data.py)."""
     src = shared_data()
     sample = sample_files()["calibration"].parent
     pairs = [(sample / "Calib.qca.txt", src / "pose2sim-demo" / "calibration" / "Calib.qca.txt"),
              (sample / "LICENSE.txt", src / "pose2sim-demo" / "LICENSE"),
-             (DATA / "official-st" / "vectors.npz", src / "official-st" / "vectors.npz")]
+             (sample.parent / "reference" / "official-st.npz", src / "official-st" / "vectors.npz")]
     pairs += [(DATA / "pose2sim-output" / n, src / "pose2sim-demo" / "pose2sim-output" / n)
               for n in ("Balancing_for_IK.trc", "Standing_for_Scaling.trc")]
     for trial in ("balancing", "static"):

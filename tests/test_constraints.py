@@ -1,9 +1,11 @@
 """Constraint classes: their math (Jacobians, CasADi forms), the combinations a Problem accepts, and
 the issue's checks with the exact solver (ipopt).
 
-Tolerances: Jacobians vs central differences to 1e-6 relative (step 1e-4 mm on values ~1e3 mm);
-CasADi forms vs residual forms to 1e-12 relative (the same formula evaluated twice); ipopt satisfies
-constraints to its scaled tolerance (1e-11), far inside the 0.01 degree and 1e-6 relative bars.
+Tolerances: the derived numerics (residual against CasADi, Jacobian and Lagrangian Hessian against
+central differences, violation, batching, cache key) by st_opt.testing.check_constraint, with the
+tolerances stated there; residuals against the classes' formulas written again in numpy to 1e-12
+relative (the same formula evaluated twice); ipopt satisfies constraints to its scaled tolerance
+(1e-11), far inside the 0.01 degree and 1e-6 relative bars.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import st_opt
 from st_opt import ProblemError, UnsupportedError
 from st_opt.constraints import BoneLengthPrior, BoneLengths, JointAngle, SharedLengths, Symmetry
 from st_opt.solvers import solvers_supporting
+from st_opt.testing import check_constraint
 
 KNEE = ("RHip", "RKnee", "RAnkle")
 
@@ -33,21 +36,15 @@ ALL = [lambda: BoneLengths(np.full(16, 300.0)), lambda: Symmetry(), lambda: Shar
        lambda: JointAngle(*KNEE, min_deg=10, max_deg=170)]
 
 
-@pytest.mark.parametrize("make", ALL, ids=["BoneLengths", "Symmetry", "SharedLengths", "JointAngle"])
-def test_jacobian_by_central_differences(scene, make):
+@pytest.mark.parametrize("make", ALL + [lambda: BoneLengthPrior(np.full(16, 300.0), 10.0)],
+                         ids=["BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior"])
+def test_derived_numerics_of_every_built_in(scene, make):
+    """Residual against CasADi, Jacobian and Lagrangian Hessian against central differences, violation, batched
+    against frame-by-frame, cache key: st_opt.testing.check_constraint."""
     c = make()
-    lengths = isinstance(c, (JointAngle,))
-    p = _problem(scene, slice(0, 3), lengths=lengths, constraints=[c])
-    bound = p.constraints[-1]
-    X = scene.joints[:3] + np.random.default_rng(0).normal(scale=20.0, size=scene.joints[:3].shape)
-    shared = np.full(bound.shared_size(), 300.0) if bound.shared_size() else None    # held fixed
-    J = bound.jacobian(X, shared)
-    h = 1e-4
-    for j, a in [(0, 0), (6, 1), (10, 2), (16, 0), (1, 2)]:
-        E = np.zeros_like(X)
-        E[:, j, a] = h
-        fd = (bound.residual(X + E, shared) - bound.residual(X - E, shared)) / (2 * h)
-        assert np.allclose(fd, J[:, :, j, a], rtol=1e-6, atol=1e-6 * np.abs(J).max())
+    lengths = isinstance(c, JointAngle)
+    report = check_constraint(c, _problem(scene, slice(0, 3), lengths=lengths))
+    assert report["frames"] == [0, 1, 2] and max(v for k, v in report.items() if k not in ("frames", "step")) < 1
 
 
 def _by_hand(bound, X, shared):

@@ -1,9 +1,10 @@
 """Exact solvers (ipopt, newton) and their optimality certificates.
 
 Tolerances, per solver:
-- ipopt vs certified newton: joints agree to <= 1e-4 mm. Both solve the same problem to
-  tolerances (IPOPT tol 1e-11 on the scaled NLP, Newton 1e-10 on relative squared lengths)
-  that put the solutions within ~1e-8 mm of each other; 1e-4 mm is the issue's bar.
+- ipopt vs certified newton: joints agree to <= 1e-4 mm, objectives to 1e-8 relative (assert_agree).
+  Both solve the same problem to tolerances (IPOPT tol 1e-11 on the scaled NLP, Newton 1e-10 on
+  relative squared lengths) that put the solutions within ~1e-8 mm of each other; 1e-4 mm is the
+  issue's bar.
 - KKT stationarity <= 1e-8 (relative to ||grad f||) and feasibility <= 1e-6 mm for both.
 - Lower bounds: phi(lambda) <= any feasible objective up to 1e-12 relative (rounding of
   objective values of order 1e10), plus 1e-12 of the objective of a 1e-3 px error in every
@@ -21,6 +22,7 @@ import st_opt
 from st_opt import Status
 from conftest import official_cases
 from st_opt.diagnostics import objective_floor
+from st_opt.testing import assert_agree, assert_kkt
 
 PARENTS, NAMES, CASES = official_cases()
 EXACT = {"ipopt": {}, "newton": {}}
@@ -44,9 +46,9 @@ def test_official_vectors_exact_agreement(official_results):
     for case, problem, ip, nw in official_results:
         assert ip.status == Status.SOLVED, case["name"]
         assert nw.certified and nw.status == Status.OPTIMAL, case["name"]
-        assert np.abs(ip.joints - nw.joints).max() <= 1e-4, case["name"]
+        assert_agree(ip, nw, atol=1e-4, objective_rtol=1e-8, problem=problem)
         for res in (ip, nw):
-            assert res.kkt.stationarity <= 1e-8, (case["name"], res.solver, res.kkt.stationarity)
+            assert_kkt(res, stationarity=1e-8)                     # and the declared relative feasibility
             assert res.kkt.feasibility <= 1e-6, (case["name"], res.solver)
         floor = objective_floor(problem)[0]
         assert nw.lower_bound <= ip.objective * (1 + 1e-12) + 1e-12 * floor
@@ -70,9 +72,9 @@ def test_virtual_exact_agreement(virtual_results):
         # Up to 20 px the gap study certifies 94-100% of frames (python -m st_opt.experiments.gap);
         # below 90% here would mean certificates are being lost, not that the data got harder.
         assert cert.mean() > 0.9
-        assert np.abs(ip.joints[cert] - nw.joints[cert]).max() <= 1e-4
+        assert_agree(ip, nw, atol=1e-4, objective_rtol=1e-8, problem=problem, frames=cert)
         for res, frames in ((ip, np.ones(problem.n_frames, bool)), (nw, cert)):
-            assert np.all(res.kkt.stationarity[frames] <= 1e-8), res.solver
+            assert_kkt(res, stationarity=1e-8, frames=frames)
             assert np.all(res.kkt.feasibility[frames] <= 1e-6), res.solver
         assert all(s.ok for s in ip.status)
 

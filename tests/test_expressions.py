@@ -21,6 +21,7 @@ from scipy.optimize import minimize
 import st_opt
 from st_opt.constraints import Expression
 from st_opt.solvers import ipopt as ipopt_module
+from st_opt.testing import check_constraint
 
 pytestmark = pytest.mark.filterwarnings("ignore::RuntimeWarning")
 
@@ -166,20 +167,13 @@ def test_parameters_are_data_and_share_the_compiled_solver(scene):
     assert keys[0] == keys[1]                                    # same key; no new compiled NLP for new data
 
 
-def test_derived_jacobian_of_an_expression_by_central_differences(scene):
-    skel = scene.skeleton
+def test_derived_numerics_of_an_expression(scene):
+    """An Expression's residual, Jacobian, Hessian, violation, batching and key: st_opt.testing.check_constraint
+    (its tolerances: central differences to 1e-6 of each row, and so on)."""
     fn = lambda X: ca.vertcat(ca.sumsqr(X[3, :] - X[12, :]), ca.sin(X[0, 0] / 100.0) * X[5, 2])
-    problem = st_opt.Problem(skel, scene.projections, scene.keypoints, constraints=[Expression(fn, upper=np.inf)])
-    c = problem.constraints[-1]
-    X = scene.joints + np.random.default_rng(0).normal(scale=10.0, size=scene.joints.shape)
-    jac = c.jacobian(X)
-    h = 1e-5
-    for j, a in [(3, 0), (12, 2), (0, 0), (5, 2), (7, 1)]:
-        E = np.zeros_like(X)
-        E[:, j, a] = h
-        fd = (c.residual(X + E) - c.residual(X - E)) / (2 * h)
-        # central differences of smooth functions with values ~1e6: error ~ h^2 f''' + eps f / h, far below 1e-4
-        assert np.allclose(fd, jac[:, :, j, a], rtol=1e-6, atol=1e-4)
+    check_constraint(Expression(fn, upper=np.inf), scene.problem())
+    check_constraint(st_opt.objectives.Expression(lambda X, w: w * ca.sumsqr(X[6, :]), params={"w": 1e-2}),
+                     scene.problem())
 
 
 def test_closed_forms_refuse_expressions_and_name_the_solvers_that_can(scene):

@@ -136,13 +136,12 @@ def test_step_sizes_follow_the_units(noisy_scene):
     assert np.array_equal(a.iterations, b.iterations)
 
 
-def test_batch_equals_frame_by_frame(noisy_scene):
+def test_iterations_do_not_depend_on_the_batch(noisy_scene):
+    """Each frame stops on its own (the joints: st_opt.testing.check_solver in tests/test_solvers_core.py)."""
     problem = noisy_scene.problem().subset(slice(0, 8))
     batch = st_opt.solve(problem, "lagrangian")
     for f in (0, 5):
-        single = st_opt.solve(problem.frame(f), "lagrangian")
-        assert relative_error(single.joints, batch.joints[f]) < 1e-10
-        assert single.iterations == batch.iterations[f]
+        assert st_opt.solve(problem.frame(f), "lagrangian").iterations == batch.iterations[f]
 
 
 def test_iteration_limit_returns_last_iterate_and_warns(noisy_scene):

@@ -1,7 +1,7 @@
 """The import graph of the package: no circle, and layers that point one way.
 
 formulations -> result -> diagnostics -> solvers (backends, registry) -> drivers (solve, compare, robust
-solving, chunked and Dask runs; the experiments) -> CLI. Every import counts, including the ones inside
+solving, chunked and Dask runs; the experiments; st_opt.testing) -> CLI. Every import counts, including the ones inside
 functions (a lazy import is still a dependency). Solvers reach one another through the registry by name.
 """
 
@@ -87,12 +87,14 @@ def test_the_cycle_finder_can_fail():
 
 LOWER = {
     "st_opt.formulations": ("st_opt.result", "st_opt.diagnostics", "st_opt.solvers", "st_opt.drivers", "st_opt.cli",
-                            "st_opt.experiments"),
-    "st_opt.result": ("st_opt.diagnostics", "st_opt.solvers", "st_opt.drivers", "st_opt.cli", "st_opt.experiments"),
-    "st_opt.diagnostics": ("st_opt.solvers", "st_opt.drivers", "st_opt.cli", "st_opt.experiments"),
-    "st_opt.solvers": ("st_opt.drivers", "st_opt.cli", "st_opt.experiments", "st_opt.robust"),
-    "st_opt.drivers": ("st_opt.cli",),
-    "st_opt.experiments": ("st_opt.cli",),
+                            "st_opt.experiments", "st_opt.testing"),
+    "st_opt.result": ("st_opt.diagnostics", "st_opt.solvers", "st_opt.drivers", "st_opt.cli", "st_opt.experiments",
+                      "st_opt.testing"),
+    "st_opt.diagnostics": ("st_opt.solvers", "st_opt.drivers", "st_opt.cli", "st_opt.experiments", "st_opt.testing"),
+    "st_opt.solvers": ("st_opt.drivers", "st_opt.cli", "st_opt.experiments", "st_opt.robust", "st_opt.testing"),
+    "st_opt.drivers": ("st_opt.cli", "st_opt.testing"),
+    "st_opt.experiments": ("st_opt.cli", "st_opt.testing"),
+    "st_opt.testing": ("st_opt.cli", "st_opt.experiments"),
 }
 
 

@@ -1,10 +1,12 @@
 """The official implementation's outputs are reproduced by ``st`` and ``ls``.
 
-Tolerance: 1e-9 relative (||x - x_official|| / ||x_official||). Both codes solve
-the same linear systems in float64; differences come from rounding in
-well-conditioned 3x3 and 16x16 solves (measured about 1e-14), so 1e-9 leaves
-five orders of margin while still catching any change of algorithm (using
-T^(0) instead of T^(i-1) in SCA changes results by up to ~13 mm, ~1e-2 relative).
+Tolerance: 1e-9 relative (||x - x_official|| / ||x_official||), and for ``st`` frame by frame the
+official reference cases' own tolerance (``st_opt.testing.reference_cases("official")``: every joint
+within 1e-6 mm, about 1e-9 of the poses' ~2 m extent; objectives within 1e-8). Both codes solve
+the same linear systems in float64; differences come from rounding in well-conditioned 3x3 and
+16x16 solves (measured about 1e-14 relative), so these leave five orders of margin while still
+catching any change of algorithm (using T^(0) instead of T^(i-1) in SCA changes results by up to
+~13 mm, ~1e-2 relative).
 """
 
 from __future__ import annotations
@@ -16,10 +18,13 @@ import numpy as np
 import pytest
 
 import st_opt
-from conftest import ROOT, official_cases, relative_error
+from st_opt.testing.cases import official_cases as official_reference_cases
+from conftest import OFFICIAL, ROOT, official_cases, relative_error
 
 TOL = 1e-9
 PARENTS, NAMES, CASES = official_cases()
+#: The same cases as st_opt.testing reference cases (of $ST_OPT_OFFICIAL_VECTORS when it is set).
+REFERENCE = {c.name: c for c in official_reference_cases(OFFICIAL)}
 
 
 def test_root_first_preset_is_the_official_order():
@@ -36,12 +41,14 @@ def _problem(case):
 
 @pytest.mark.parametrize("case", CASES, ids=[c["name"] for c in CASES])
 def test_frame_by_frame(case):
-    problem = _problem(case)
-    # max_violation=inf: the official algorithm, which never compares its result with the lengths
-    st = st_opt.solve(problem, "st", n_steps=case["n_steps"], interpolation="length", max_violation=np.inf)
-    ls = st_opt.solve(problem, "ls")
+    reference = REFERENCE[f"official-{case['name']}"]
+    # the case's method: st with max_violation=inf (the official algorithm, which never compares its result
+    # with the lengths), interpolation="length" and the case's n_steps
+    assert reference.method == "st" and reference.options["max_violation"] == np.inf
+    st = reference.solve()
     assert st.joints.shape == (17, 3)
-    assert relative_error(st.joints, case["x_st"]) < TOL, case["setting"]
+    reference.check(st)
+    ls = st_opt.solve(_problem(case), "ls")
     assert relative_error(ls.joints, case["x_ls"]) < TOL, case["setting"]
 
 

@@ -1,4 +1,4 @@
-"""dlt, ls and st: exact recovery, invariances, batching and the Result contract.
+"""dlt, ls and st: exact recovery, invariances; every solver: the shared contract (st_opt.testing.check_solver).
 
 Tolerances (all in mm or relative, float64):
 - noise-free recovery: 1e-6 mm. Exact data make the true pose the exact minimiser of every
@@ -6,7 +6,8 @@ Tolerances (all in mm or relative, float64):
   about 1e-9 mm.
 - invariances: 1e-8 relative. Permuting cameras reorders sums; a rigid motion changes the
   rounding of the projection matrices; both perturb at ~1e-13 relative.
-- batch vs frame: 1e-12 relative; the same arithmetic runs, only grouped differently.
+- batch vs frame: 1e-12 of the length scale (check_solver's batch_tol, tests/solver_table.py); the same
+  arithmetic runs, only grouped differently.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from scipy.spatial.transform import Rotation
 
 import st_opt
 from st_opt import Status
+from st_opt.testing import assert_kkt, check_solver
 from conftest import relative_error
 from solver_table import SOLVERS
 
@@ -35,13 +37,9 @@ def test_noise_free_recovery(clean_scene, method, opts):
 
 
 @pytest.mark.parametrize("method,opts", METHODS, ids=IDS)
-def test_batch_equals_frame_by_frame(noisy_scene, method, opts):
-    problem = noisy_scene.problem()
-    batch = st_opt.solve(problem, method, **opts)
-    for f in (0, 7, 29):
-        single = st_opt.solve(problem.frame(f), method, **opts)
-        assert relative_error(single.joints, batch.joints[f]) < 1e-12
-        assert single.objective == pytest.approx(batch.objective[f], rel=1e-12)
+def test_every_variant_fills_the_contract(method, opts):
+    """Batched = frame by frame, other frames change nothing, missing joints flagged, ...: check_solver."""
+    check_solver(method, opts, batch_tol=SOLVERS[method]["batch_tol"])
 
 
 def test_threads_and_blocks_do_not_change_results():
@@ -153,38 +151,19 @@ def test_every_registered_solver_is_in_the_table():
 
 
 @pytest.mark.parametrize("method", sorted(SOLVERS))
-def test_result_contract(noisy_scene, method):
-    """Every solver fills every Result field, batched and single-frame."""
+def test_every_registered_solver_fills_the_contract(method):
+    """st_opt.testing.check_solver for every solver (fields, statuses, bounds, determinism, batching, independence
+    of the other frames, missing joints, refusals, the declared KKT residuals), then the project's stricter pins
+    of the exact methods (solver_table.py): stationarity, mm feasibility, and a certificate needs A + 2 Lambda > 0."""
     spec = SOLVERS[method]
-    problem = noisy_scene.problem().subset(slice(0, spec["frames"]))
-    F, J = problem.n_frames, problem.n_joints
-    res = st_opt.solve(problem, method, **spec["options"])
-    assert res.solver == method
-    assert res.joints.shape == (F, J, 3) and np.all(np.isfinite(res.joints))
-    for name in ("objective", "reprojection_error", "lower_bound", "iterations", "certified", "status"):
-        assert np.shape(getattr(res, name)) == (F,), name
-    assert res.joint_status.shape == (F, J) and np.all(res.joint_status == "observed")
-    assert np.all(np.isfinite(res.objective)) and np.all(res.objective >= 0)
+    report = check_solver(method, spec["options"], n_frames=min(3, spec["frames"]), batch_tol=spec["batch_tol"])
+    res = report.result
+    assert all(v == "passed" or v.startswith("not applicable") for v in report.clauses.values())
     assert np.all(res.reprojection_error < 50)     # 6 px noise: a sound solution is ~7-10 px, a broken one far off
-    assert all(isinstance(s, Status) for s in res.status)
-    assert res.solve_time > 0 and res.success
-    assert res.certified.dtype == bool
-    for name in ("feasibility", "stationarity", "min_eig"):
-        assert np.shape(getattr(res.kkt, name)) == (F,), name
-        assert np.all(np.isfinite(getattr(res.kkt, name))), name
-    assert res.kkt.multipliers.shape == (F, J - 1)
-    assert res.kkt.multiplier_source in ("solver", "least_squares")
-    if res.multipliers is not None:
-        assert res.multipliers.shape == (F, J - 1)
     if spec["exact"]:
-        assert np.all(res.kkt.stationarity <= spec["exact"]["stationarity"])
+        assert_kkt(res, stationarity=spec["exact"]["stationarity"])
         assert np.all(res.kkt.feasibility <= spec["exact"]["feasibility_mm"])
-        assert np.all(res.kkt.min_eig[res.certified] > 0)      # a certificate needs A + 2 Lambda > 0
-    single = st_opt.solve(problem.frame(0), method, **spec["options"])
-    assert single.joints.shape == (J, 3)
-    assert isinstance(single.objective, float) and isinstance(single.status, Status)
-    assert isinstance(single.kkt.feasibility, float) and isinstance(single.kkt.min_eig, float)
-    assert single.joint_status.shape == (J,)
+        assert np.all(res.kkt.min_eig[res.certified] > 0)
 
 
 @pytest.mark.parametrize("method", sorted(SOLVERS))

@@ -191,12 +191,7 @@ def test_iterations_show_the_exact_hessian(noisy_scene):
     assert np.abs(st.joints - ls.joints).max() <= 1e-4          # the same optimum from both starts
 
 
-def test_batch_equals_frame_by_frame(noisy_scene):
-    problem = noisy_scene.problem().subset(slice(0, 6))
-    batch = st_opt.solve(problem, "sqp")
-    for f in (0, 5):
-        single = st_opt.solve(problem.frame(f), "sqp")
-        assert np.abs(single.joints - batch.joints[f]).max() <= 1e-6
+# Batched = frame by frame: st_opt.testing.check_solver("sqp") in tests/test_solvers_core.py.
 
 
 # -- unknown lengths -----------------------------------------------------------------------------

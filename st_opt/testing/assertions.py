@@ -211,7 +211,7 @@ def agreement(result, reference, *, problem=None) -> dict:
             "objective": obj, "reference_objective": ref_obj, "label": label, "joint_names": names}
 
 
-def assert_agree(result, reference, atol: float = 1e-4, objective_rtol: float = 1e-8, *, problem=None):
+def assert_agree(result, reference, atol: float = 1e-4, objective_rtol: float = 1e-8, *, problem=None, frames=None):
     """Assert that ``result`` agrees with ``reference`` frame by frame: joints and objectives.
 
     Parameters
@@ -229,6 +229,8 @@ def assert_agree(result, reference, atol: float = 1e-4, objective_rtol: float = 
         are 0 up to rounding), known from a reference case or from ``problem``; 0 without either.
     problem : Problem, optional
         The problem both results solve (only for the floor; a reference case brings its own).
+    frames : indices, slice or boolean mask, optional
+        Compare only these frames (default: every frame).
 
     Notes
     -----
@@ -249,18 +251,19 @@ def assert_agree(result, reference, atol: float = 1e-4, objective_rtol: float = 
     distance, worst_joint, rel = a["distance"], a["worst_joint"], np.abs(a["objective_difference"])
     obj, ref_obj, label, names = a["objective"], a["reference_objective"], a["label"], a["joint_names"]
     F = len(distance)
-    bad_j, bad_o = ~(distance <= atol), ~(rel <= objective_rtol)
+    checked = _selected(F, frames)
+    bad_j, bad_o = ~(distance <= atol) & checked, ~(rel <= objective_rtol) & checked
     bad = bad_j | bad_o
     if not bad.any():
         return
     joint_name = (lambda j: str(names[j])) if names is not None else (lambda j: f"joint {j}")
     lines = [f"Result of {getattr(result, 'solver', '?')!r} disagrees with {label!r} "
              f"(atol={atol:g} calibration units, objective_rtol={objective_rtol:g})", "",
-             f"Frames beyond tolerance: {_percent(int(bad.sum()), F)} (joints: {int(bad_j.sum())}, objectives: "
+             f"Frames beyond tolerance: {_percent(int(bad.sum()), int(checked.sum()))} (joints: {int(bad_j.sum())}, objectives: "
              f"{int(bad_o.sum())})"]
-    k = int(np.argmax(distance))
+    k = int(np.argmax(np.where(checked, distance, -1.0)))
     lines.append(f"Max joint distance: {distance[k]:.3e} (frame {k}, {joint_name(worst_joint[k])})")
-    k = int(np.argmax(rel))
+    k = int(np.argmax(np.where(checked, rel, -1.0)))
     lines.append(f"Max relative objective difference: {rel[k]:.3e} (frame {k})")
     order = np.flatnonzero(bad)[np.argsort(-np.maximum(distance / max(atol, 1e-300),
                                                        rel / max(objective_rtol, 1e-300))[bad], kind="stable")]

@@ -38,7 +38,7 @@ import numpy as np
 
 from ..exceptions import DataError, StOptError
 
-__all__ = ["ReferenceCase", "reference_cases", "reference_case", "read_official", "FAMILIES"]
+__all__ = ["ReferenceCase", "reference_cases", "reference_case", "read_official", "official_cases", "FAMILIES"]
 
 FAMILIES = ("official", "certified", "hard", "constrained")
 _OFFICIAL = "data/reference/official-st.npz"
@@ -188,8 +188,10 @@ def _official_arrays(data):
     return np.asarray(data["parents"]), np.asarray(data["joint_names"]), cases
 
 
-def _official_cases() -> list[ReferenceCase]:
-    _, _, raw = read_official()
+def official_cases(path=None) -> list[ReferenceCase]:
+    """The official family as reference cases, from the bundled file or from ``path``, another file of the
+    same layout (:func:`read_official`); names ``official-<case>``."""
+    _, _, raw = read_official(path)
     out = []
     for c in raw:
         setting = str(c["setting"])
@@ -232,7 +234,7 @@ def _generated_cases() -> list[ReferenceCase]:
 
 @lru_cache(maxsize=1)
 def _all() -> tuple:
-    cases = _official_cases() + _generated_cases()
+    cases = official_cases() + _generated_cases()
     names = [c.name for c in cases]
     if len(set(names)) != len(names):
         raise DataError("reference cases: duplicated case names in the package data")
