@@ -22,7 +22,7 @@ import st_opt
 from st_opt import Status
 from conftest import official_cases
 from st_opt.diagnostics import objective_floor
-from st_opt.testing import assert_agree, assert_kkt
+from st_opt.testing import assert_agree, assert_kkt, multistart_best
 
 PARENTS, NAMES, CASES = official_cases()
 EXACT = {"ipopt": {}, "newton": {}}
@@ -89,39 +89,6 @@ def test_newton_first_step_is_the_st_step(noisy_scene):
     assert all(s == Status.MAX_ITERATIONS for s in nw.status if s != Status.OPTIMAL)
 
 
-def _multistart_ipopt(problem, starts=6, seed=0):
-    """The best objective IPOPT finds from ST and from perturbed starts, per frame."""
-    from st_opt.solvers.ipopt import compiled_nlp
-    nlp = compiled_nlp(problem, 1e-11, 200)
-    st = st_opt.solve(problem, "st").joints
-    rng = np.random.default_rng(seed)
-    best = np.full(problem.n_frames, np.inf)
-    for s in range(starts):
-        start = st if s == 0 else st + rng.normal(scale=150.0, size=st.shape)
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            out = nlp.solve(problem, start)
-        ok = np.array([x.ok for x in out.status])
-        # Bounds are compared with exactly feasible points: IPOPT's point is feasible to its tolerance
-        # (~1e-9 mm), and a point that violates the lengths a little can sit below the constrained optimum.
-        X = _onto_the_lengths(problem, out.joints)
-        f = problem.objective.value(X)
-        feas = problem.bone_length_constraint.violation(out.joints) <= 1e-6
-        best = np.where(ok & feas, np.minimum(best, f), best)
-    return best
-
-
-def _onto_the_lengths(problem, joints):
-    """The joints with every bone rescaled to its exact length, root first (an exactly feasible point)."""
-    skel, L = problem.skeleton, problem.bone_lengths
-    X = np.array(joints, dtype=float)
-    for j in skel.order[1:]:
-        k, p = skel.bone_index(j), skel.parents[j]
-        b = X[:, j] - X[:, p]
-        X[:, j] = X[:, p] + b * (L[:, k] / np.linalg.norm(b, axis=-1))[:, None]
-    return X
-
-
 def test_certificates_and_bounds_hold_against_multistart_ipopt():
     """newton never certifies a point that a feasible point beats; every bound is below the best."""
     scene = st_opt.synthetic.scene(4, "round", 20.0, 40, seed=21)      # noisy: some hard cases
@@ -129,7 +96,7 @@ def test_certificates_and_bounds_hold_against_multistart_ipopt():
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         nw = st_opt.solve(problem, "newton")
-    best = _multistart_ipopt(problem)
+    best = multistart_best(problem)
     rtol = 1e-9
     assert np.all(nw.objective[nw.certified] <= best[nw.certified] * (1 + rtol))
     bounded = np.isfinite(nw.lower_bound)

@@ -42,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 import st_opt  # noqa: E402
 from st_opt.constraints import JointAngle, SharedLengths, Symmetry  # noqa: E402
 from st_opt.diagnostics import objective_floor  # noqa: E402
+from st_opt.testing import multistart_best  # noqa: E402
 
 #: (layout, cameras, sigma px, seed): the certified family; 3 frames kept each.
 CERTIFIED = [("round", 4, 2.0, 1), ("half", 2, 4.0, 2), ("half", 3, 10.0, 3), ("round", 6, 20.0, 4),
@@ -119,22 +120,6 @@ def certified_family(cases, arrays, log):
               "is within 1e-6; ipopt agrees", EXACT_TOL, extras, lower_bound=np.array(bounds))
 
 
-def multistart_best(problem, starts=6, seed=0):
-    from st_opt.solvers.ipopt import compiled_nlp
-    nlp = compiled_nlp(problem, 1e-11, 200)
-    st = st_opt.solve(problem, "st").joints
-    rng = np.random.default_rng(seed)
-    best = np.full(problem.n_frames, np.inf)
-    for s in range(starts + 1):
-        start = st if s == 0 else st + rng.normal(scale=150.0, size=st.shape)
-        out = nlp.solve(problem, start)
-        ok = np.array([x.ok for x in out.status])
-        f = problem.objective.value(out.joints)
-        feas = problem.bone_length_constraint.violation(out.joints) <= 1e-6
-        best = np.where(ok & feas, np.minimum(best, f), best)
-    return best
-
-
 #: (layout, cameras, sigma px, seed) of 200-frame scenes holding hard cases (measured: 7 and 19 of 200).
 HARD = [("round", 4, 20.0, 21), ("half", 3, 20.0, 22)]
 
@@ -145,7 +130,7 @@ def hard_family(cases, arrays, log):
         problem = scene.problem()
         nw = st_opt.solve(problem, "newton")
         hard = np.flatnonzero(~nw.certified & nw.frame_ok)
-        best = multistart_best(problem.subset(hard))
+        best = multistart_best(problem.subset(hard), starts=7)
         confirmed = nw.objective[hard] <= best * (1 + 1e-9)
         chosen = hard[confirmed][:FRAMES]
         log(f"hard cases {layout} c={c} sigma={sigma}: {len(hard)} uncertified of {problem.n_frames}, multistart "

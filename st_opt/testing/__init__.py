@@ -18,9 +18,9 @@ triangulation accuracy:
 """
 
 from .assertions import assert_agree, assert_kkt
-from .cases import FAMILIES, ReferenceCase, read_official, reference_case, reference_cases
+from .cases import FAMILIES, ReferenceCase, multistart_best, read_official, reference_case, reference_cases
 from .solver_checks import SolverCheck, check_solver
 from .term_checks import check_constraint
 
 __all__ = ["assert_kkt", "assert_agree", "check_constraint", "check_solver", "SolverCheck", "reference_cases",
-           "reference_case", "ReferenceCase", "read_official", "FAMILIES"]
+           "reference_case", "ReferenceCase", "read_official", "multistart_best", "FAMILIES"]

@@ -42,6 +42,17 @@ def _fmt(value: float, tolerance: float | None) -> str:
     return f"{value:.3e}{mark}"
 
 
+def _worst_rows(lines, bad, measures, row):
+    """Append the rows of the frames ``bad``, the worst first (largest value over its tolerance among
+    ``measures``, NaN worst of all; a tolerance of None does not count), and the footnote; raise."""
+    ratios = [np.where(np.isnan(v), np.inf, v / max(t, np.finfo(float).tiny)) for v, t in measures if t is not None]
+    worst = np.flatnonzero(bad)[np.argsort(-np.maximum.reduce(ratios)[bad], kind="stable")]
+    lines += [row(f) for f in worst[:SHOWN]]
+    more = f"; {SHOWN} worst of {len(worst)} shown" if len(worst) > SHOWN else ""
+    lines.append(f"(* beyond tolerance{more})")
+    raise AssertionError("\n".join(lines))
+
+
 def kkt_tolerances(result, stationarity=None, feasibility=None) -> dict:
     """The tolerances :func:`assert_kkt` applies to ``result``: ``{"stationarity": s or None,
     "feasibility": f or None, "source": str}``; a given value wins over the solver's declared
@@ -138,17 +149,10 @@ def assert_kkt(result, stationarity: float | None = None, feasibility: float | N
         k = int(np.argmax(np.where(np.isnan(v), np.inf, v)))
         lines.append(f"Max {label}: {values[k]:.3e} (frame {k})")
 
-    def ratio(values, t):
-        return np.where(np.isnan(values), np.inf, values / max(t, np.finfo(float).tiny)) if t is not None else 0.0
-    worst = np.flatnonzero(bad)[np.argsort(-np.maximum(ratio(stat, tol["stationarity"]),
-                                                       ratio(feas, tol["feasibility"]))[bad], kind="stable")]
     lines.append(f"{'frame':>6}  {'stationarity':>13}  {'rel. feasibility':>16}  status")
-    for f in worst[:SHOWN]:
-        lines.append(f"{f:>6}  {_fmt(stat[f], tol['stationarity']):>13}  {_fmt(feas[f], tol['feasibility']):>16}  "
-                     f"{status[f] if f < len(status) else '?'}")
-    more = f"; {SHOWN} worst of {len(worst)} shown" if len(worst) > SHOWN else ""
-    lines.append(f"(* beyond tolerance{more})")
-    raise AssertionError("\n".join(lines))
+    _worst_rows(lines, bad, [(stat, tol["stationarity"]), (feas, tol["feasibility"])],
+                lambda f: f"{f:>6}  {_fmt(stat[f], tol['stationarity']):>13}  {_fmt(feas[f], tol['feasibility']):>16}  "
+                          f"{status[f] if f < len(status) else '?'}")
 
 
 def objective_floor(problem) -> np.ndarray:
@@ -265,13 +269,8 @@ def assert_agree(result, reference, atol: float = 1e-4, objective_rtol: float = 
     lines.append(f"Max joint distance: {distance[k]:.3e} (frame {k}, {joint_name(worst_joint[k])})")
     k = int(np.argmax(np.where(checked, rel, -1.0)))
     lines.append(f"Max relative objective difference: {rel[k]:.3e} (frame {k})")
-    order = np.flatnonzero(bad)[np.argsort(-np.maximum(distance / max(atol, 1e-300),
-                                                       rel / max(objective_rtol, 1e-300))[bad], kind="stable")]
     lines.append(f"{'frame':>6}  {'joint distance':>14}  {'worst joint':<12}  {'objective':>12}  {'reference':>12}  "
                  f"{'rel. difference':>15}")
-    for f in order[:SHOWN]:
-        lines.append(f"{f:>6}  {_fmt(distance[f], atol):>14}  {joint_name(worst_joint[f]):<12}  {obj[f]:>12.6g}  "
-                     f"{ref_obj[f]:>12.6g}  {_fmt(rel[f], objective_rtol):>15}")
-    more = f"; {SHOWN} worst of {len(order)} shown" if len(order) > SHOWN else ""
-    lines.append(f"(* beyond tolerance{more})")
-    raise AssertionError("\n".join(lines))
+    _worst_rows(lines, bad, [(distance, atol), (rel, objective_rtol)],
+                lambda f: f"{f:>6}  {_fmt(distance[f], atol):>14}  {joint_name(worst_joint[f]):<12}  {obj[f]:>12.6g}  "
+                          f"{ref_obj[f]:>12.6g}  {_fmt(rel[f], objective_rtol):>15}")

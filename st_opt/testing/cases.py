@@ -38,7 +38,8 @@ import numpy as np
 
 from ..exceptions import DataError, StOptError
 
-__all__ = ["ReferenceCase", "reference_cases", "reference_case", "read_official", "official_cases", "FAMILIES"]
+__all__ = ["ReferenceCase", "reference_cases", "reference_case", "read_official", "official_cases", "multistart_best",
+           "FAMILIES"]
 
 FAMILIES = ("official", "certified", "hard", "constrained")
 _OFFICIAL = "data/reference/official-st.npz"
@@ -141,6 +142,54 @@ class ReferenceCase:
         return f"ReferenceCase({self.name!r}, {self.family}, {self.n_frames} frame(s), method {self.method!r})"
 
 
+def multistart_best(problem, starts: int = 6, spread: float = 150.0, seed: int = 0) -> np.ndarray:
+    """Per frame, the best objective ipopt reaches from several starts, among the points it reports converged
+    with the bone lengths held within 1e-6: an independent check of a claimed global optimum (shape (F,); inf
+    where no start gave one). Each point's objective is taken after rescaling every bone to its exact length
+    (root first): ipopt's point is feasible to its tolerance only (~1e-9 mm), and a point slightly off the
+    lengths can sit below the constrained optimum.
+
+    Parameters
+    ----------
+    problem : Problem
+        With fixed bone lengths.
+    starts : int, default 6
+        The ``st`` solution, then ``starts - 1`` starts moved by Gaussian noise of ``spread`` (calibration
+        units, default 150 mm) per coordinate.
+    seed : int, default 0
+    """
+    import warnings
+    from ..drivers import solve
+    from ..solvers.ipopt import compiled_nlp
+    if problem.bone_length_constraint is None:
+        raise StOptError("problem: multistart_best needs fixed bone lengths (bone_lengths=)")
+    nlp = compiled_nlp(problem, 1e-11, 200)
+    st = solve(problem, "st").joints.reshape(problem.n_frames, problem.n_joints, 3)
+    rng = np.random.default_rng(seed)
+    best = np.full(problem.n_frames, np.inf)
+    for s in range(starts):
+        start = st if s == 0 else st + rng.normal(scale=spread, size=st.shape)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")              # starts far off may not converge: they are skipped
+            out = nlp.solve(problem, start)
+        ok = np.array([x.ok for x in out.status])
+        f = problem.objective.value(_onto_the_lengths(problem, out.joints))
+        feasible = problem.bone_length_constraint.violation(out.joints) <= 1e-6
+        best = np.where(ok & feasible, np.minimum(best, f), best)
+    return best
+
+
+def _onto_the_lengths(problem, joints):
+    """The joints with every bone rescaled to its exact length, root first (an exactly feasible point)."""
+    skel, L = problem.skeleton, problem.bone_lengths
+    X = np.array(joints, dtype=float)
+    for j in skel.order[1:]:
+        k, p = skel.bone_index(j), skel.parents[j]
+        b = X[:, j] - X[:, p]
+        X[:, j] = X[:, p] + b * (L[:, k] / np.linalg.norm(b, axis=-1))[:, None]
+    return X
+
+
 def _constraint(spec: dict):
     from .. import constraints
     kinds = {"JointAngle": constraints.JointAngle, "Symmetry": constraints.Symmetry,
@@ -235,6 +284,9 @@ def _generated_cases() -> list[ReferenceCase]:
 @lru_cache(maxsize=1)
 def _all() -> tuple:
     cases = official_cases() + _generated_cases()
+    for c in cases:
+        for value in (c.joints, c.certified, c.lower_bound, c._objective, c._inputs, c.extras):
+            _frozen(value)
     names = [c.name for c in cases]
     if len(set(names)) != len(names):
         raise DataError("reference cases: duplicated case names in the package data")
@@ -279,6 +331,16 @@ def reference_case(name: str) -> ReferenceCase:
         raise StOptError(f"reference_case: unknown case {name!r}; expected one of the names of "
                          f"st_opt.testing.reference_cases()")
     return found[0]
+
+
+def _frozen(value):
+    """Arrays of the package data, read-only (every copy of a case shares them)."""
+    if isinstance(value, np.ndarray):
+        value.setflags(write=False)
+    elif isinstance(value, dict):
+        for v in value.values():
+            _frozen(v)
+    return value
 
 
 def _copy(case: ReferenceCase) -> ReferenceCase:
