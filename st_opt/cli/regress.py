@@ -62,7 +62,7 @@ def run(args) -> int:
             raise DataError(f"--record: {args.record}: cannot write, the folder {folder} does not exist")
         baseline = regression.record(methods, select)
         with atomic_write(args.record) as fh:
-            json.dump(baseline, fh, indent=1)
+            json.dump(baseline, fh, indent=1, allow_nan=False)            # plain JSON: non-finite values are null
             fh.write("\n")
         runs = baseline["runs"]
         print(f"st-opt regress: {len(runs)} runs ({', '.join(baseline['methods'])} on {len(reference_cases(*select))} "

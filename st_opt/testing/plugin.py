@@ -34,10 +34,19 @@ def pytest_configure(config):
 def pytest_generate_tests(metafunc):
     if "reference_case" not in metafunc.fixturenames:
         return
+    definitions = getattr(metafunc, "_arg2fixturedefs", {}).get("reference_case") or ()
+    if definitions and getattr(definitions[-1], "func", None) is not reference_case.__wrapped__:
+        return                                      # a fixture of the user's own by that name wins
     from .cases import reference_cases
     marker = metafunc.definition.get_closest_marker(MARKER)
     cases = reference_cases(*(marker.args if marker else ()))
-    metafunc.parametrize("reference_case", cases, ids=[c.name for c in cases])
+    metafunc.parametrize("reference_case", cases, ids=[c.name for c in cases], indirect=True)
+
+
+@pytest.fixture
+def reference_case(request):
+    """One reference case (parametrised by :func:`pytest_generate_tests`; see the module documentation)."""
+    return request.param
 
 
 @pytest.fixture(scope="session")

@@ -78,8 +78,9 @@ def _versions() -> dict:
 
 def measure(method: str, case, options: dict | None = None) -> dict:
     """One run: ``method`` on ``case`` (with ``options``, default: the case's own for its own method, else
-    none), measured as described in the module documentation. Raises UnsupportedError when the method
-    cannot solve the case."""
+    none), measured as described in the module documentation; the options are recorded for information
+    (non-finite numbers as strings, so that the file is plain JSON). Raises UnsupportedError when the
+    method cannot solve the case."""
     from ..drivers import solve
     from .assertions import agreement
     if options is None:
@@ -93,7 +94,8 @@ def measure(method: str, case, options: dict | None = None) -> dict:
     with np.errstate(invalid="ignore"):
         stat = np.nan_to_num(np.atleast_1d(np.asarray(result.kkt.stationarity, dtype=float)), nan=np.inf)
         feas = np.nan_to_num(np.atleast_1d(np.asarray(result.kkt.relative_feasibility, dtype=float)), nan=np.inf)
-    return {"method": method, "case": case.name, "family": case.family, "frames": case.n_frames, "options": options,
+    shown = {k: (v if not isinstance(v, float) or np.isfinite(v) else str(v)) for k, v in options.items()}
+    return {"method": method, "case": case.name, "family": case.family, "frames": case.n_frames, "options": shown,
             "distance_mm": _number(np.max(a["distance"])), "objective_gap": _number(np.max(a["objective_difference"])),
             "stationarity": _number(stat.max()), "feasibility": _number(feas.max()),
             "certified_share": float(np.mean(np.atleast_1d(result.certified))),
@@ -190,7 +192,7 @@ def compare(baseline: dict, methods=None, select=None, time_factor: float | None
             problem_text = f"case {name!r} is no longer among the reference cases"
         else:
             try:
-                new = measure(method, cases[name], old.get("options"))
+                new = measure(method, cases[name])               # the options by the same rule as the recording
             except Exception as exc:  # noqa: BLE001 - a run that now fails has regressed, whatever it raises
                 problem_text = f"solving now raises {type(exc).__name__}: {exc}"
         if problem_text is not None:
