@@ -2,7 +2,7 @@
 inputs and fails, naming what is wrong, on broken ones.
 
 - assert_kkt: fails on st's approximate answers at exact tolerances (1e-6), passes on ipopt's (its declared
-  1e-6; measured ~1e-15).
+  1e-6; measured <= 2.3e-12).
 - assert_agree: ipopt and certified newton agree to 1e-4 mm (measured ~1e-9 mm); st does not (mm).
 - check_constraint: passes for every built-in (tests/test_constraints.py) and Expression
   (tests/test_expressions.py); fails here on user subclasses with a hand-written wrong Jacobian, residual,
@@ -47,7 +47,9 @@ def test_assert_kkt_passes_on_ipopt_and_fails_on_st_at_exact_tolerances(scene):
     problem = scene.problem()
     ipopt = st_opt.solve(problem, "ipopt")
     assert_kkt(ipopt)                                                   # ipopt's declared 1e-6, 1e-6
-    assert_kkt(ipopt, stationarity=1e-12, feasibility=1e-12)           # measured ~1e-15
+    # measured: stationarity <= 5e-13; relative feasibility <= 2.3e-12, within IPOPT's constr_viol_tol of
+    # tol / 3 = 3.3e-12 on its rows, which are distances in length scales: 1e-11 holds with a margin of 3
+    assert_kkt(ipopt, stationarity=1e-11, feasibility=1e-11)
     st = st_opt.solve(problem, "st")
     with pytest.raises(AssertionError) as err:
         assert_kkt(st, stationarity=1e-6, feasibility=1e-6)
