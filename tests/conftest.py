@@ -12,7 +12,8 @@ Everything the default run needs ships with the repository:
 
 The virtual scenes come from st_opt's own pytest plugin (``st_opt.testing.plugin``: the
 ``virtual_scene`` factory, the ``reference_case`` fixture, ``kkt_solve``), which any project that
-installs st_opt gets too.
+installs st_opt gets too: pytest loads it from its ``pytest11`` entry point (with
+``PYTEST_DISABLE_PLUGIN_AUTOLOAD`` set, pass ``-p st_opt.testing.plugin``).
 
 The development data (``../shared/data``) feeds optional cross-checks only: they run when the
 environment variable ``ST_OPT_SHARED_DATA`` names that folder, and skip with one line otherwise
