@@ -28,7 +28,7 @@ from .skeleton import Skeleton
 from . import skeletons
 
 __all__ = ["PAPER_K", "camera_ring", "project", "add_noise", "add_outliers", "base_poses", "subject_bone_lengths",
-           "sample_poses", "VirtualScene", "scene"]
+           "sample_poses", "VirtualScene", "scene", "smooth_scene"]
 
 #: The intrinsics of the paper's virtual cameras (pixels).
 PAPER_K = np.array([[900.0, 0.5, 500.0], [0.0, 900.0, 500.0], [0.0, 0.0, 1.0]])
@@ -223,5 +223,68 @@ def scene(n_cameras: int = 4, layout: str = "round", sigma: float = 4.0, n_frame
     skel = skeletons.get("h36m")
     P = camera_ring(n_cameras, layout, distance)
     X = sample_poses(n_frames, rng)
+    x = add_noise(project(P, X), sigma, rng)
+    return VirtualScene(skel, P, X, skel.bone_lengths(X), x, float(sigma))
+
+
+def _slerp(u: np.ndarray, v: np.ndarray, t: np.ndarray) -> np.ndarray:
+    """Spherical interpolation of unit vectors u, v (..., 3) at fractions t (T,): shape (T, ..., 3)."""
+    cos = np.clip(np.einsum("...a,...a->...", u, v), -1.0, 1.0)
+    angle = np.arccos(cos)[None]
+    t = t.reshape((-1,) + (1,) * cos.ndim)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sin = np.sin(angle)
+        a = np.where(sin > 1e-9, np.sin((1.0 - t) * angle) / sin, 1.0 - t)
+        b = np.where(sin > 1e-9, np.sin(t * angle) / sin, t)
+    out = a[..., None] * u[None] + b[..., None] * v[None]
+    return out / np.linalg.norm(out, axis=-1, keepdims=True)
+
+
+def smooth_poses(n_frames: int, rng: np.random.Generator, n_keys: int = 4, radius: float = 300.0) -> np.ndarray:
+    """A temporally smooth motion of the bundled subject: shape (n_frames, 17, 3), mm, study frame.
+
+    ``n_keys`` poses are drawn from the bundled set (rotated about the vertical at random); every bone's
+    direction turns from one key pose to the next along a great circle, with a smoothstep schedule
+    (zero velocity at the key poses), and the pelvis travels a circle of ``radius`` mm about the origin.
+    The bones keep the bundled subject's lengths exactly.
+    """
+    check_int(n_frames, "n_frames", 2)
+    check_int(n_keys, "n_keys", 2)
+    skel = skeletons.get("h36m")
+    keys = sample_poses(n_keys, rng, mirror=False)
+    directions = skel.bone_vectors(keys)
+    directions /= np.linalg.norm(directions, axis=-1, keepdims=True)                # (K, J-1, 3)
+    lengths = subject_bone_lengths()
+    phase = np.linspace(0.0, n_keys - 1.0, n_frames)
+    seg = np.minimum(phase.astype(int), n_keys - 2)
+    frac = phase - seg
+    frac = frac * frac * (3.0 - 2.0 * frac)                                          # smoothstep
+    u = np.empty((n_frames, skel.n_bones, 3))
+    for k in range(n_keys - 1):
+        at = seg == k
+        if at.any():
+            u[at] = _slerp(directions[k], directions[k + 1], frac[at])
+    angle = rng.uniform(0.0, 2.0 * np.pi) + np.linspace(0.0, np.pi, n_frames)
+    X = np.zeros((n_frames, skel.n_joints, 3))
+    X[:, skel.root] = radius * np.stack([np.cos(angle), np.zeros(n_frames), np.sin(angle)], axis=1)
+    bone_of = {int(j): b for b, j in enumerate(skel.bones)}
+    for j in skel.order[1:]:
+        b = bone_of[int(j)]
+        X[:, j] = X[:, skel.parents[j]] + lengths[b] * u[:, b]
+    return X
+
+
+def smooth_scene(n_cameras: int = 4, layout: str = "round", sigma: float = 10.0, n_frames: int = 100,
+                 seed: int = 0, distance: float = 2000.0) -> VirtualScene:
+    """A seeded virtual scene whose subject moves smoothly (:func:`smooth_poses`), for temporal terms.
+
+    Same cameras and noise as :func:`scene`; ``n_frames >= 2``.
+    """
+    check_int(n_frames, "n_frames", 2)
+    check_int(seed, "seed", 0)
+    rng = np.random.default_rng(seed)
+    skel = skeletons.get("h36m")
+    P = camera_ring(n_cameras, layout, distance)
+    X = smooth_poses(n_frames, rng)
     x = add_noise(project(P, X), sigma, rng)
     return VirtualScene(skel, P, X, skel.bone_lengths(X), x, float(sigma))

@@ -22,8 +22,8 @@ from .._validation import describe
 from ..exceptions import ProblemError
 from .terms import ObjectiveTerm
 
-__all__ = ["AlgebraicObjective", "Algebraic", "Reprojection", "Expression", "LOSSES", "resolve_objective",
-           "observation_rows", "project", "pixel_residuals"]
+__all__ = ["AlgebraicObjective", "Algebraic", "Reprojection", "Expression", "Smoothness", "LOSSES",
+           "resolve_objective", "observation_rows", "project", "pixel_residuals", "pixel_value"]
 
 
 def observation_rows(projections: np.ndarray, keypoints: np.ndarray) -> np.ndarray:
@@ -204,6 +204,11 @@ class Algebraic(ObjectiveTerm):
     def _structure(self):
         return self.skeleton._key()
 
+    def pixel_value(self, problem) -> np.ndarray:
+        """Per frame, Eq. (4)'s value for a 1-pixel error in one average observation
+        (:meth:`~st_opt.Problem.pixel_scale`), shape (F,)."""
+        return problem.pixel_scale()
+
     def expression(self, X, p):
         import casadi as ca
         f = p.minimum
@@ -313,6 +318,13 @@ class Reprojection(ObjectiveTerm):
     def _structure(self):
         return (self.skeleton._key(), self.loss)
 
+    def pixel_value(self, problem) -> np.ndarray:
+        """Per frame, the term's value for a 1-pixel error in one average observation: the mean confidence
+        of the observations (every loss is :math:`\rho(z) \approx z` for small z), shape (F,)."""
+        w = problem.confidences
+        n = np.maximum((w > 0).sum(axis=(1, 2)), 1)
+        return w.sum(axis=(1, 2)) / n
+
     def expression(self, X, p):
         import casadi as ca
         rho = LOSSES[self.loss]
@@ -374,6 +386,102 @@ class Expression(ObjectiveTerm):
         if self.name:
             return f"Expression({self.name!r})"
         return f"Expression({getattr(self.fn, '__name__', type(self.fn).__name__)})"
+
+
+def pixel_value(problem) -> np.ndarray:
+    """Per frame, the value of ``problem``'s main objective for a 1-pixel error in one average observation,
+    shape (F,): what soft terms are weighed against (Eq. 4's :meth:`~st_opt.Problem.pixel_scale` for an
+    objective term that does not state its own ``pixel_value``)."""
+    own = getattr(problem.objective, "pixel_value", None)
+    return problem.pixel_scale() if own is None else np.asarray(own(problem), dtype=float)
+
+
+#: Coefficients of the finite differences of orders 1, 2, 3 (frames f, f+1, ...).
+_DIFFERENCES = {1: (-1.0, 1.0), 2: (1.0, -2.0, 1.0), 3: (-1.0, 3.0, -3.0, 1.0)}
+
+
+class Smoothness(ObjectiveTerm):
+    r"""A temporal term: finite differences of the joint positions across consecutive frames, penalised.
+
+    .. math::
+
+        s(X) = \kappa \sum_{f} \sum_i \| w \, r^k \, \Delta^k X_i^{(f)} \|^2, \qquad
+        \Delta^1 X^{(f)} = X^{(f+1)} - X^{(f)},\;
+        \Delta^2 X^{(f)} = X^{(f+2)} - 2 X^{(f+1)} + X^{(f)},\; \dots
+
+    summed over every window of k + 1 consecutive frames and every joint i, with k = ``order``
+    (1: velocity, 2: acceleration, 3: jerk), w = ``weight``, r = ``rate`` (1 when not given) and
+    :math:`\kappa` the objective's value for a 1-pixel error in one average observation (the median
+    over the frames of :func:`pixel_value`), so that the term is in the objective's own units.
+
+    Units of the weight: with ``rate=None``, a difference of 1 calibration unit per frame^k (1 mm per
+    frame^k for a Qualisys calibration) of one joint costs as much as a ``weight``-pixel re-projection
+    error in one view; with ``rate`` (frames per second), :math:`r^k \Delta^k X` is the k-th time
+    derivative (mm/s, mm/s^2, mm/s^3) and ``weight`` is in pixels per unit of that derivative, the same
+    smoothing at any frame rate. ``weight=0.5`` (``order=2``, no rate, mm): an acceleration of 2 mm per
+    frame^2 costs as much as 1 px in one view. This is aniposelib's ``scale_smooth`` convention.
+
+    A frame with no observation (a gap in the detections) is bridged by the term: its joints are the
+    smoothest path between its neighbours, and it is flagged ``partial``. The term couples frames, so
+    only solvers of whole sequences use it (``ipopt``, ``sqp``); for the closed forms a Butterworth
+    filter is the post-hoc counterpart (:func:`st_opt.filters.butterworth`).
+
+    Parameters
+    ----------
+    order : {1, 2, 3}, default 2
+    weight : float, default 1.0
+        Pixels per calibration unit per frame^order (per unit/s^order with ``rate``), > 0.
+    rate : float, optional
+        Frames per second; states the weight per second instead of per frame.
+
+    Notes
+    -----
+    The term is a convex quadratic (its Hessian is constant). Windows are taken over the frames of the
+    problem it is bound to; a subset of frames keeps only the windows it holds whole.
+    """
+
+    def __init__(self, order: int = 2, weight: float = 1.0, rate: float | None = None):
+        if isinstance(order, bool) or order not in _DIFFERENCES:
+            raise ProblemError(f"order: expected 1, 2 or 3 (velocity, acceleration, jerk), got {describe(order)}")
+        for name, v, optional in (("weight", weight, False), ("rate", rate, True)):
+            if optional and v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating, np.integer)) or not np.isfinite(v) \
+                    or v <= 0:
+                raise ProblemError(f"{name}: expected a positive number, got {describe(v)}")
+        self.order, self.weight = int(order), float(weight)
+        self.rate = None if rate is None else float(rate)
+        self.window = self.order + 1
+
+    @property
+    def name(self) -> str:
+        return f"smoothness (order {self.order})"
+
+    def _declare(self, problem):
+        if not problem.batched or problem.n_frames < self.window:
+            raise ProblemError(f"{self!r}: needs a batched problem of at least {self.window} frames (differences of "
+                               f"order {self.order}), got {problem.n_frames}")
+        scale = self.weight * (1.0 if self.rate is None else self.rate ** self.order)
+        return {"params": {"scale": scale}}
+
+    def _observation_data(self, problem):
+        kappa = pixel_value(problem)
+        good = np.isfinite(kappa) & (kappa > 0)
+        value = float(np.median(kappa[good])) if good.any() else 1.0
+        return {"kappa": np.full(problem.n_frames, value)}
+
+    def _structure(self):
+        return (self.skeleton._key(), self.order)
+
+    def expression(self, X, p):
+        import casadi as ca
+        d = sum(c * Xa for c, Xa in zip(_DIFFERENCES[self.order], X))
+        kappa = sum(p.kappa) / len(p.kappa)
+        return kappa * p.scale * p.scale * ca.sumsqr(d)
+
+    def __repr__(self) -> str:
+        rate = "" if self.rate is None else f", rate={self.rate:g}"
+        return f"Smoothness(order={self.order}, weight={self.weight:g}{rate})"
 
 
 def resolve_objective(objective):

@@ -8,8 +8,18 @@ parameters:
 * data shared by all frames (``params``),
 
 plus, for terms that couple frames through unknowns common to all of them
-(``SharedLengths``), *shared variables* (``p.shared``). From that one expression the
-library derives everything a solver or a diagnostic needs:
+(``SharedLengths``), *shared variables* (``p.shared``).
+
+An objective term may also couple *consecutive* frames (``Smoothness``): its ``window`` is
+k > 1, its expression takes the joints of k consecutive frames (``X`` is then a list of k
+(J, 3) symbols, frames f..f+k-1, and each per-frame parameter a list of k symbols) and it
+is evaluated for every window of the sequence; the term is the sum over windows. Its
+gradient is scattered over the frames each window touches, its Hessian is block-banded
+(:meth:`ObjectiveTerm.hessian_band`: frame f with f+d, d < k). A window is used only when
+its frames are consecutive frames of the problem the term was bound to (a subset keeps the
+windows it holds whole).
+
+From that one expression the library derives everything a solver or a diagnostic needs:
 
 * numeric values, Jacobians and Lagrangian Hessians, batched over frames
   (:mod:`st_opt.formulations._compile`: the expression's instructions run on rows of
@@ -29,7 +39,10 @@ it pays), which the testing tools check against the derived form.
 
 Shapes: joints ``(F, J, 3)``; a constraint's residual ``(F, m)``, its Jacobian
 ``(F, m, J, 3)``; an objective term's value ``(F,)``, gradient ``(F, J, 3)``, Hessian
-``(F, 3J, 3J)`` (joint-major coordinates ``3 i + axis``); shared variables ``(s,)``.
+``(F, 3J, 3J)`` (joint-major coordinates ``3 i + axis``); shared variables ``(s,)``. For a
+window term, ``value`` gives each window's value at its first frame, ``gradient`` the
+gradient of the whole sum with respect to each frame's joints, ``hessian`` the diagonal
+blocks of the whole Hessian (frame f with itself) and ``hessian_band`` every block.
 """
 
 from __future__ import annotations
@@ -82,15 +95,17 @@ def _symbol(ca, flat, offset, shape):
 class Compiled:
     """One term's expression, compiled once per structure: CasADi functions and their batched forms.
 
-    Built by :meth:`Term.compiled`. Inputs of every function are ``x`` (3J: the joints, joint-major),
-    ``pf`` (the per-frame data, flattened), ``ps`` (the shared data, flattened) and ``s`` (the
+    Built by :meth:`Term.compiled`. Inputs of every function are ``x`` (3J: the joints, joint-major;
+    3J k for a window of k frames, frame after frame), ``pf`` (the per-frame data, flattened; k
+    frames' after one another for a window), ``ps`` (the shared data, flattened) and ``s`` (the
     shared variables); Hessians of constraints also take the multipliers ``mu`` (m).
     """
 
-    def __init__(self, value_fn, measure_fn, n_joints, kind, key):
+    def __init__(self, value_fn, measure_fn, n_joints, kind, key, window=1):
         self.value_fn = value_fn            # [x, pf, ps, s] -> [g]  (objective: a scalar)
         self.measure_fn = measure_fn        # [x, pf, ps, s] -> [natural-units measure] or None
         self.n_joints = n_joints
+        self.window = window                # consecutive frames the expression sees (x: 3J * window)
         self.kind = kind
         self.key = key
         self.size = int(value_fn.size1_out(0))
@@ -173,12 +188,16 @@ class Term:
     kind = "constraint"
     #: True for objective terms added to a problem's objective (``BoneLengthPrior``).
     soft = False
+    #: Consecutive frames one evaluation of the expression sees: 1 for a term of one frame, k > 1 for a
+    #: temporal objective term (see the module documentation).
+    window = 1
 
     # -- what a subclass states ----------------------------------------------------------
     def expression(self, X, p):
         """The term for one frame: a CasADi expression of the (J, 3) joints ``X`` and the parameters ``p``
         (:class:`Parameters`). Constraints may return a scalar, a vector or a matrix (flattened column by
-        column); objective terms return a scalar."""
+        column); objective terms return a scalar. With ``window = k > 1``, ``X`` is a list of k (J, 3)
+        symbols (consecutive frames) and each per-frame parameter a list of k symbols."""
         raise NotImplementedError
 
     def _declare(self, problem) -> dict:
@@ -205,6 +224,13 @@ class Term:
         """A copy holding the data for ``problem``'s frames (validated), ready for the solvers."""
         out = copy.copy(self)
         out.skeleton, out.n_frames = problem.skeleton, problem.n_frames
+        window = out.window
+        if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1:
+            raise ProblemError(f"{out!r}: window: expected a positive number of consecutive frames, got {window!r}")
+        if window > 1 and out.kind != "objective":
+            raise ProblemError(f"{out!r}: a term of {window} consecutive frames must be an objective term; "
+                               f"constraints take one frame's joints")
+        out._origin = np.arange(problem.n_frames)      # frame numbers: which windows are whole
         declared = out._declare(problem) or {}
         frame = {}
         given = dict(declared.get("frame_params") or {})
@@ -231,6 +257,8 @@ class Term:
                                    f"values, got {describe(arr)}")
         out._frame_data, out._data = frame, shared
         out._n_shared = int(declared.get("n_shared", 0))
+        if window > 1 and out._n_shared:
+            raise ProblemError(f"{out!r}: a term of {window} consecutive frames cannot introduce shared variables")
         out._compiled = None
         out.compiled()                     # build the expression now: errors in it surface at binding
         out._after_bind(problem)
@@ -277,6 +305,8 @@ class Term:
         out = copy.copy(self)
         out._frame_data = {k: v[frames] for k, v in self._frame_data.items()}
         out.n_frames = (len(np.arange(self.n_frames)[frames]))
+        if getattr(self, "_origin", None) is not None:
+            out._origin = np.atleast_1d(self._origin[frames])
         out._subset_extra(frames)
         return out
 
@@ -297,7 +327,7 @@ class Term:
                 self._compiled = _compile_term(self)
             else:
                 known = (type(self), structure, self.skeleton.n_joints, tuple(self.frame_shapes().items()),
-                         tuple(self.shared_shapes().items()), self.shared_size())
+                         tuple(self.shared_shapes().items()), self.shared_size(), self.window)
                 with _COMPILED_LOCK:
                     comp = _KNOWN.get(known)
                 if comp is None:
@@ -332,6 +362,27 @@ class Term:
         parts = [np.ravel(v) for v in self._data.values()]
         return np.concatenate(parts) if parts else np.zeros(0)
 
+    # -- windows of consecutive frames ---------------------------------------------------------
+    def window_starts(self) -> np.ndarray:
+        """First frames of the windows the term sums over: every ``f`` whose frames ``f .. f+k-1`` are
+        consecutive frames of the problem the term was bound to, shape (W,) (all frames for k = 1)."""
+        self._require_bound()
+        k = self.window
+        origin = getattr(self, "_origin", None)
+        if origin is None:
+            origin = np.arange(self.n_frames)
+        if k == 1:
+            return np.arange(self.n_frames)
+        n = self.n_frames - k + 1
+        if n <= 0:
+            return np.zeros(0, dtype=np.intp)
+        steps = np.stack([origin[a:a + n] - origin[:n] for a in range(k)])          # (k, n)
+        return np.flatnonzero(np.all(steps == np.arange(k)[:, None], axis=0))
+
+    def _window_rows(self, rows: np.ndarray, starts: np.ndarray) -> np.ndarray:
+        """Per-frame rows (F, n) stacked over each window: (W, k n), frame after frame."""
+        return np.concatenate([rows[starts + a] for a in range(self.window)], axis=1)
+
     def _inputs(self, joints, shared):
         joints = np.asarray(joints, dtype=float)
         F = joints.shape[0]
@@ -343,29 +394,89 @@ class Term:
         return [joints.reshape(F, 3 * self.skeleton.n_joints), self.frame_parameters(), self.shared_parameters(),
                 s if self.shared_size() else np.zeros(0)]
 
+    def _windowed(self, inputs):
+        """The inputs of the windows (W rows) and their first frames, for a window term."""
+        starts = self.window_starts()
+        x, pf = inputs[0], inputs[1]
+        return [self._window_rows(x, starts), self._window_rows(pf, starts)] + inputs[2:], starts
+
     # -- derived numeric forms ----------------------------------------------------------------
     def _values(self, joints, shared=None) -> np.ndarray:
-        """The expression at every frame, shape (F, m)."""
-        return self.compiled().values(*self._inputs(joints, shared))[0]
+        """The expression at every frame, shape (F, m) (a window term: each window's value at its first frame)."""
+        inputs = self._inputs(joints, shared)
+        if self.window == 1:
+            return self.compiled().values(*inputs)[0]
+        rows, starts = self._windowed(inputs)
+        out = np.zeros((self.n_frames, 1))
+        if starts.size:
+            out[starts] = self.compiled().values(*rows)[0]
+        return out
 
     def _jacobian(self, joints, shared=None):
-        """``(d/dX (F, m, J, 3), d/ds (F, m, s))`` of the expression."""
+        """``(d/dX (F, m, J, 3), d/ds (F, m, s))`` of the expression (a window term: of the sum over windows,
+        with respect to each frame's joints)."""
         comp = self.compiled()
         inputs = self._inputs(joints, shared)
-        jx, js = comp.jacobians(*inputs)
         F = inputs[0].shape[0]
-        dx = comp.jacobians.dense(jx, 0).reshape(F, comp.size, comp.n_joints, 3)
-        return dx, comp.jacobians.dense(js, 1)
+        if self.window == 1:
+            jx, js = comp.jacobians(*inputs)
+            dx = comp.jacobians.dense(jx, 0).reshape(F, comp.size, comp.n_joints, 3)
+            return dx, comp.jacobians.dense(js, 1)
+        rows, starts = self._windowed(inputs)
+        n = 3 * comp.n_joints
+        grad = np.zeros((F, n))
+        if starts.size:
+            gw = comp.jacobians.dense(comp.jacobians(*rows)[0], 0)[:, 0]            # (W, k n)
+            for a in range(self.window):
+                np.add.at(grad, starts + a, gw[:, a * n:(a + 1) * n])
+        return grad.reshape(F, 1, comp.n_joints, 3), np.zeros((F, 1, 0))
 
     def _hessian(self, joints, shared=None, multipliers=None):
         """``(H_xx (F, 3J, 3J), H_xs (F, 3J, s), H_ss (F, s, s))`` of the expression (constraints:
-        of ``multipliers^T g``)."""
+        of ``multipliers^T g``; a window term: the diagonal blocks of its whole Hessian)."""
         comp = self.compiled()
+        if self.window > 1:
+            F, n = self.n_frames, 3 * comp.n_joints
+            return self.hessian_band(joints)[0], np.zeros((F, n, 0)), np.zeros((F, 0, 0))
         inputs = self._inputs(joints, shared)
         if comp.kind == "constraint":
             inputs.append(np.asarray(multipliers, dtype=float).reshape(inputs[0].shape[0], comp.size))
         h = comp.hessians(*inputs)
         return tuple(comp.hessians.dense(v, k) for k, v in enumerate(h))
+
+    def hessian_band(self, joints, shared=None) -> list:
+        """Every block of the Hessian of an objective term (with respect to the joints): a list over
+        d = 0 .. window-1 of arrays (F - d, 3J, 3J), element f the block of frame f (rows) with frame f + d
+        (columns). For a one-frame term, the list holds the Hessian alone."""
+        comp = self.compiled()
+        if self.window == 1:
+            return [self._hessian(joints, shared)[0]]
+        k, F, n = self.window, self.n_frames, 3 * comp.n_joints
+        bands = [np.zeros((max(F - d, 0), n, n)) for d in range(k)]
+        rows, starts = self._windowed(self._inputs(joints, shared))
+        if not starts.size:
+            return bands
+        values = comp.hessians(*rows)[0]                                              # (W, nnz)
+        r, c, _ = comp.hessians.patterns[0]
+        a, b = r // n, c // n
+        for i in range(k):
+            for j in range(i, k):
+                sel = np.flatnonzero((a == i) & (b == j))
+                if sel.size:
+                    bands[j - i][(starts + i)[:, None], (r[sel] % n)[None], (c[sel] % n)[None]] += values[:, sel]
+        return bands
+
+    def hessian_patterns(self) -> list:
+        """The structural non-zeros of :meth:`hessian_band`'s blocks: a list over d of (3J, 3J) bool."""
+        comp = self.compiled()
+        n, k = 3 * comp.n_joints, self.window
+        r, c, _ = comp.hessians.patterns[0]
+        out = [np.zeros((n, n), dtype=bool) for _ in range(k)]
+        for rr, cc in zip(r, c):
+            a, b = rr // n, cc // n
+            if b >= a:
+                out[b - a][rr % n, cc % n] = True
+        return out
 
     def __repr__(self) -> str:
         return f"{type(self).__name__}()"
@@ -375,20 +486,27 @@ def _compile_term(term) -> Compiled:
     import casadi as ca
     from ._compile import structural_key
     J = term.skeleton.n_joints
+    k = int(term.window)
     frame_shapes, shared_shapes = term.frame_shapes(), term.shared_shapes()
     n_pf = sum(int(np.prod(s)) if s else 1 for s in frame_shapes.values())
     n_ps = sum(int(np.prod(s)) if s else 1 for s in shared_shapes.values())
-    x = ca.SX.sym("x", 3 * J)
-    pf, ps = ca.SX.sym("pf", n_pf), ca.SX.sym("ps", n_ps)
+    x = ca.SX.sym("x", 3 * J * k)
+    pf, ps = ca.SX.sym("pf", n_pf * k), ca.SX.sym("ps", n_ps)
     s = ca.SX.sym("s", term.shared_size())
-    symbols, offset = {}, 0
-    for name, shape in frame_shapes.items():
-        symbols[name], offset = _symbol(ca, pf, offset, shape)
+    symbols = {}
+    for a in range(k):                               # a window: frame a's data after frame a-1's
+        offset = a * n_pf
+        for name, shape in frame_shapes.items():
+            symbols.setdefault(name, []).append(None)
+            symbols[name][a], offset = _symbol(ca, pf, offset, shape)
+    if k == 1:
+        symbols = {name: v[0] for name, v in symbols.items()}
     offset = 0
     for name, shape in shared_shapes.items():
         symbols[name], offset = _symbol(ca, ps, offset, shape)
     p = Parameters(**symbols, shared=s)
-    X = ca.reshape(x, 3, J).T
+    frames = [ca.reshape(x[3 * J * a:3 * J * (a + 1)], 3, J).T for a in range(k)]
+    X = frames[0] if k == 1 else frames
     try:
         expr = term.expression(X, p)
     except NotImplementedError:
@@ -406,11 +524,11 @@ def _compile_term(term) -> Compiled:
     value_fn = _function(ca, "value", [x, pf, ps, s], g, term)
     measure_fn = None if m_expr is None else _function(ca, "measure", [x, pf, ps, s], m_expr, term)
     key = structural_key(value_fn, term.kind, J, tuple(frame_shapes.values()), tuple(shared_shapes.values()),
-                         term.shared_size(), None if measure_fn is None else structural_key(measure_fn))
+                         term.shared_size(), None if measure_fn is None else structural_key(measure_fn), k)
     with _COMPILED_LOCK:
         comp = _COMPILED.get(key)
         if comp is None:
-            comp = _COMPILED[key] = Compiled(value_fn, measure_fn, J, term.kind, key)
+            comp = _COMPILED[key] = Compiled(value_fn, measure_fn, J, term.kind, key, k)
     return comp
 
 

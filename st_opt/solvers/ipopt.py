@@ -14,15 +14,22 @@ curvature scale and each constraint row by a row scale (:mod:`st_opt.solvers._sh
 so IPOPT works on O(1) numbers.
 
 Frames are independent NLPs, solved one after the other with the same compiled solver,
-unless a term has variables shared by all frames (``SharedLengths``): then the whole
-sequence is one NLP, built with CasADi's ``map`` from the per-frame functions, so its
-Hessian stays block-sparse (one block per frame plus the shared variables).
+unless a term couples them: variables shared by all frames (``SharedLengths``) or an
+objective term of several consecutive frames (``Smoothness``). Then the whole sequence is
+one NLP. It is assembled from per-frame and per-window CasADi functions (SX) and their
+exact derivatives, each built once for one frame (or one window) and evaluated for every
+frame with CasADi's ``map``; the sequence's gradient, Jacobian and Lagrangian Hessian are
+put together from them as sparse matrices (a block per frame, the shared variables'
+border, and the bands of the window terms), and handed to IPOPT as its derivative
+functions. Building a sequence NLP therefore costs about as much as building one frame's
+(0.1 s for the bundled recording, against 8 s for differentiating the expanded sequence),
+and nothing needs caching on disk.
 
 The symbolic NLP is built once per structure, keyed on the structural keys of its terms
 (their expression graphs and parameter shapes), the tolerances and (for a sequence) the
-frame count; every datum (the warm start, scales, the terms' data) is a *parameter*, so
-compiled solvers are reused for every frame and call. Each frame is warm-started from
-``st`` where lengths are known.
+frame count; every datum (the warm start, scales, the terms' data, which windows are whole)
+is a *parameter*, so compiled solvers are reused for every frame and call. Each frame is
+warm-started from ``st`` where lengths are known.
 """
 
 from __future__ import annotations
@@ -95,9 +102,14 @@ class IpoptSolver(Solver):
         return nlp.solve(problem, start, shared0)
 
 
+def couples_frames(problem) -> bool:
+    """Whether a term of ``problem`` couples its frames (shared variables, or a window of frames)."""
+    return any(t.shared_size() for t in problem.terms) or any(t.window > 1 for t in problem.objective_terms)
+
+
 def compiled_nlp(problem, tol: float, max_iterations: int):
     """The cached compiled NLP for the structure of ``problem``."""
-    sequence = any(t.shared_size() for t in problem.terms)
+    sequence = couples_frames(problem)
     key = (problem.n_joints, tuple(t.key() for t in problem.objective_terms),
            tuple(c.key() for c in problem.constraints), tol, max_iterations, problem.n_frames if sequence else None)
     with _CACHE_LOCK:
@@ -111,8 +123,8 @@ class _FrameFunctions:
     """The CasADi functions of one frame, symbolic in everything that is data.
 
     Parameters, in order: the start (3J), the length scale, the objective scale, then per
-    objective term its per-frame and shared data, then per constraint its per-frame data,
-    shared data and row scales.
+    objective term of one frame its per-frame and shared data, then per constraint its per-frame
+    data, shared data and row scales. (Terms of several frames are the sequence NLP's.)
     """
 
     def __init__(self, problem):
@@ -127,7 +139,7 @@ class _FrameFunctions:
         X = origin + ell * x
         params = [origin, ell, fscale]
         f = 0
-        for t in problem.objective_terms:
+        for t in _frame_terms(problem):
             pf, ps = ca.SX.sym("pf", t.frame_parameters().shape[1]), ca.SX.sym("ps", t.shared_parameters().size)
             params += [pf, ps]
             f += t.compiled().symbolic(X, pf, ps, shared if t.shared_size() else ca.SX(0, 1))
@@ -157,7 +169,7 @@ class _FrameFunctions:
         """The parameter vectors of every frame, shape (F, n_p)."""
         F = problem.n_frames
         parts = [start.reshape(F, -1), ell[:, None], fscale[:, None]]
-        for t in problem.objective_terms:
+        for t in _frame_terms(problem):
             parts += [t.frame_parameters(), np.broadcast_to(t.shared_parameters(), (F, t.shared_parameters().size))]
         for c, r in zip(problem.constraints, rows):
             parts += [c.frame_parameters(), np.broadcast_to(c.shared_parameters(), (F, c.shared_parameters().size)), r]
@@ -178,6 +190,10 @@ class _FrameFunctions:
         if not rows:
             return None
         return scaled * fscale[:, None] * np.concatenate(rows, axis=1)
+
+
+def _frame_terms(problem):
+    return [t for t in problem.objective_terms if t.window == 1]
 
 
 def _ipopt_options(tol, max_iterations):
@@ -227,21 +243,68 @@ class _FrameNLP:
 
 
 class _SequenceNLP:
-    """Frames coupled by shared variables: one NLP over the whole sequence, block-sparse."""
+    """Frames coupled by shared variables or window terms: one NLP over the whole sequence, block-sparse.
+
+    Variables: every frame's joint offsets (in the sequence's length scale), then the shared
+    variables over their starting values. The objective, constraints and their derivatives are
+    assembled (MX) from per-frame and per-window SX functions evaluated with ``map``: IPOPT gets
+    the exact gradient, Jacobian and Lagrangian Hessian without CasADi differentiating the sequence.
+    """
 
     def __init__(self, problem, tol, max_iterations):
         import casadi as ca
         fun = self.fun = _FrameFunctions(problem)
         F, J = problem.n_frames, problem.n_joints
-        X = ca.SX.sym("X", 3 * J, F)
-        P = ca.SX.sym("P", fun.p.shape[0], F)
-        z = ca.SX.sym("z", fun.n_shared)            # shared variables / their starting values
-        z0 = ca.SX.sym("z0", fun.n_shared)
-        shared = z0 * z
-        f = ca.sum2(fun.f.map(F)(X, P, shared))
-        g = ca.vec(fun.g.map(F)(X, P, shared))      # frame-major: frame 0's constraints first
-        nlp = {"x": ca.vertcat(ca.vec(X), z), "p": ca.vertcat(ca.vec(P), z0), "f": f, "g": g}
-        self.solver = ca.nlpsol("st_opt_sequence", "ipopt", nlp, _ipopt_options(tol, max_iterations))
+        n, s, m, n_p = 3 * J, fun.n_shared, fun.n_g, int(fun.p.shape[0])
+        self.windows = [t for t in problem.objective_terms if t.window > 1]
+        frame = _FrameDerivatives(fun)
+        sizes = [n_p * F, s, 1]
+        for t in self.windows:
+            sizes += [t.frame_parameters().shape[1] * F, t.shared_parameters().size, F - t.window + 1]
+        w = ca.MX.sym("w", n * F + s)
+        par = ca.MX.sym("par", sum(sizes))
+        pieces = ca.vertsplit(par, list(np.cumsum([0] + sizes)))
+        X, Z = ca.reshape(w[:n * F], n, F), w[n * F:]
+        P, Z0, fseq = ca.reshape(pieces[0], n_p, F), pieces[1], pieces[2]
+        lam_f, lam_g = ca.MX.sym("lam_f"), ca.MX.sym("lam_g", m * F)
+        f_all, g_all = frame.fg.map(F)(X, P, Z, Z0)
+        f = ca.sum2(f_all)
+        gx, gz = frame.grad.map(F)(X, P, Z, Z0)
+        hxx, hzx, hzz = frame.hess.map(F)(X, P, Z, Z0, lam_f, ca.reshape(lam_g, m, F))
+        Hxx = ca.sparsity_cast(hxx, ca.diagcat(*([frame.hess.sparsity_out(0)] * F)))
+        origin, ell = P[:n, :], P[n, :]
+        for i, t in enumerate(self.windows):
+            k = t.window
+            W = F - k + 1
+            pf = ca.reshape(pieces[3 + 3 * i], t.frame_parameters().shape[1], F)
+            ps, mask = pieces[4 + 3 * i], ca.reshape(pieces[5 + 3 * i], 1, W)
+            win = _WindowDerivatives(t, n)
+            args = [_stack(X, k, W), _stack(origin, k, W), _stack(ell, k, W), fseq, _stack(pf, k, W), ps, mask]
+            f += ca.sum2(win.value.map(W)(*args))
+            gw = win.grad.map(W)(*args)
+            gx += sum(ca.horzcat(ca.MX(n, a), gw[a * n:(a + 1) * n, :], ca.MX(n, k - 1 - a)) for a in range(k))
+            blocks = win.hess.map(W)(*args, lam_f)
+            for j, ((a, b), block) in enumerate(zip(win.pairs, blocks)):    # frame a of a window with frame b
+                banded = ca.sparsity_cast(block, ca.diagcat(*([win.hess.sparsity_out(j)] * W)))
+                Hxx += ca.diagcat(ca.MX(n * a, n * b), banded, ca.MX(n * (k - 1 - a), n * (k - 1 - b)))
+        gradient = ca.vertcat(ca.vec(gx), ca.sum2(gz)) if s else ca.vec(gx)
+        if m:
+            g = ca.vec(g_all)
+            jx, jzT = frame.jac.map(F)(X, P, Z, Z0)
+            jac = ca.sparsity_cast(jx, ca.diagcat(*([frame.jac.sparsity_out(0)] * F)))
+            jac = ca.horzcat(jac, jzT.T) if s else jac
+        else:
+            g, jac = ca.MX(0, 1), ca.MX(0, n * F + s)
+        if s:
+            total = ca.mtimes(hzz, ca.DM(np.kron(np.ones((F, 1)), np.eye(s))))       # sum over frames
+            H = ca.blockcat([[Hxx, hzx.T], [ca.MX(s, n * F), ca.triu(total)]])
+        else:
+            H = Hxx
+        options = dict(_ipopt_options(tol, max_iterations),
+                       grad_f=ca.Function("grad_f", [w, par], [f, gradient]),
+                       jac_g=ca.Function("jac_g", [w, par], [g, jac]),
+                       hess_lag=ca.Function("hess_lag", [w, par, lam_f, lam_g], [H]))
+        self.solver = ca.nlpsol("st_opt_sequence", "ipopt", {"x": w, "p": par, "f": f, "g": g}, options)
         self._lock = threading.Lock()
 
     def solve(self, problem, start, shared0) -> SolverOutput:
@@ -252,21 +315,76 @@ class _SequenceNLP:
         ell, fscale = np.full(F, float(np.median(ell))), np.full(F, float(np.mean(fscale)))
         P = self.fun.parameters(problem, start, ell, fscale, rows)
         lo, hi = self.fun.bounds(problem, rows)
+        shared0 = np.zeros(0) if shared0 is None else np.asarray(shared0, dtype=float)
+        parts = [P.ravel(), shared0, fscale[:1]]
+        for t in problem.objective_terms:
+            if t.window > 1:
+                mask = np.zeros(F - t.window + 1)
+                mask[t.window_starts()] = 1.0
+                parts += [t.frame_parameters().ravel(), t.shared_parameters(), mask]
         with self._lock:
             try:
                 sol = self.solver(x0=np.concatenate([np.zeros(3 * J * F), np.ones(len(shared0))]),
-                                  p=np.concatenate([P.ravel(), shared0]), lbg=lo.ravel(), ubg=hi.ravel())
+                                  p=np.concatenate(parts), lbg=lo.ravel(), ubg=hi.ravel())
                 stats = self.solver.stats()
             except RuntimeError as exc:
                 raise SolverError(f"ipopt: CasADi failed on the sequence: {exc}") from None
         native, st, it = _status(stats)
         x = np.asarray(sol["x"]).ravel()
         joints = start + ell[:, None, None] * x[:3 * J * F].reshape(F, J, 3)
-        shared = shared0 * x[3 * J * F:]
+        shared = shared0 * x[3 * J * F:] if shared0.size else None
         scaled = np.asarray(sol["lam_g"]).reshape(F, self.fun.n_g)
         # One NLP: every frame shares its status.
         return _output(self.fun, joints, Status.array(st, F), np.full(F, it), scaled, fscale, rows,
                        np.full(F, native, dtype=object), shared)
+
+
+def _stack(M, k, W):
+    """Rows of k consecutive columns of M stacked, one column per window: (k rows(M), W)."""
+    import casadi as ca
+    return ca.vertcat(*[M[:, a:a + W] for a in range(k)])
+
+
+class _FrameDerivatives:
+    """One frame's objective, constraints and their exact derivatives in the sequence's variables (the
+    joint offsets x and the scaled shared variables z, shared = z0 * z): SX functions, mapped over frames."""
+
+    def __init__(self, fun):
+        import casadi as ca
+        x, p = fun.x, fun.p
+        z, z0 = ca.SX.sym("z", fun.n_shared), ca.SX.sym("z0", fun.n_shared)
+        f, g = fun.f(x, p, z0 * z), fun.g(x, p, z0 * z)
+        lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", fun.n_g)
+        n = x.shape[0]
+        H, _ = ca.hessian(lam_f * f + ca.dot(lam_g, g), ca.vertcat(x, z))
+        self.fg = ca.Function("frame_fg", [x, p, z, z0], [f, g])
+        self.grad = ca.Function("frame_grad", [x, p, z, z0], [ca.gradient(f, x), ca.gradient(f, z)])
+        self.jac = ca.Function("frame_jac", [x, p, z, z0], [ca.jacobian(g, x), ca.jacobian(g, z).T])
+        self.hess = ca.Function("frame_hess", [x, p, z, z0, lam_f, lam_g],
+                                [ca.triu(H[:n, :n]), H[n:, :n], H[n:, n:]])
+
+
+class _WindowDerivatives:
+    """One window of a window term, in the sequence's variables: value, gradient and the Hessian's blocks
+    (frame a with frame b >= a of the window; the upper triangle of the diagonal ones), SX functions."""
+
+    def __init__(self, term, n):
+        import casadi as ca
+        k, comp = term.window, term.compiled()
+        x, origin, ell = ca.SX.sym("x", n * k), ca.SX.sym("origin", n * k), ca.SX.sym("ell", k)
+        fscale, mask = ca.SX.sym("fscale"), ca.SX.sym("mask")
+        pf, ps = ca.SX.sym("pf", term.frame_parameters().shape[1] * k), ca.SX.sym("ps", term.shared_parameters().size)
+        X = origin + ca.vertcat(*[ell[a] * x[a * n:(a + 1) * n] for a in range(k)])
+        v = mask * comp.symbolic(X, pf, ps, ca.SX(0, 1)) / fscale
+        lam_f = ca.SX.sym("lam_f")
+        H, _ = ca.hessian(lam_f * v, x)
+        self.pairs = [(a, b) for a in range(k) for b in range(a, k)]
+        blocks = [H[a * n:(a + 1) * n, b * n:(b + 1) * n] for a, b in self.pairs]
+        blocks = [ca.triu(B) if a == b else B for (a, b), B in zip(self.pairs, blocks)]
+        inputs = [x, origin, ell, fscale, pf, ps, mask]
+        self.value = ca.Function("window_value", inputs, [v])
+        self.grad = ca.Function("window_grad", inputs, [ca.gradient(v, x)])
+        self.hess = ca.Function("window_hess", inputs + [lam_f], blocks)
 
 
 def _output(fun, joints, status, iterations, scaled, fscale, rows, native, shared) -> SolverOutput:

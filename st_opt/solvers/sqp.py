@@ -272,7 +272,7 @@ class _Model:
             target[rows, cols] = True
         for t in self.objective_terms:
             hess = t.compiled().hessians.patterns
-            mark(hxx, hess[0])
+            hxx |= t.hessian_patterns()[0]
             if t.shared_size():
                 mark(hxs, hess[1])
                 mark(hss, hess[2])
@@ -285,6 +285,30 @@ class _Model:
                 mark(hxs, hess[1])
                 mark(hss, hess[2])
         return ax, ash, hxx, hxs, hss
+
+    @property
+    def window(self) -> int:
+        """The most consecutive frames a term of the objective couples (1: frames are independent)."""
+        return max(t.window for t in self.objective_terms)
+
+    def band_patterns(self) -> list:
+        """Structural non-zeros of the Hessian's blocks coupling frame f with frame f + d, for d = 1 ..
+        window-1: a list of (3J, 3J) bool (from the window terms' derived sparsity)."""
+        out = [np.zeros((self.n, self.n), dtype=bool) for _ in range(self.window - 1)]
+        for t in self.objective_terms:
+            for d, pattern in enumerate(t.hessian_patterns()[1:]):
+                out[d] |= pattern
+        return out
+
+    def band(self, X) -> list:
+        """The Hessian's blocks coupling frame f with frame f + d (the window terms'), for d = 1 .. window-1:
+        a list of (F - d, 3J, 3J)."""
+        F = X.shape[0]
+        out = [np.zeros((F - d, self.n, self.n)) for d in range(1, self.window)]
+        for t in self.objective_terms:
+            for d, block in enumerate(t.hessian_band(X)[1:]):
+                out[d] += block
+        return out
 
     def least_squares_multipliers(self, X, g, jx, c, idx=None):
         """Multipliers minimising the stationarity residual over the equalities and the inequalities
@@ -468,7 +492,8 @@ class _SQP:
         return stat, feas, comp, shared_stat
 
     def run(self, start, shared0) -> SolverOutput:
-        return (_Sequence if self.model.n_shared else _Frames)(self).run(start, shared0)
+        coupled = self.model.n_shared or self.model.window > 1
+        return (_Sequence if coupled else _Frames)(self).run(start, shared0)
 
 
 def _finite(*arrays):
@@ -631,13 +656,14 @@ class _Frames:
 
 
 class _Sequence:
-    """Frames coupled by shared variables: one QP over the whole sequence per iteration.
+    """Frames coupled by shared variables or window terms: one QP over the whole sequence per iteration.
 
     Its variables are every frame's joint offsets and the shared lengths, in one length unit; the
     objective is the sum over frames over one curvature scale. The QP Hessian is block-diagonal (a
     block per frame), plus the shared block and, when augmented, the frame-shared couplings of
-    :math:`\\rho A^T A`; positive definiteness is checked block-wise (each frame's block, then the
-    Schur complement of the shared block).
+    :math:`\\rho A^T A`, plus the bands of the window terms (frame f with frame f + d); positive
+    definiteness is checked block-wise (each frame's block, then the Schur complement of the shared
+    block) or, with bands, by a sparse symmetric factorisation of the whole Hessian.
     """
 
     def __init__(self, sqp):
@@ -654,9 +680,14 @@ class _Sequence:
         self.sr, self.sc = np.nonzero(ash)
         fr = np.arange(F)[:, None]
         base = n * F
-        rows = np.concatenate([(sqp.pr + n * fr).ravel(), (self.cr + n * fr).ravel(), base + self.dr])
+        # bands of the window terms: block (f, f + d), every entry (the upper triangle of the whole Hessian)
+        self.bands = [np.nonzero(b) for b in model.band_patterns()]
+        band_rows = [(br + n * np.arange(F - d - 1)[:, None]).ravel() for d, (br, _) in enumerate(self.bands)]
+        band_cols = [(bc + n * (np.arange(F - d - 1)[:, None] + d + 1)).ravel() for d, (_, bc) in enumerate(self.bands)]
+        rows = np.concatenate([(sqp.pr + n * fr).ravel(), (self.cr + n * fr).ravel(), base + self.dr] + band_rows)
         cols = np.concatenate([(sqp.pc + n * fr).ravel(), np.broadcast_to(base + self.cc, (F, len(self.cc))).ravel(),
-                               base + self.dc])
+                               base + self.dc] + band_cols)
+        self.upper = (rows, cols, base + s)
         arows = np.concatenate([(sqp.ar + m * fr).ravel(), (self.sr + m * fr).ravel()])
         acols = np.concatenate([(sqp.ac + n * fr).ravel(), np.broadcast_to(base + self.sc, (F, len(self.sc))).ravel()])
         self.qp = _QP((rows, cols), (arows, acols), base + s, m * F, sqp.settings)
@@ -672,7 +703,8 @@ class _Sequence:
         F, J, n, m, s = model.problem.n_frames, model.J, model.n, model.m, model.n_shared
         tol, ell, fs, r = sqp.tol, model.ell[0], model.fscale[0], model.row_scale
         base = n * F
-        X, sh = np.array(start, dtype=float), np.array(shared0, dtype=float)
+        X = np.array(start, dtype=float)
+        sh = np.zeros(0) if shared0 is None else np.array(shared0, dtype=float)
         g, (jx, js), c = model.gradient(X), model.jacobian(X, None, sh), model.residual(X, None, sh)
         mu = model.least_squares_multipliers(X, g, jx, c)
         x_warm, y_warm = np.zeros(base + s), mu / (fs * r)
@@ -686,7 +718,7 @@ class _Sequence:
                 st, native = Status.NUMERICAL_ERROR, "non-finite values"
                 break
             stat, feas, comp, shared_stat = sqp.measures(mu, np.arange(F), g, jx, js, c)
-            if max(stat.max(), feas.max(), comp.max(), shared_stat) <= tol:
+            if max(stat.max(), feas.max(), comp.max(), shared_stat or 0.0) <= tol:
                 st, native = Status.SOLVED, "converged"
                 break
             if k == sqp.max_iterations:
@@ -698,14 +730,17 @@ class _Sequence:
             cs = r * c
             l, u = (r * model.lower - cs).ravel(), (r * model.upper - cs).ravel()
             aug = _augmented_rows(model, y_warm, cs, r)
-            B, C, D, rho, delta = _regularise_sequence(P, Pxs, Pss, A, As, aug)
+            bands = [b * (ell**2 / fs) for b in model.band(X)]
+            whole = None if not bands else \
+                (lambda B_, C_, D_, floor: _positive_sparse(self._values(B_, C_, D_, bands), self.upper, floor))
+            B, C, D, rho, delta = _regularise_sequence(P, Pxs, Pss, A, As, aug, whole)
             if levenberg:                           # adaptive damping after refused steps
                 scale = (np.einsum("fii->", P) + np.trace(Pss)) / (F * n + s)
                 B, D = B + levenberg * scale * np.eye(n), D + levenberg * scale * np.eye(s)
                 delta += levenberg * scale
             augmented += rho > 0
             damped += delta > 0
-            qp.load(np.concatenate([B[:, sqp.pr, sqp.pc].ravel(), C[:, self.cr, self.cc].ravel(), D[self.dr, self.dc]]),
+            qp.load(self._values(B, C, D, bands),
                     np.concatenate([A[:, sqp.ar, sqp.ac].ravel(), As[:, self.sr, self.sc].ravel()]), q, l, u)
             x, y, fail, info = qp.solve(x_warm, y_warm.ravel())
             it += 1
@@ -758,16 +793,27 @@ class _Sequence:
                                   f"iterate is returned and every frame flagged", np.arange(F)))
         extras = {"sqp_status": np.full(F, native, dtype=object), "qp_iterations": np.full(F, qp_it),
                   "second_order_corrections": np.full(F, soc_steps), "augmented_iterations": np.full(F, augmented),
-                  "damped_iterations": np.full(F, damped), "shared_lengths": sh}
+                  "damped_iterations": np.full(F, damped)}
+        if s:
+            extras["shared_lengths"] = sh
         return SolverOutput(joints=X, status=Status.array(st, F), iterations=np.full(F, it), multipliers=mu,
                             kkt_multipliers=True, extras=extras, notices=notices)
 
 
-def _regularise_sequence(P, Pxs, Pss, A, As, aug):
+    def _values(self, B, C, D, bands):
+        """The QP Hessian's upper-triangle values in the order of its pattern."""
+        sqp = self.sqp
+        parts = [B[:, sqp.pr, sqp.pc].ravel(), C[:, self.cr, self.cc].ravel(), D[self.dr, self.dc]]
+        parts += [band[:, br, bc].ravel() for band, (br, bc) in zip(bands, self.bands)]
+        return np.concatenate(parts)
+
+
+def _regularise_sequence(P, Pxs, Pss, A, As, aug, whole=None):
     """The sequence QP's Hessian blocks, positive definite: frame blocks B (F, n, n), frame-shared
     couplings C (F, n, s) and the shared block D (s, s); with rho and delta as in :func:`_regularise`
     (here one rho for the sequence). Positive definiteness is checked block-wise: every frame block,
-    then the Schur complement of the shared block."""
+    then the Schur complement of the shared block; or, when the Hessian also couples frames (the
+    bands of window terms, which are not changed here), by ``whole(B, C, D, floor)`` on all of it."""
     F, n, _ = P.shape
     s = Pss.shape[0]
     scale = (np.einsum("fii->", P) + np.trace(Pss)) / (F * n + s)
@@ -776,10 +822,13 @@ def _regularise_sequence(P, Pxs, Pss, A, As, aug):
     XtX = np.matmul(Aa.transpose(0, 2, 1), Aa)
     Xts = np.matmul(Aa.transpose(0, 2, 1), Asa)
     sts = np.einsum("fmi,fmj->ij", Asa, Asa)
-
     def positive(B, C, D):
+        if whole is not None:
+            return whole(B, C, D, floor)
         if not _positive_definite(B, np.full(F, floor)).all():
             return False
+        if not s:
+            return True
         schur = D - np.einsum("fni,fnj->ij", C, np.linalg.solve(B, C))
         return np.linalg.eigvalsh(0.5 * (schur + schur.T))[0] >= floor
     for rho in (0.0,) + _RHO_LADDER:
@@ -789,9 +838,28 @@ def _regularise_sequence(P, Pxs, Pss, A, As, aug):
     # damped, without augmentation: lift the smallest eigenvalue of the blocks (exact when the frames and
     # the shared variables are not coupled by the Hessian, as for SharedLengths; grown until positive otherwise)
     delta = _DAMPING * scale - min(np.linalg.eigvalsh(P)[:, 0].min(), np.linalg.eigvalsh(Pss)[0] if s else np.inf)
+    delta = max(delta, _DAMPING * scale)
     for _ in range(30):
         B, D = P + delta * np.eye(n), Pss + delta * np.eye(s)
         if positive(B, Pxs, D):
             break
         delta *= 2.0
     return B, Pxs, D, 0.0, delta
+
+
+def _positive_sparse(upper_values, pattern, floor) -> bool:
+    """Whether the symmetric matrix with upper triangle ``upper_values`` at ``pattern`` (rows, cols, size),
+    minus ``floor`` times the identity, is positive definite: a sparse LU factorisation with symmetric,
+    diagonal pivoting (SuperLU, fill-reducing ordering) is the factorisation L D L^T of a permutation of
+    it, and the matrix is positive definite exactly when every pivot is positive."""
+    import scipy.sparse.linalg as spla
+    rows, cols, size = pattern
+    upper = sp.csc_matrix((upper_values, (rows, cols)), shape=(size, size))
+    M = (upper + sp.triu(upper, 1).T - floor * sp.identity(size, format="csc")).tocsc()
+    try:
+        lu = spla.splu(M, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0, options={"SymmetricMode": True})
+    except RuntimeError:                                  # exactly singular
+        return False
+    if not np.array_equal(lu.perm_r, lu.perm_c):         # a zero pivot forced an off-diagonal one
+        return False
+    return bool(np.all(lu.U.diagonal() > 0))
