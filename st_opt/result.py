@@ -79,7 +79,8 @@ class JointStatus(str, Enum):
     OBSERVED = "observed"
     #: One view: constrained solvers place it on its ray at its bone length; baselines give NaN.
     ONE_VIEW = "one_view"
-    #: No view: constrained solvers place it by its bones and a weak prior only; baselines give NaN.
+    #: No view: constrained solvers place it by its bones and a weak prior only (a temporal term, such as
+    #: ``Smoothness``, also bridges it from the neighbouring frames); baselines give NaN.
     UNSEEN = "unseen"
     #: Two or more views whose rays are nearly parallel: poorly determined in depth.
     ILL_CONDITIONED = "ill_conditioned"

@@ -115,10 +115,25 @@ def _solve_robust(problem, solver, opts, threads, threshold=None, iterations: in
 
 
 def _couples_frames(problem) -> str | None:
+    """The name of a term that ties the problem's frames together (shared variables, a window of frames)."""
     for t in problem.terms:
-        if t.shared_size():
+        if t.shared_size() or t.window > 1:
             return type(t).__name__
     return None
+
+
+def _resolve_frames(previous, problem, frames, solver, opts, threads):
+    """Re-solve ``frames`` of ``problem`` (its observations already changed): those frames alone when they
+    are independent (``previous``, the result of every frame, keeps the others), the whole sequence when a
+    term couples them. Returns the new result of every frame, the re-solve's own result (of ``frames``, or
+    of every frame) and its notices (frame numbers of ``problem``)."""
+    retry_notices: list = []
+    if _couples_frames(problem) is None:
+        again = run(problem.subset(frames), solver.name, threads, collect=retry_notices, **opts)
+        return previous.with_frames(frames, again), again, [n.remapped(frames) for n in retry_notices]
+    whole = run(problem, solver.name, threads, collect=retry_notices, **opts)
+    whole.extras = {**{k: v for k, v in previous.extras.items() if k not in whole.extras}, **whole.extras}
+    return whole, whole, retry_notices
 
 
 def _remote(task):
@@ -196,12 +211,12 @@ def _resolve_behind_cameras(problem, solver, opts, threads, res, notices) -> Res
         res.extras["dropped_views"] = dropped
         return res
     dropped[frames] = behind_cameras(problem.subset(frames), res.joints[frames])
-    retry = problem.drop_observations(dropped).subset(frames)
-    retry_notices: list = []
-    again = run(retry, solver.name, threads, collect=retry_notices, **opts)
+    out, again, retry_notices = _resolve_frames(res, problem.drop_observations(dropped), frames, solver, opts,
+                                                threads)
     notices[:] = [n for n in notices if "behind a camera" not in n.message]
-    notices += [n.remapped(frames) for n in retry_notices if "behind a camera" not in n.message]
-    still = (np.asarray(again.joint_status, dtype=str) == JointStatus.BEHIND_CAMERA.value).any(axis=1)
+    notices += [n for n in retry_notices if "behind a camera" not in n.message]
+    behind = np.asarray(out.joint_status, dtype=str)[frames] == JointStatus.BEHIND_CAMERA.value
+    still = behind.any(axis=1)
     if still.any():
         notices.append(Notice(f"method {solver.name!r}: {{count}} frame(s) still place a joint behind a camera that "
                               f"observes it after the offending views were dropped (frames {{frames}}); they are "
@@ -209,7 +224,6 @@ def _resolve_behind_cameras(problem, solver, opts, threads, res, notices) -> Res
     notices.append(Notice(f"method {solver.name!r}: {{count}} frame(s) had joints behind a camera that observes them "
                           f"(frames {{frames}}); they were re-solved without those views (Result.extras"
                           f"['dropped_views']) and the joints are flagged 'behind_camera'", frames))
-    out = res.with_frames(frames, again)
     js = np.array(out.joint_status, dtype=object)
     js[frames] = np.where(dropped[frames].any(axis=1), JointStatus.BEHIND_CAMERA.value, js[frames])
     out.joint_status = js.astype(str)

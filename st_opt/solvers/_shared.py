@@ -29,7 +29,9 @@ def warm_start_point(problem, method: str = "st"):
     """Starting joints (F, J, 3) and shared variables (or None): ``st`` (3 steps, no fallback) where
     lengths are known, else the per-joint least-squares points (``ls``). With ``SharedLengths`` the
     lengths of the ST start are the per-bone medians of the least-squares lengths, which also start
-    the shared variables."""
+    the shared variables. With a temporal term (an objective term of several frames), a joint that fewer
+    than two views see in a frame starts on the straight line between its positions in the nearest frames
+    where two views see it (the term bridges it)."""
     from .base import get_solver
     red = problem.reduced
     X = red.joint_minimisers.copy()
@@ -45,7 +47,23 @@ def warm_start_point(problem, method: str = "st"):
         X = get_solver("st").run(fixed, n_steps=3, fallback="none").joints    # a diverged start is still a start
     bad = ~np.all(np.isfinite(X), axis=(1, 2))
     X[bad] = red.joint_minimisers[bad]
+    if any(t.window > 1 for t in problem.objective_terms):
+        X = _interpolate_unobserved(X, problem.determined_joints())
     return X, shared
+
+
+def _interpolate_unobserved(X, observed):
+    """Joints (F, J, 3) with each joint, in the frames where it is not ``observed`` (F, J), replaced by the
+    linear interpolation over the frame index of its observed positions (held constant beyond the first
+    and the last); joints observed in no frame are kept."""
+    X = X.copy()
+    for j in range(X.shape[1]):
+        known = np.flatnonzero(observed[:, j])
+        missing = np.flatnonzero(~observed[:, j])
+        if known.size and missing.size:
+            for a in range(3):
+                X[missing, j, a] = np.interp(missing, known, X[known, j, a])
+    return X
 
 
 def length_scales(problem, start) -> np.ndarray:

@@ -236,8 +236,9 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
     """Wrap a solver's raw output with the shared diagnostics (batched form).
 
     Frames are flagged here, the same way for every solver: a frame with no joint
-    that two views observe is ``DEGENERATE``; a frame whose well-observed joints are
-    not all finite is ``NUMERICAL_ERROR``; both become NaN. A usable frame with
+    that two views observe is ``DEGENERATE`` (unless a temporal term of the objective
+    bridges it from the other frames of the sequence: then it is ``PARTIAL``); a frame
+    whose well-observed joints are not all finite is ``NUMERICAL_ERROR``; both become NaN. A usable frame with
     under-observed joints becomes ``PARTIAL``, one with a joint whose views are nearly
     parallel ``ILL_CONDITIONED`` (see ``Result.joint_status``). A joint that lies behind a
     camera observing it is ``behind_camera`` and its frame ``INACCURATE`` (``st_opt.solve``
@@ -273,7 +274,10 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
         np.where(counts == 1, JointStatus.ONE_VIEW.value, JointStatus.UNSEEN.value)))
     ok = np.array([s.ok for s in status], dtype=bool)
     degenerate = ~determined.any(axis=1)
+    bridged = degenerate & _bridged(problem, determined)
+    degenerate &= ~bridged
     broken = ~np.all(np.isfinite(joints) | ~determined[..., None], axis=(1, 2)) & ~degenerate
+    broken |= bridged & ~np.all(np.isfinite(joints), axis=(1, 2))
     status[degenerate] = Status.DEGENERATE
     status[broken & ok] = Status.NUMERICAL_ERROR
     joints[degenerate | broken] = np.nan
@@ -288,6 +292,10 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
 
     notices = []
     names = problem.skeleton.names
+    if (bridged & ~broken).any():
+        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no joint seen by two views (frames {{frames}}); "
+                              f"the temporal term bridges them from the neighbouring frames, and they are flagged "
+                              f"'partial'", np.flatnonzero(bridged & ~broken)))
     if degenerate.any():
         notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no joint seen by two views (frames "
                               f"{{frames}}); they are NaN and flagged 'degenerate'", np.flatnonzero(degenerate)))
@@ -328,6 +336,20 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
         return result, notices
     emit(list(out.notices) + notices, F)
     return result
+
+
+def _bridged(problem, determined) -> np.ndarray:
+    """Frames (F,) that a temporal term of the objective (a window of several frames) ties to the others,
+    in a sequence where some frame has a joint seen by two views: their joints are determined by the term."""
+    F = problem.n_frames
+    out = np.zeros(F, dtype=bool)
+    if not determined.any():
+        return out
+    for t in problem.objective_terms:
+        if t.window > 1:
+            for a in range(t.window):
+                out[t.window_starts() + a] = True
+    return out
 
 
 def _beyond_tolerance(solver, kkt, status) -> np.ndarray:
