@@ -105,10 +105,21 @@ def test_layers_point_one_way(layer):
                 assert not any(dep == f or dep.startswith(f + ".") for f in LOWER[layer]), (mod, dep)
 
 
+def _solver_helper(mod):
+    """The registry and the private helper modules (``st_opt.solvers._name``: no solver in them)."""
+    return mod in ("st_opt.solvers", "st_opt.solvers.base") or mod.rsplit(".", 1)[-1].startswith("_")
+
+
 def test_solvers_reach_each_other_through_the_registry():
     graph = _graph()
-    shared = {"st_opt.solvers", "st_opt.solvers.base", "st_opt.solvers._shared"}
+    assert {"st_opt.solvers._shared", "st_opt.solvers._placement"} <= set(graph)
     for mod, deps in graph.items():
-        if mod.startswith("st_opt.solvers.") and mod not in shared:
-            siblings = {d for d in deps if d.startswith("st_opt.solvers") and d not in shared}
+        if mod.startswith("st_opt.solvers.") and not _solver_helper(mod):
+            siblings = {d for d in deps if d.startswith("st_opt.solvers") and not _solver_helper(d)}
             assert not siblings, (mod, siblings)
+
+
+def test_solver_helpers_register_no_solver():
+    for path in (PACKAGE / "solvers").glob("_*.py"):
+        if path.name != "__init__.py":
+            assert "@register" not in path.read_text(), path.name

@@ -3,8 +3,10 @@
 Noise-free data, so the full-data solution is the truth. Tolerances: the other joints
 move by at most 0.05 mm when a leaf joint loses views. The weak prior on the leaf (1e-6 of
 the observed curvature, towards the centroid of the joints, 0.5-1 m away) is the only
-perturbation, and st solves such frames exactly with newton: the prior's pull, passed on
-through the leaf's bone, moves its parent by ~1e-5 of that distance (measured 0.015 mm).
+perturbation: the prior's pull, passed on through the leaf's bone, moves its parent by ~1e-5
+of that distance in the exact optimum (measured 0.015 mm); st leaves the parent where the
+well-observed joints put it and places the leaf on its bone's sphere, which the exact optimum
+(newton) agrees with to the same 0.05 mm.
 """
 
 from __future__ import annotations
@@ -50,10 +52,20 @@ def test_st_keeps_the_rest_of_the_skeleton(scene, views):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         res = st_opt.solve(problem, "st", n_steps=3)
+        exact = st_opt.solve(problem, "newton")
     others = np.delete(res.joints, j, axis=1)
     assert np.abs(others - np.delete(scene.joints, j, axis=1)).max() < 5e-2
     assert np.all(np.isfinite(res.joints[:, j]))
-    assert res.extras["fallback"].all()                       # A is singular there: solved exactly
+    # the wrist hangs off the well-observed part: placed on its bone's sphere, not by newton
+    assert res.extras["single_view_rule"].all() and not res.extras["fallback"].any()
+    bone = scene.skeleton.bone_index(j)
+    assert np.abs(scene.skeleton.bone_lengths(res.joints)[:, bone] - scene.bone_lengths[:, bone]).max() < 1e-9
+    if views:        # on its ray (noise-free: the ray meets the sphere), so the data are met at least as well
+        d = st_opt.formulations.objectives.pixel_residuals(problem.projections, problem.keypoints, res.joints)
+        assert d[:, 0, j].max() < 1e-6
+        assert np.all(res.objective <= exact.objective + 1e-9 * exact.objective.max())
+    else:            # nearest the weak prior's centre: the exact optimum of the prior on the sphere
+        assert np.abs(res.joints[:, j] - exact.joints[:, j]).max() < 5e-2
     assert set(res.joint_status[:, j]) == {"one_view" if views else "unseen"}
     assert all(s == Status.PARTIAL for s in res.status)
 

@@ -36,6 +36,7 @@ from ..exceptions import ProblemError
 from ..formulations.constraints import BoneLengths
 from .._warnings import Notice
 from ..result import SolverOutput, Status
+from ._placement import place_under_observed, separable_frames
 from .base import Solver, get_solver, register
 
 __all__ = ["StructuralTriangulation"]
@@ -96,9 +97,9 @@ class StructuralTriangulation(Solver):
         * SCA *diverged*: a step grew the largest bone-length error by more than half, the
           last step ended with a larger error than the unconstrained start, or a value
           turned non-finite;
-        * A is (nearly) singular (Property 1): a joint is seen by fewer than two views, or
-          by views whose rays are nearly parallel, where the linearisation of Eq. (14) does
-          not hold;
+        * A is (nearly) singular (Property 1): a joint is seen by views whose rays are nearly
+          parallel, or a joint seen by fewer than two views sits between well-observed ones,
+          where the linearisation of Eq. (14) does not hold;
         * the result misses the given lengths: some bone's relative error
           ``| |b_j| - L_j | / L_j`` exceeds ``max_violation``.
 
@@ -110,6 +111,14 @@ class StructuralTriangulation(Solver):
         that bone's given length. ``float("inf")`` turns the check off (the official
         algorithm's behaviour). Each frame's worst relative error before any fallback is in
         ``extras["relative_violation"]``.
+
+    Notes
+    -----
+    Joints seen by one view or none, when they hang off the well-observed part (nothing seen
+    by two views below them), do not send the frame to the exact solver: ST solves the
+    well-observed part and each such joint is placed on its bone's sphere, on its view's ray
+    (:mod:`st_opt.solvers._placement`). Those frames are ``extras["single_view_rule"]``; they
+    are flagged ``partial`` as before.
     """
 
     #: The largest number of SCA steps ``n_steps`` accepts.
@@ -145,20 +154,31 @@ class StructuralTriangulation(Solver):
             relative = np.max(np.abs(np.linalg.norm(bones, axis=-1) - L) / L, axis=-1)      # (F,)
         # Property 1: where a joint is under-observed or its views are nearly parallel, A is (nearly)
         # singular and the linearisation behind Eq. (14) is not valid: those frames go to the exact solver.
-        singular = ~problem.determined_joints().all(axis=1) | \
-            (problem.joint_conditioning() < problem.ILL_CONDITIONED).any(axis=1)
-        diverged |= singular & problem.determined_joints().any(axis=1)
+        determined = problem.determined_joints()
+        ill = (problem.joint_conditioning() < problem.ILL_CONDITIONED) & determined
+        rule = separable_frames(problem) & ~ill.any(axis=1)          # placed by the single-view rule (below)
+        singular = (~determined.all(axis=1) | ill.any(axis=1)) & ~rule
+        diverged |= singular & determined.any(axis=1)
+        if rule.any():
+            diverged &= ~rule
+            placed = self._place(problem, rule, joints, relative, dict(
+                n_steps=n_steps, interpolation=interpolation, fallback=fallback, max_violation=max_violation))
         # The result is compared with the lengths it was given: a frame that still misses a bone by more
         # than max_violation of its length is not a solution, however smoothly SCA got there.
-        missed = ~diverged & (relative > max_violation)
+        missed = ~diverged & (relative > max_violation) & ~rule
         status = Status.array(np.where(diverged, Status.NUMERICAL_ERROR.value,
                                        np.where(missed, Status.INACCURATE.value, Status.SOLVED.value)))
         multipliers = lam[-1].copy()
         extras = {"step_multipliers": lam.transpose(1, 0, 2).copy(), "step_feasibility": violation.T,
                   "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool),
-                  "relative_violation": relative, "max_violation": float(max_violation)}
+                  "relative_violation": relative, "max_violation": float(max_violation), "single_view_rule": rule}
         message = ""
         notices = []
+        if rule.any():
+            idx = np.flatnonzero(rule)
+            status[idx], multipliers[idx], extras["fallback"][idx] = placed["status"], placed["multipliers"], \
+                placed["fallback"]
+            notices += placed["notices"]
         if (diverged | missed).any():
             idx = np.flatnonzero(diverged | missed)
             parts = []
@@ -194,6 +214,29 @@ class StructuralTriangulation(Solver):
         return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
                             multipliers=multipliers, kkt_multipliers=False, message=message, extras=extras,
                             notices=notices)
+
+
+    def _place(self, problem, rule, joints, relative, options):
+        """Frames ``rule`` (separable, see :mod:`._placement`): ST (with ``options``) on their well-observed joints,
+        the others placed by their bones. Fills ``joints`` and ``relative`` of those frames; returns their
+        statuses, multipliers, fallback flags and notices."""
+        idx = np.flatnonzero(rule)
+        placed, parts = place_under_observed(problem, idx, lambda sub: self.run(sub, **options))
+        joints[idx] = placed
+        L = problem.bone_lengths[idx]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            relative[idx] = np.max(np.abs(problem.skeleton.bone_lengths(placed) - L) / L, axis=-1)
+        status = Status.array(Status.SOLVED, idx.size)
+        multipliers = np.zeros((idx.size, problem.skeleton.n_bones))   # a placed bone: no multiplier (0)
+        used = np.zeros(idx.size, dtype=bool)
+        notices = []
+        for rows, keep, out in parts:
+            status[rows] = Status.array(out.status)
+            sub_bones = [problem.skeleton.bone_index(int(j)) for j in np.flatnonzero(keep) if j != problem.skeleton.root]
+            multipliers[rows[:, None], np.asarray(sub_bones, dtype=np.intp)[None, :]] = out.multipliers
+            used[rows] = out.extras["fallback"]
+            notices += [n.remapped(idx[rows]) for n in out.notices]
+        return {"status": status, "multipliers": multipliers, "fallback": used, "notices": notices}
 
 
 def _diverged(violation: np.ndarray) -> np.ndarray:
