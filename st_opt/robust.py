@@ -28,6 +28,13 @@ objective and re-projection error are those of the kept observations.
 This module holds the rejection itself (pure functions of a problem and joints); the
 solving around it is ``st_opt.solve(problem, method, robust=True)`` (or a threshold in
 pixels), in :mod:`st_opt.drivers.solve`.
+
+**Camera exclusion** (Pose2Sim's, with the bones kept): after a first solve that outliers do
+not drag (a robust loss, or ``robust=``), the worst view of each joint whose re-projection
+error is above a threshold is dropped and the frame re-solved, and again while some view
+stays above it (:func:`exclusion_mask`; ``st_opt.solve(problem, method, exclude_views=PX)``).
+A joint keeps at least its best view (``min_views``): the bones then place it on that view's
+ray.
 """
 
 from __future__ import annotations
@@ -40,7 +47,7 @@ from ._linalg import inv3
 from .exceptions import ProblemError
 from .formulations.objectives import pixel_residuals
 
-__all__ = ["DEFAULT_THRESHOLD", "consensus_inliers", "gate_views"]
+__all__ = ["DEFAULT_THRESHOLD", "consensus_inliers", "gate_views", "exclusion_mask", "check_threshold"]
 
 #: Default re-projection threshold in pixels.
 DEFAULT_THRESHOLD = 20.0
@@ -134,3 +141,48 @@ def gate_views(problem, joints: np.ndarray, keep: np.ndarray, threshold: float) 
         view_median = np.nanmedian(np.where(keep, err, np.nan), axis=2)                # (F, C)
     view_ok = ~(view_median > threshold)
     return seen & view_ok[..., None] & (err < threshold)
+
+
+def check_threshold(threshold, argument: str) -> float:
+    """A pixel threshold: a positive finite number (a ProblemError naming ``argument`` otherwise)."""
+    if isinstance(threshold, bool) or not isinstance(threshold, (int, float, np.integer, np.floating)) \
+            or not threshold > 0 or not np.isfinite(threshold):
+        raise ProblemError(f"{argument}: expected a positive pixel threshold, got {threshold!r}")
+    return float(threshold)
+
+
+def exclusion_mask(problem, joints: np.ndarray, threshold: float, min_views: int = 1, worst_only: bool = True
+                   ) -> np.ndarray:
+    """The observations to exclude: per frame and joint, the views whose pixel error at ``joints`` exceeds
+    ``threshold`` (with ``worst_only``, the worst of them alone), except the ``min_views`` best (smallest
+    error) of each joint. Shape (F, C, J) bool.
+
+    Parameters
+    ----------
+    problem : Problem
+    joints : ndarray, shape (F, J, 3)
+        A first solution (calibration units); non-finite joints exclude nothing.
+    threshold : float
+        Pixels, > 0.
+    min_views : int
+        Views every joint keeps, whatever their error (when it has that many).
+    worst_only : bool
+        One view per joint (its worst): a wrong view drags the solution, so that good views may
+        re-project beyond the threshold until it is gone; the driver re-solves and repeats.
+    """
+    check_threshold(threshold, "exclude_views")
+    if isinstance(min_views, bool) or not isinstance(min_views, (int, np.integer)) or min_views < 0:
+        raise ProblemError(f"min_views: expected a non-negative number of views, got {min_views!r}")
+    joints = np.asarray(joints, dtype=float)
+    finite = np.all(np.isfinite(joints), axis=-1)                                  # (F, J)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        err = pixel_residuals(problem.projections, problem.keypoints, np.nan_to_num(joints))
+    seen = (problem.confidences > 0) & finite[:, None, :]
+    err = np.where(seen & np.isfinite(err), err, np.where(seen, np.inf, -np.inf))
+    rank = np.argsort(np.argsort(err, axis=1), axis=1)                             # 0 = the best view
+    unseen = (~seen).sum(axis=1, keepdims=True)                                    # sorted first (-inf)
+    best = rank - unseen < min_views
+    out = seen & (err > threshold) & ~best
+    if worst_only:
+        out &= rank == err.shape[1] - 1                                            # the largest error
+    return out

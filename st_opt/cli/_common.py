@@ -121,12 +121,14 @@ def add_cluster_arguments(p, workers_help: str, scheduler_help: str):
 
 
 def add_bone_length_arguments(p):
+    """``--bone-lengths FILE | --bone-lengths-from DIR``; returns the group (a command may add to it)."""
     lengths = p.add_mutually_exclusive_group()
     lengths.add_argument("--bone-lengths", metavar="FILE", help="JSON of named bone lengths (calibration units)")
     lengths.add_argument("--bone-lengths-from", metavar="DIR|FILE.npz",
                          help="estimate the bone lengths from this static trial's keypoints (an OpenPose folder or "
                               "an .npz file; DLT, per-bone median, mirrored average) and write them next to the "
                               "output")
+    return lengths
 
 
 def derived_lengths_path(args, output) -> Path | None:
@@ -194,18 +196,18 @@ def load(calibration, keypoints, skeleton, min_confidence=0.0, association_thres
 
 
 def solve_with_progress(problem, method: str, label: str | None = None, executor=None, chunk_frames=None,
-                        **options):
+                        exclude_views=None, **options):
     """``st_opt.solve`` in chunks of frames (:data:`CHUNK` by default) with a progress bar on stderr for long
     runs, here or on a Dask executor (``executor``: workers or a scheduler address); the one chunking path
     of the library. Frames of a chunk that failed are NaN with status ``failed`` (a warning says which)."""
     from ..drivers import solve
     F = problem.n_frames
     if F <= CHUNK and executor is None:
-        return solve(problem, method, **options)
+        return solve(problem, method, exclude_views=exclude_views, **options)
     bar = Progress(label or f"solving ({method})", F)
     try:
         return solve(problem, method, executor=executor, chunk_frames=chunk_frames or CHUNK, progress=bar,
-                     **options)
+                     exclude_views=exclude_views, **options)
     finally:
         bar.close()
 

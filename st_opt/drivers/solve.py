@@ -32,7 +32,7 @@ DEFAULT_CHUNK_FRAMES = 2000
 
 
 def solve(problem, method: str = "st", threads: int | None = None, robust=None, executor=None,
-          chunk_frames: int | None = None, progress=None, **options) -> Result:
+          chunk_frames: int | None = None, progress=None, exclude_views=None, **options) -> Result:
     """Solve ``problem`` with ``method``.
 
     Parameters
@@ -54,6 +54,12 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
         Frames per chunk (default 2000 when ``executor`` or ``progress`` is given, else one chunk).
     progress : callable, optional
         Called as ``progress(done_frames, total_frames)`` after each chunk.
+    exclude_views : float, optional
+        Camera exclusion, Pose2Sim's with the bones kept (:func:`st_opt.robust.exclusion_mask`): after
+        the first solve, the views of a joint whose re-projection error stays above this many pixels are
+        dropped (each joint keeps its best view) and the frames re-solved. Make the first solve robust
+        (a robust loss such as ``Reprojection(loss="huber")``, or ``robust=``), so that the outliers do
+        not drag it. The dropped observations are ``extras["excluded_views"]`` (F, C, J).
     **options
         Method options; an unknown option raises :class:`~st_opt.UnsupportedError`.
 
@@ -72,6 +78,9 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
     solver = get_solver(method)
     solver.check(problem)
     opts = solver.options(options)
+    if exclude_views is not None:
+        return _solve_excluding(problem, solver, opts, threads, robust, executor, chunk_frames, progress,
+                                exclude_views)
     if robust is not None and robust is not False:
         if executor is not None or chunk_frames is not None or progress is not None:
             raise UnsupportedError("robust: robust solving runs in this process, in one piece; expected no "
@@ -112,6 +121,40 @@ def _solve_robust(problem, solver, opts, threads, threshold=None, iterations: in
     result.extras["rejected"] = (seen & ~keep).sum(axis=(1, 2)) if problem.batched else int((seen & ~keep).sum())
     result.extras["robust_rounds"] = rounds
     return result
+
+
+def _solve_excluding(problem, solver, opts, threads, robust, executor, chunk_frames, progress, threshold) -> Result:
+    """Camera exclusion: a first solve; then, while some joint has a view whose re-projection error is above
+    ``threshold`` pixels, its worst such view is dropped and the frames re-solved
+    (:func:`st_opt.robust.exclusion_mask`)."""
+    from ..robust import check_threshold, exclusion_mask
+    check_threshold(threshold, "exclude_views")
+    batched = problem if problem.batched else problem.subset(slice(None))
+    result = solve(batched, solver.name, threads=threads, robust=robust, executor=executor,
+                   chunk_frames=chunk_frames, progress=progress, **opts)
+    base = batched.drop_observations(~result.extras["inliers"]) if "inliers" in result.extras else batched
+    excluded = np.zeros(base.confidences.shape, dtype=bool)
+    elapsed, notices, rounds = result.solve_time, [], 0
+    for _ in range(max(problem.n_cameras - 1, 1)):       # at most one view per joint and round
+        new = exclusion_mask(base.drop_observations(excluded), result.joints, threshold)
+        frames = np.flatnonzero(new.any(axis=(1, 2)))
+        if not frames.size:
+            break
+        excluded |= new
+        result, again, notices = _resolve_frames(result, base.drop_observations(excluded), frames, solver, opts,
+                                                 threads)
+        elapsed += again.solve_time
+        rounds += 1
+    if excluded.any():
+        notices.append(Notice(f"method {solver.name!r}: {{count}} frame(s) had views whose re-projection error stayed "
+                              f"above {float(threshold):g} px (frames {{frames}}); they were re-solved without "
+                              f"{int(excluded.sum())} of {int((base.confidences > 0).sum())} observations "
+                              f"(Result.extras['excluded_views'])", np.flatnonzero(excluded.any(axis=(1, 2)))))
+    emit(notices, problem.n_frames)
+    result.solve_time = elapsed
+    result.extras.update({"excluded_views": excluded, "exclusion_threshold": float(threshold),
+                          "exclusion_rounds": rounds})
+    return result if problem.batched else result.squeezed()
 
 
 def _couples_frames(problem) -> str | None:

@@ -253,6 +253,8 @@ class SharedLengths(Constraint):
     with the lengths :math:`\ell \in \mathbb{R}^{J-1}` as variables shared by all
     frames (``shared``). The hard, exact counterpart of aniposelib's soft length
     penalty. Needs a batched problem with at least two frames and ``bone_lengths=None``.
+    Only :math:`\ell_j^2` enters, so a solver may return a negative :math:`\ell_j`: the length
+    is :math:`|\ell_j|` (:meth:`lengths`, and the violation is measured against it).
     """
 
     def _declare(self, problem):
@@ -273,7 +275,12 @@ class SharedLengths(Constraint):
 
     def measure(self, X, p):
         import casadi as ca
-        return ca.sqrt(_squared_norms(ca, _bone_vectors(self.skeleton, X))) - p.shared
+        return ca.sqrt(_squared_norms(ca, _bone_vectors(self.skeleton, X))) - ca.fabs(p.shared)
+
+    @staticmethod
+    def lengths(shared) -> np.ndarray:
+        """The bone lengths of the shared variables ``shared`` (J-1,): their absolute values."""
+        return np.abs(np.asarray(shared, dtype=float))
 
     def _lengths(self, joints, shared):
         """The shared lengths; without them, the per-bone median over frames of the joints' lengths."""

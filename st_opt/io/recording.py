@@ -66,14 +66,15 @@ class Recording:
         """Views observing each joint (confidence > 0), shape (F, J)."""
         return np.count_nonzero(self.confidences > 0, axis=1)
 
-    def problem(self, bone_lengths=None, frames=None) -> Problem:
+    def problem(self, bone_lengths=None, frames=None, constraints=(), objective="algebraic") -> Problem:
         """The :class:`~st_opt.Problem` of this recording (all frames, or ``frames``: a slice or indices).
 
-        ``bone_lengths``: shape (J-1,) in calibration units, bones ordered by distal joint.
+        ``bone_lengths``: shape (J-1,) in calibration units, bones ordered by distal joint;
+        ``constraints`` and ``objective`` as for :class:`~st_opt.Problem`.
         """
         sl = slice(None) if frames is None else frames
         return Problem(self.skeleton, self.cameras.projections, self.keypoints[sl], self.confidences[sl],
-                       bone_lengths=bone_lengths)
+                       bone_lengths=bone_lengths, constraints=constraints, objective=objective)
 
     def choose_candidates(self, bone_lengths=None, **options) -> "Recording":
         """This recording with the candidates chosen again, e.g. with given bone lengths.
