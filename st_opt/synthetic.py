@@ -240,15 +240,18 @@ def _slerp(u: np.ndarray, v: np.ndarray, t: np.ndarray) -> np.ndarray:
     return out / np.linalg.norm(out, axis=-1, keepdims=True)
 
 
-def smooth_poses(n_frames: int, rng: np.random.Generator, n_keys: int = 4, radius: float = 300.0) -> np.ndarray:
+def smooth_poses(n_frames: int, rng: np.random.Generator, n_keys: int | None = None,
+                 radius: float = 300.0) -> np.ndarray:
     """A temporally smooth motion of the bundled subject: shape (n_frames, 17, 3), mm, study frame.
 
-    ``n_keys`` poses are drawn from the bundled set (rotated about the vertical at random); every bone's
-    direction turns from one key pose to the next along a great circle, with a smoothstep schedule
-    (zero velocity at the key poses), and the pelvis travels a circle of ``radius`` mm about the origin.
-    The bones keep the bundled subject's lengths exactly.
+    ``n_keys`` poses (default: one per 33 frames, plus one) are drawn from the bundled set (rotated
+    about the vertical at random); every bone's direction turns from one key pose to the next along a
+    great circle, with a smoothstep schedule (zero velocity at the key poses), and the pelvis travels
+    a circle of ``radius`` mm about the origin, half a turn per 100 frames. The bones keep the bundled
+    subject's lengths exactly.
     """
     check_int(n_frames, "n_frames", 2)
+    n_keys = 1 + max(1, int(np.ceil(n_frames / 33.0))) if n_keys is None else n_keys
     check_int(n_keys, "n_keys", 2)
     skel = skeletons.get("h36m")
     keys = sample_poses(n_keys, rng, mirror=False)
@@ -264,7 +267,7 @@ def smooth_poses(n_frames: int, rng: np.random.Generator, n_keys: int = 4, radiu
         at = seg == k
         if at.any():
             u[at] = _slerp(directions[k], directions[k + 1], frac[at])
-    angle = rng.uniform(0.0, 2.0 * np.pi) + np.linspace(0.0, np.pi, n_frames)
+    angle = rng.uniform(0.0, 2.0 * np.pi) + np.pi * np.arange(n_frames) / 100.0
     X = np.zeros((n_frames, skel.n_joints, 3))
     X[:, skel.root] = radius * np.stack([np.cos(angle), np.zeros(n_frames), np.sin(angle)], axis=1)
     bone_of = {int(j): b for b, j in enumerate(skel.bones)}

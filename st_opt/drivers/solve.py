@@ -152,8 +152,8 @@ def _solve_excluding(problem, solver, opts, threads, robust, executor, chunk_fra
                               f"(Result.extras['excluded_views'])", np.flatnonzero(excluded.any(axis=(1, 2)))))
     emit(notices, problem.n_frames)
     result.solve_time = elapsed
-    result.extras.update({"excluded_views": excluded, "exclusion_threshold": float(threshold),
-                          "exclusion_rounds": rounds})
+    result.extras.update({"excluded_views": excluded if problem.batched else excluded[0],
+                          "exclusion_threshold": float(threshold), "exclusion_rounds": rounds})
     return result if problem.batched else result.squeezed()
 
 
