@@ -304,7 +304,7 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
                               f"they are NaN and flagged in Result.status", np.flatnonzero(broken)))
     for frames, joints_flagged, what, flag in (
             (ill_frames, ill, "have joints whose views are nearly parallel", "ill_conditioned"),
-            (partial, ~determined, "have joints seen by fewer than two views", "partial"),
+            (partial & ~bridged, ~determined, "have joints seen by fewer than two views", "partial"),
             (behind_frames, behind, "place a joint behind a camera that observes it", "inaccurate")):
         if frames.any():
             rows = np.flatnonzero(frames)

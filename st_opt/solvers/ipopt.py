@@ -229,7 +229,14 @@ class _FrameNLP:
         iterations = np.zeros(F, dtype=int)
         scaled = np.full((F, self.fun.n_g), np.nan)
         native = np.empty(F, dtype=object)
+        # frames with no joint that two views see are not determined: not iterated on (the shared
+        # diagnostics flag them DEGENERATE), as in sqp
+        degenerate = ~problem.determined_joints().any(axis=1)
         for f in range(F):
+            if degenerate[f]:
+                native[f], status[f], iterations[f] = "degenerate", Status.DEGENERATE, 0
+                joints[f] = start[f]
+                continue
             with self._lock:                      # a CasADi function is not re-entrant across threads
                 try:
                     sol = self.solver(x0=np.zeros(3 * J), p=P[f], lbg=lbg[f], ubg=ubg[f])
@@ -390,7 +397,7 @@ class _WindowDerivatives:
 def _output(fun, joints, status, iterations, scaled, fscale, rows, native, shared) -> SolverOutput:
     multipliers = fun.multipliers(scaled, fscale, rows)
     status = Status.array(status)
-    failed = np.array([not s.ok for s in status])
+    failed = np.array([not s.ok and s is not Status.DEGENERATE for s in status])     # (diagnose reports those)
     notices = []
     if failed.any():
         notices.append(Notice(f"ipopt: {{count}} of {{total}} frame(s) did not converge ({sorted(set(native[failed]))}; "
