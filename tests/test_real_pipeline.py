@@ -265,3 +265,13 @@ class _nothing:
 
     def __exit__(self, *exc):
         return False
+
+
+def test_two_passes_in_chunks_match_one_piece(exact_scene):
+    """Pass 2 goes through st_opt.solve's chunking (here serially; a Dask executor runs the same chunks):
+    the same joints as in one piece, to rounding."""
+    _, problem = exact_scene
+    whole = _quiet(solve_with_sequence_lengths, problem, "st", max_frames=8)
+    chunked = _quiet(solve_with_sequence_lengths, problem, "st", max_frames=8, executor="serial", chunk_frames=7)
+    assert np.abs(whole.joints - chunked.joints).max() < 1e-9
+    assert np.array_equal(whole.extras["shared_lengths"], chunked.extras["shared_lengths"])

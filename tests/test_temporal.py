@@ -203,3 +203,16 @@ def test_bad_arguments_and_what_cannot_use_the_term(smooth):
         st_opt.solve(problem, "st")
     with pytest.raises(UnsupportedError, match="Smoothness couples"):
         st_opt.solve(problem, "ipopt", chunk_frames=4)
+
+
+def test_bone_length_prior_is_weighed_in_the_objective_s_units(smooth):
+    """kappa of the soft length prior follows the objective too: with the pixel objective a length off by
+    sigma costs kappa = the mean confidence (one squared pixel), not Eq. 4's depth-weighted scale."""
+    from st_opt.constraints import BoneLengthPrior
+    w = 0.5 * np.ones(smooth.keypoints.shape[:3])
+    prior = BoneLengthPrior(smooth.bone_lengths[0], sigma=10.0)
+    pix = st_opt.Problem(smooth.skeleton, smooth.projections, smooth.keypoints, w, constraints=[prior],
+                         objective=Reprojection())
+    alg = st_opt.Problem(smooth.skeleton, smooth.projections, smooth.keypoints, w, constraints=[prior])
+    assert np.allclose(pix.soft_terms[0].kappa, 0.5)
+    assert np.allclose(alg.soft_terms[0].kappa, alg.pixel_scale())

@@ -485,7 +485,8 @@ class BoneLengthPrior(ObjectiveTerm):
 
     for recordings where lengths are only roughly known (the paper's Total Capture case).
     :math:`\kappa` is the objective's value for a 1-pixel error in one average
-    observation (``Problem.pixel_scale()``), so that a length off by
+    observation (:func:`st_opt.formulations.objectives.pixel_value`: ``Problem.pixel_scale()`` for Eq. 4,
+    the mean confidence for the pixel objective), so that a length off by
     :math:`\sigma_j` costs as much as one pixel of re-projection error in one view.
 
     Parameters
@@ -521,7 +522,8 @@ class BoneLengthPrior(ObjectiveTerm):
         return {"frame_params": {"lengths": mu}, "params": {"sigma": np.array(sigma)}}
 
     def _observation_data(self, problem):
-        kappa = problem.pixel_scale()
+        from .objectives import pixel_value
+        kappa = pixel_value(problem)
         return {"kappa": np.where(np.isfinite(kappa) & (kappa > 0), kappa, 1.0)}    # 1 in frames with no view
 
     def _after_bind(self, problem):
