@@ -218,11 +218,16 @@ def scene(n_cameras: int = 4, layout: str = "round", sigma: float = 4.0, n_frame
         Camera distance to the origin, mm.
     """
     check_int(n_frames, "n_frames", 1)
+    return _scene(n_cameras, layout, sigma, n_frames, seed, distance, sample_poses)
+
+
+def _scene(n_cameras, layout, sigma, n_frames, seed, distance, poses) -> VirtualScene:
+    """Cameras, ``poses(n_frames, rng)`` and their noisy projections, from one seeded generator."""
     check_int(seed, "seed", 0)
     rng = np.random.default_rng(seed)
     skel = skeletons.get("h36m")
     P = camera_ring(n_cameras, layout, distance)
-    X = sample_poses(n_frames, rng)
+    X = poses(n_frames, rng)
     x = add_noise(project(P, X), sigma, rng)
     return VirtualScene(skel, P, X, skel.bone_lengths(X), x, float(sigma))
 
@@ -284,10 +289,4 @@ def smooth_scene(n_cameras: int = 4, layout: str = "round", sigma: float = 10.0,
     Same cameras and noise as :func:`scene`; ``n_frames >= 2``.
     """
     check_int(n_frames, "n_frames", 2)
-    check_int(seed, "seed", 0)
-    rng = np.random.default_rng(seed)
-    skel = skeletons.get("h36m")
-    P = camera_ring(n_cameras, layout, distance)
-    X = smooth_poses(n_frames, rng)
-    x = add_noise(project(P, X), sigma, rng)
-    return VirtualScene(skel, P, X, skel.bone_lengths(X), x, float(sigma))
+    return _scene(n_cameras, layout, sigma, n_frames, seed, distance, smooth_poses)
