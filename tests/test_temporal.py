@@ -216,3 +216,14 @@ def test_bone_length_prior_is_weighed_in_the_objective_s_units(smooth):
     alg = st_opt.Problem(smooth.skeleton, smooth.projections, smooth.keypoints, w, constraints=[prior])
     assert np.allclose(pix.soft_terms[0].kappa, 0.5)
     assert np.allclose(alg.soft_terms[0].kappa, alg.pixel_scale())
+
+
+@pytest.mark.parametrize("method", ["ipopt", "sqp"])
+def test_a_frame_or_subset_with_no_whole_window_solves_without_the_term(smooth, method):
+    L = smooth.bone_lengths[0]
+    problem = st_opt.Problem(smooth.skeleton, smooth.projections, smooth.keypoints, bone_lengths=L,
+                             constraints=[Smoothness(2, 3.0)])
+    plain = st_opt.Problem(smooth.skeleton, smooth.projections, smooth.keypoints, bone_lengths=L)
+    for part, reference in ((problem.frame(3), plain.frame(3)), (problem.subset([2, 3]), plain.subset([2, 3]))):
+        a, b = st_opt.solve(part, method), st_opt.solve(reference, method)
+        assert a.success and np.abs(a.joints - b.joints).max() < 1e-6       # both at their KKT tolerances

@@ -26,7 +26,7 @@ import numpy as np
 
 from .._validation import as_float_array, check_finite, describe
 from ..exceptions import ProblemError
-from .terms import ObjectiveTerm, Term
+from .terms import ObjectiveTerm, Term, pixel_value
 
 __all__ = ["Constraint", "Expression", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior"]
 
@@ -485,7 +485,7 @@ class BoneLengthPrior(ObjectiveTerm):
 
     for recordings where lengths are only roughly known (the paper's Total Capture case).
     :math:`\kappa` is the objective's value for a 1-pixel error in one average
-    observation (:func:`st_opt.formulations.objectives.pixel_value`: ``Problem.pixel_scale()`` for Eq. 4,
+    observation (:func:`st_opt.formulations.terms.pixel_value`: ``Problem.pixel_scale()`` for Eq. 4,
     the mean confidence for the pixel objective), so that a length off by
     :math:`\sigma_j` costs as much as one pixel of re-projection error in one view.
 
@@ -522,7 +522,6 @@ class BoneLengthPrior(ObjectiveTerm):
         return {"frame_params": {"lengths": mu}, "params": {"sigma": np.array(sigma)}}
 
     def _observation_data(self, problem):
-        from .objectives import pixel_value
         kappa = pixel_value(problem)
         return {"kappa": np.where(np.isfinite(kappa) & (kappa > 0), kappa, 1.0)}    # 1 in frames with no view
 

@@ -20,7 +20,7 @@ import numpy as np
 
 from .._validation import describe
 from ..exceptions import ProblemError
-from .terms import ObjectiveTerm
+from .terms import ObjectiveTerm, pixel_value
 
 __all__ = ["AlgebraicObjective", "Algebraic", "Reprojection", "Expression", "Smoothness", "LOSSES",
            "resolve_objective", "observation_rows", "project", "pixel_residuals", "pixel_value"]
@@ -386,14 +386,6 @@ class Expression(ObjectiveTerm):
         if self.name:
             return f"Expression({self.name!r})"
         return f"Expression({getattr(self.fn, '__name__', type(self.fn).__name__)})"
-
-
-def pixel_value(problem) -> np.ndarray:
-    """Per frame, the value of ``problem``'s main objective for a 1-pixel error in one average observation,
-    shape (F,): what soft terms are weighed against (Eq. 4's :meth:`~st_opt.Problem.pixel_scale` for an
-    objective term that does not state its own ``pixel_value``)."""
-    own = getattr(problem.objective, "pixel_value", None)
-    return problem.pixel_scale() if own is None else np.asarray(own(problem), dtype=float)
 
 
 #: Coefficients of the finite differences of orders 1, 2, 3 (frames f, f+1, ...).

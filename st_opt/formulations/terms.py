@@ -57,7 +57,7 @@ import numpy as np
 from .._validation import as_float_array, describe
 from ..exceptions import ProblemError
 
-__all__ = ["Term", "ObjectiveTerm", "Compiled", "Parameters"]
+__all__ = ["Term", "ObjectiveTerm", "Compiled", "Parameters", "pixel_value"]
 
 
 class Parameters(SimpleNamespace):
@@ -577,3 +577,11 @@ class ObjectiveTerm(Term):
         """The term up to a constant per frame, computed without cancellation where a subclass knows
         how (``Algebraic`` drops its large constant minimum); line searches compare these."""
         return self.value(joints, shared)
+
+
+def pixel_value(problem) -> np.ndarray:
+    """Per frame, the value of ``problem``'s main objective for a 1-pixel error in one average observation,
+    shape (F,): what soft terms are weighed against (Eq. 4's :meth:`~st_opt.Problem.pixel_scale` for an
+    objective term that does not state its own ``pixel_value``)."""
+    own = getattr(problem.objective, "pixel_value", None)
+    return problem.pixel_scale() if own is None else np.asarray(own(problem), dtype=float)

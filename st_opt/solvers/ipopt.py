@@ -102,14 +102,19 @@ class IpoptSolver(Solver):
         return nlp.solve(problem, start, shared0)
 
 
-def couples_frames(problem) -> bool:
-    """Whether a term of ``problem`` couples its frames (shared variables, or a window of frames)."""
-    return any(t.shared_size() for t in problem.terms) or any(t.window > 1 for t in problem.objective_terms)
+def _window_terms(problem):
+    """The objective terms of several consecutive frames that have at least one window in ``problem``."""
+    return [t for t in problem.objective_terms if 1 < t.window <= problem.n_frames]
+
+
+def _couples_frames(problem) -> bool:
+    """Whether a term of ``problem`` couples its frames (shared variables, or windows of frames)."""
+    return any(t.shared_size() for t in problem.terms) or bool(_window_terms(problem))
 
 
 def compiled_nlp(problem, tol: float, max_iterations: int):
     """The cached compiled NLP for the structure of ``problem``."""
-    sequence = couples_frames(problem)
+    sequence = _couples_frames(problem)
     key = (problem.n_joints, tuple(t.key() for t in problem.objective_terms),
            tuple(c.key() for c in problem.constraints), tol, max_iterations, problem.n_frames if sequence else None)
     with _CACHE_LOCK:
@@ -263,7 +268,7 @@ class _SequenceNLP:
         fun = self.fun = _FrameFunctions(problem)
         F, J = problem.n_frames, problem.n_joints
         n, s, m, n_p = 3 * J, fun.n_shared, fun.n_g, int(fun.p.shape[0])
-        self.windows = [t for t in problem.objective_terms if t.window > 1]
+        self.windows = _window_terms(problem)
         frame = _FrameDerivatives(fun)
         sizes = [n_p * F, s, 1]
         for t in self.windows:
@@ -324,11 +329,10 @@ class _SequenceNLP:
         lo, hi = self.fun.bounds(problem, rows)
         shared0 = np.zeros(0) if shared0 is None else np.asarray(shared0, dtype=float)
         parts = [P.ravel(), shared0, fscale[:1]]
-        for t in problem.objective_terms:
-            if t.window > 1:
-                mask = np.zeros(F - t.window + 1)
-                mask[t.window_starts()] = 1.0
-                parts += [t.frame_parameters().ravel(), t.shared_parameters(), mask]
+        for t in _window_terms(problem):
+            mask = np.zeros(F - t.window + 1)
+            mask[t.window_starts()] = 1.0
+            parts += [t.frame_parameters().ravel(), t.shared_parameters(), mask]
         with self._lock:
             try:
                 sol = self.solver(x0=np.concatenate([np.zeros(3 * J * F), np.ones(len(shared0))]),

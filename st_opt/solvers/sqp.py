@@ -71,9 +71,12 @@ makes the steps exact enough for the tight KKT tolerances. (A zero row with boun
 appended to every QP so that OSQP always polishes: without an active row it skips polishing.)
 
 Frames are independent QP sequences, evaluated together with numpy (one OSQP solve per frame
-and iteration). With ``SharedLengths`` the whole sequence is one problem: the QP has every
-frame's joints and the shared lengths, block-sparse (a block per frame plus the lengths), and
-one line search. Frames with no joint seen by two views are not iterated on (the shared
+and iteration). With ``SharedLengths`` or a temporal term (``Smoothness``, an objective term of
+several consecutive frames) the whole sequence is one problem: the QP has every frame's joints
+and the shared lengths, block-sparse (a block per frame, the lengths' border, and the temporal
+term's bands coupling frame f with f + d), and one line search. With bands, positive
+definiteness of the QP Hessian is checked by a sparse LDL^T factorisation (SuperLU with
+symmetric, diagonal pivoting) of the whole matrix. Frames with no joint seen by two views are not iterated on (the shared
 diagnostics flag them ``DEGENERATE``).
 
 Stopping
@@ -288,8 +291,9 @@ class _Model:
 
     @property
     def window(self) -> int:
-        """The most consecutive frames a term of the objective couples (1: frames are independent)."""
-        return max(t.window for t in self.objective_terms)
+        """The most consecutive frames a term of the objective couples, among those with a window in the
+        problem (1: frames are independent)."""
+        return max(t.window for t in self.objective_terms if t.window <= self.problem.n_frames)
 
     def band_patterns(self) -> list:
         """Structural non-zeros of the Hessian's blocks coupling frame f with frame f + d, for d = 1 ..
@@ -798,7 +802,6 @@ class _Sequence:
             extras["shared_lengths"] = sh
         return SolverOutput(joints=X, status=Status.array(st, F), iterations=np.full(F, it), multipliers=mu,
                             kkt_multipliers=True, extras=extras, notices=notices)
-
 
     def _values(self, B, C, D, bands):
         """The QP Hessian's upper-triangle values in the order of its pattern."""
