@@ -141,8 +141,10 @@ def _solve_excluding(problem, solver, opts, threads, robust, executor, chunk_fra
         if not frames.size:
             break
         excluded |= new
-        result, again, notices = _resolve_frames(result, base.drop_observations(excluded), frames, solver, opts,
-                                                 threads)
+        result, again, fresh = _resolve_frames(result, base.drop_observations(excluded), frames, solver, opts,
+                                               threads)
+        resolved = np.arange(problem.n_frames) if again is result else frames
+        notices = _without_frames(notices, resolved) + fresh      # what is said of a frame: its last solve
         elapsed += again.solve_time
         rounds += 1
     if excluded.any():
@@ -155,6 +157,17 @@ def _solve_excluding(problem, solver, opts, threads, robust, executor, chunk_fra
     result.extras.update({"excluded_views": excluded if problem.batched else excluded[0],
                           "exclusion_threshold": float(threshold), "exclusion_rounds": rounds})
     return result if problem.batched else result.squeezed()
+
+
+def _without_frames(notices, frames) -> list:
+    """The notices with ``frames`` taken out of them (and those left with no frame dropped)."""
+    out = []
+    for n in notices:
+        keep = ~np.isin(n.frames, frames)
+        if keep.any():
+            labels = tuple(label for label, k in zip(n.labels, keep) if k) if n.labels else ()
+            out.append(Notice(n.message, n.frames[keep], n.category, labels))
+    return out
 
 
 def _couples_frames(problem) -> str | None:
