@@ -121,3 +121,19 @@ def test_the_rule_only_touches_the_frames_it_places(scene):
     assert res.extras["single_view_rule"].tolist() == [f % 2 == 0 for f in range(12)]
     full = _solve(p.subset(np.arange(1, 12, 2)))
     assert np.abs(res.joints[1::2] - full.joints).max() < 1e-9
+
+
+def test_frames_the_rule_cannot_finish_join_one_exact_solve():
+    """When ST on the well-observed part misses the lengths (here: a max_violation no SCA result meets, on
+    noisy data), the frame is left to newton with the others, on the whole problem; with fallback='none'
+    it keeps the rule's placement, flagged 'inaccurate'."""
+    sc = st_opt.synthetic.scene(4, "round", 6.0, 6, seed=5)
+    w = np.ones(sc.keypoints.shape[:-1])
+    w[:, 1:, sc.skeleton.joint_index("LWrist")] = 0.0
+    p = st_opt.Problem(sc.skeleton, sc.projections, sc.keypoints, w, sc.bone_lengths)
+    strict = _solve(p, max_violation=1e-12)
+    assert not strict.extras["single_view_rule"].any() and strict.extras["fallback"].all()
+    assert np.abs(strict.joints - _solve(p, "newton").joints).max() < 1e-9
+    kept = _solve(p, max_violation=1e-12, fallback="none")
+    assert kept.extras["single_view_rule"].all() and not kept.extras["fallback"].any()
+    assert all(s == Status.INACCURATE for s in kept.status)

@@ -156,13 +156,19 @@ class StructuralTriangulation(Solver):
         # singular and the linearisation behind Eq. (14) is not valid: those frames go to the exact solver.
         determined = problem.determined_joints()
         ill = (problem.joint_conditioning() < problem.ILL_CONDITIONED) & determined
-        rule = separable_frames(problem) & ~ill.any(axis=1)          # placed by the single-view rule (below)
+        rule = separable_frames(problem) & ~ill.any(axis=1)          # placed by the single-view rule
+        if rule.any():
+            # ST alone on the well-observed part; frames it cannot solve there join the others that go to the
+            # exact solver below, in one call (newton's cost is per call as much as per frame)
+            placed = self._place(problem, rule, joints, relative, dict(
+                n_steps=n_steps, interpolation=interpolation, fallback="none", max_violation=max_violation))
+            if fallback == "newton":
+                rule[placed["frames"][~placed["solved"]]] = False
+                placed = {k: (v[rule[placed["frames"]]] if k != "notices" else v) for k, v in placed.items()}
+                placed["notices"] = [n for n in (_only(n, placed["frames"]) for n in placed["notices"]) if n]
         singular = (~determined.all(axis=1) | ill.any(axis=1)) & ~rule
         diverged |= singular & determined.any(axis=1)
-        if rule.any():
-            diverged &= ~rule
-            placed = self._place(problem, rule, joints, relative, dict(
-                n_steps=n_steps, interpolation=interpolation, fallback=fallback, max_violation=max_violation))
+        diverged &= ~rule
         # The result is compared with the lengths it was given: a frame that still misses a bone by more
         # than max_violation of its length is not a solution, however smoothly SCA got there.
         missed = ~diverged & (relative > max_violation) & ~rule
@@ -236,7 +242,17 @@ class StructuralTriangulation(Solver):
             multipliers[rows[:, None], np.asarray(sub_bones, dtype=np.intp)[None, :]] = out.multipliers
             used[rows] = out.extras["fallback"]
             notices += [n.remapped(idx[rows]) for n in out.notices]
-        return {"status": status, "multipliers": multipliers, "fallback": used, "notices": notices}
+        return {"frames": idx, "status": status, "multipliers": multipliers, "fallback": used, "notices": notices,
+                "solved": np.array([st is Status.SOLVED for st in status], dtype=bool)}
+
+
+def _only(notice, frames):
+    """``notice`` restricted to ``frames``, or None when it concerns none of them."""
+    keep = np.isin(notice.frames, frames)
+    if not keep.any():
+        return None
+    labels = tuple(label for label, k in zip(notice.labels, keep) if k) if notice.labels else ()
+    return Notice(notice.message, notice.frames[keep], notice.category, labels)
 
 
 def _diverged(violation: np.ndarray) -> np.ndarray:
