@@ -227,3 +227,32 @@ def test_a_frame_or_subset_with_no_whole_window_solves_without_the_term(smooth, 
     for part, reference in ((problem.frame(3), plain.frame(3)), (problem.subset([2, 3]), plain.subset([2, 3]))):
         a, b = st_opt.solve(part, method), st_opt.solve(reference, method)
         assert a.success and np.abs(a.joints - b.joints).max() < 1e-6       # both at their KKT tolerances
+
+
+def test_a_window_term_of_your_own(smooth):
+    """The mechanism is general: a subclass with window = 2 (here the speed of one wrist only, its weight a
+    per-frame parameter) reaches ipopt and sqp and the diagnostics like Smoothness; the two solvers agree
+    to their tolerances and the wrist's trajectory gets slower than without the term."""
+    import casadi as ca
+    from st_opt.objectives import ObjectiveTerm
+
+    wrist = smooth.skeleton.joint_index("RWrist")
+
+    class WristSpeed(ObjectiveTerm):
+        window = 2
+
+        def _declare(self, problem):
+            return {"frame_params": {"w": np.full(problem.n_frames, 1e6)}}
+
+        def expression(self, X, p):
+            return p.w[0] * ca.sumsqr(X[1][wrist, :] - X[0][wrist, :])
+
+    L = smooth.bone_lengths[0]
+    problem = st_opt.Problem(smooth.skeleton, smooth.projections, smooth.keypoints, bone_lengths=L,
+                             constraints=[WristSpeed()])
+    a, b = st_opt.solve(problem, "ipopt"), st_opt.solve(problem, "sqp")
+    assert a.success and b.success and np.abs(a.joints - b.joints).max() < 1e-4
+    assert a.kkt.stationarity.max() < 1e-6
+    plain = st_opt.solve(st_opt.Problem(smooth.skeleton, smooth.projections, smooth.keypoints, bone_lengths=L), "ipopt")
+    speed = lambda J: np.linalg.norm(np.diff(J[:, wrist], axis=0), axis=-1).sum()
+    assert speed(a.joints) < speed(plain.joints)
