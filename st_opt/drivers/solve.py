@@ -32,7 +32,7 @@ DEFAULT_CHUNK_FRAMES = 2000
 
 
 def solve(problem, method: str = "st", threads: int | None = None, robust=None, executor=None,
-          chunk_frames: int | None = None, progress=None, **options) -> Result:
+          chunk_frames: int | None = None, progress=None, exclude_views=None, **options) -> Result:
     """Solve ``problem`` with ``method``.
 
     Parameters
@@ -54,6 +54,12 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
         Frames per chunk (default 2000 when ``executor`` or ``progress`` is given, else one chunk).
     progress : callable, optional
         Called as ``progress(done_frames, total_frames)`` after each chunk.
+    exclude_views : float, optional
+        Camera exclusion, Pose2Sim's with the bones kept (:func:`st_opt.robust.exclusion_mask`): after
+        the first solve, the views of a joint whose re-projection error stays above this many pixels are
+        dropped (each joint keeps its best view) and the frames re-solved. Make the first solve robust
+        (a robust loss such as ``Reprojection(loss="huber")``, or ``robust=``), so that the outliers do
+        not drag it. The dropped observations are ``extras["excluded_views"]`` (F, C, J).
     **options
         Method options; an unknown option raises :class:`~st_opt.UnsupportedError`.
 
@@ -72,6 +78,9 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
     solver = get_solver(method)
     solver.check(problem)
     opts = solver.options(options)
+    if exclude_views is not None:
+        return _solve_excluding(problem, solver, opts, threads, robust, executor, chunk_frames, progress,
+                                exclude_views)
     if robust is not None and robust is not False:
         if executor is not None or chunk_frames is not None or progress is not None:
             raise UnsupportedError("robust: robust solving runs in this process, in one piece; expected no "
@@ -114,11 +123,73 @@ def _solve_robust(problem, solver, opts, threads, threshold=None, iterations: in
     return result
 
 
+def _solve_excluding(problem, solver, opts, threads, robust, executor, chunk_frames, progress, threshold) -> Result:
+    """Camera exclusion: a first solve; then, while some joint has a view whose re-projection error is above
+    ``threshold`` pixels, its worst such view is dropped and the frames re-solved
+    (:func:`st_opt.robust.exclusion_mask`)."""
+    from ..robust import check_threshold, exclusion_mask
+    check_threshold(threshold, "exclude_views")
+    batched = problem if problem.batched else problem.subset(slice(None))
+    result = solve(batched, solver.name, threads=threads, robust=robust, executor=executor,
+                   chunk_frames=chunk_frames, progress=progress, **opts)
+    base = batched.drop_observations(~result.extras["inliers"]) if "inliers" in result.extras else batched
+    excluded = np.zeros(base.confidences.shape, dtype=bool)
+    elapsed, notices, rounds = result.solve_time, [], 0
+    for _ in range(max(problem.n_cameras - 1, 1)):       # at most one view per joint and round
+        new = exclusion_mask(base.drop_observations(excluded), result.joints, threshold)
+        frames = np.flatnonzero(new.any(axis=(1, 2)))
+        if not frames.size:
+            break
+        excluded |= new
+        result, again, fresh = _resolve_frames(result, base.drop_observations(excluded), frames, solver, opts,
+                                               threads)
+        resolved = np.arange(problem.n_frames) if again is result else frames
+        notices = _without_frames(notices, resolved) + fresh      # what is said of a frame: its last solve
+        elapsed += again.solve_time
+        rounds += 1
+    if excluded.any():
+        notices.append(Notice(f"method {solver.name!r}: {{count}} frame(s) had views whose re-projection error stayed "
+                              f"above {float(threshold):g} px (frames {{frames}}); they were re-solved without "
+                              f"{int(excluded.sum())} of {int((base.confidences > 0).sum())} observations "
+                              f"(Result.extras['excluded_views'])", np.flatnonzero(excluded.any(axis=(1, 2)))))
+    emit(notices, problem.n_frames)
+    result.solve_time = elapsed
+    result.extras.update({"excluded_views": excluded if problem.batched else excluded[0],
+                          "exclusion_threshold": float(threshold), "exclusion_rounds": rounds})
+    return result if problem.batched else result.squeezed()
+
+
+def _without_frames(notices, frames) -> list:
+    """The notices with ``frames`` taken out of them (and those left with no frame dropped)."""
+    out = []
+    for n in notices:
+        keep = ~np.isin(n.frames, frames)
+        if keep.any():
+            labels = tuple(label for label, k in zip(n.labels, keep) if k) if n.labels else ()
+            out.append(Notice(n.message, n.frames[keep], n.category, labels))
+    return out
+
+
 def _couples_frames(problem) -> str | None:
+    """The name of a term that ties the problem's frames together (shared variables, a window of frames)."""
     for t in problem.terms:
-        if t.shared_size():
+        if t.shared_size() or t.window > 1:
             return type(t).__name__
     return None
+
+
+def _resolve_frames(previous, problem, frames, solver, opts, threads):
+    """Re-solve ``frames`` of ``problem`` (its observations already changed): those frames alone when they
+    are independent (``previous``, the result of every frame, keeps the others), the whole sequence when a
+    term couples them. Returns the new result of every frame, the re-solve's own result (of ``frames``, or
+    of every frame) and its notices (frame numbers of ``problem``)."""
+    retry_notices: list = []
+    if _couples_frames(problem) is None:
+        again = run(problem.subset(frames), solver.name, threads, collect=retry_notices, **opts)
+        return previous.with_frames(frames, again), again, [n.remapped(frames) for n in retry_notices]
+    whole = run(problem, solver.name, threads, collect=retry_notices, **opts)
+    whole.extras = {**{k: v for k, v in previous.extras.items() if k not in whole.extras}, **whole.extras}
+    return whole, whole, retry_notices
 
 
 def _remote(task):
@@ -196,12 +267,12 @@ def _resolve_behind_cameras(problem, solver, opts, threads, res, notices) -> Res
         res.extras["dropped_views"] = dropped
         return res
     dropped[frames] = behind_cameras(problem.subset(frames), res.joints[frames])
-    retry = problem.drop_observations(dropped).subset(frames)
-    retry_notices: list = []
-    again = run(retry, solver.name, threads, collect=retry_notices, **opts)
+    out, again, retry_notices = _resolve_frames(res, problem.drop_observations(dropped), frames, solver, opts,
+                                                threads)
     notices[:] = [n for n in notices if "behind a camera" not in n.message]
-    notices += [n.remapped(frames) for n in retry_notices if "behind a camera" not in n.message]
-    still = (np.asarray(again.joint_status, dtype=str) == JointStatus.BEHIND_CAMERA.value).any(axis=1)
+    notices += [n for n in retry_notices if "behind a camera" not in n.message]
+    behind = np.asarray(out.joint_status, dtype=str)[frames] == JointStatus.BEHIND_CAMERA.value
+    still = behind.any(axis=1)
     if still.any():
         notices.append(Notice(f"method {solver.name!r}: {{count}} frame(s) still place a joint behind a camera that "
                               f"observes it after the offending views were dropped (frames {{frames}}); they are "
@@ -209,7 +280,6 @@ def _resolve_behind_cameras(problem, solver, opts, threads, res, notices) -> Res
     notices.append(Notice(f"method {solver.name!r}: {{count}} frame(s) had joints behind a camera that observes them "
                           f"(frames {{frames}}); they were re-solved without those views (Result.extras"
                           f"['dropped_views']) and the joints are flagged 'behind_camera'", frames))
-    out = res.with_frames(frames, again)
     js = np.array(out.joint_status, dtype=object)
     js[frames] = np.where(dropped[frames].any(axis=1), JointStatus.BEHIND_CAMERA.value, js[frames])
     out.joint_status = js.astype(str)

@@ -26,7 +26,7 @@ import numpy as np
 
 from .._validation import as_float_array, check_finite, describe
 from ..exceptions import ProblemError
-from .terms import ObjectiveTerm, Term
+from .terms import ObjectiveTerm, Term, pixel_value
 
 __all__ = ["Constraint", "Expression", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior"]
 
@@ -253,6 +253,8 @@ class SharedLengths(Constraint):
     with the lengths :math:`\ell \in \mathbb{R}^{J-1}` as variables shared by all
     frames (``shared``). The hard, exact counterpart of aniposelib's soft length
     penalty. Needs a batched problem with at least two frames and ``bone_lengths=None``.
+    Only :math:`\ell_j^2` enters, so a solver may return a negative :math:`\ell_j`: the length
+    is :math:`|\ell_j|` (:meth:`lengths`, and the violation is measured against it).
     """
 
     def _declare(self, problem):
@@ -273,7 +275,12 @@ class SharedLengths(Constraint):
 
     def measure(self, X, p):
         import casadi as ca
-        return ca.sqrt(_squared_norms(ca, _bone_vectors(self.skeleton, X))) - p.shared
+        return ca.sqrt(_squared_norms(ca, _bone_vectors(self.skeleton, X))) - ca.fabs(p.shared)
+
+    @staticmethod
+    def lengths(shared) -> np.ndarray:
+        """The bone lengths of the shared variables ``shared`` (J-1,): their absolute values."""
+        return np.abs(np.asarray(shared, dtype=float))
 
     def _lengths(self, joints, shared):
         """The shared lengths; without them, the per-bone median over frames of the joints' lengths."""
@@ -478,7 +485,8 @@ class BoneLengthPrior(ObjectiveTerm):
 
     for recordings where lengths are only roughly known (the paper's Total Capture case).
     :math:`\kappa` is the objective's value for a 1-pixel error in one average
-    observation (``Problem.pixel_scale()``), so that a length off by
+    observation (:func:`st_opt.formulations.terms.pixel_value`: ``Problem.pixel_scale()`` for Eq. 4,
+    the mean confidence for the pixel objective), so that a length off by
     :math:`\sigma_j` costs as much as one pixel of re-projection error in one view.
 
     Parameters
@@ -514,7 +522,7 @@ class BoneLengthPrior(ObjectiveTerm):
         return {"frame_params": {"lengths": mu}, "params": {"sigma": np.array(sigma)}}
 
     def _observation_data(self, problem):
-        kappa = problem.pixel_scale()
+        kappa = pixel_value(problem)
         return {"kappa": np.where(np.isfinite(kappa) & (kappa > 0), kappa, 1.0)}    # 1 in frames with no view
 
     def _after_bind(self, problem):
