@@ -22,12 +22,6 @@ from .result import KKT
 __all__ = ["objective_floor", "objective_value", "reprojection_error", "kkt", "least_squares_multipliers"]
 
 
-def _located(joints: np.ndarray):
-    """Joints with NaN replaced by 0, and the (F, J) mask of the finite ones."""
-    finite = np.all(np.isfinite(joints), axis=-1)
-    return np.where(finite[..., None], joints, 0.0), finite
-
-
 def objective_floor(problem, joints: np.ndarray | None = None) -> np.ndarray:
     """Per frame, the value of Eq. (4) for an error of 1e-3 pixel in every observation, at ``joints``
     (default: the per-joint least-squares points; frames of NaN joints fall back to those): the
@@ -56,19 +50,12 @@ def reprojection_error(problem, joints: np.ndarray) -> np.ndarray:
 
 
 def objective_and_reprojection(problem, joints: np.ndarray):
-    """Both of the above from one projection of the joints: ``(objective, reprojection_error)``."""
-    from .formulations.objectives import _homogeneous_projections
-    X, finite = _located(joints)
-    h = _homogeneous_projections(problem.projections, X)                    # (F, C, J, 3)
-    x = problem.keypoints
-    w = problem.confidences * finite[:, None, :]
-    r = x * h[..., 2:3] - h[..., :2]                                        # algebraic residuals, Eq. (4)
-    objective = np.where(finite.any(axis=1), np.einsum("fcj,fcjr,fcjr->f", w, r, r), np.nan)
-    seen = (problem.confidences > 0) & finite[:, None, :]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d = np.sqrt(np.einsum("fcjr,fcjr->fcj", r, r)) / np.abs(h[..., 2])  # pixels: |r| / depth
-        reproj = np.where(seen, d, 0.0).sum(axis=(1, 2)) / seen.sum(axis=(1, 2))
-    return objective, reproj
+    """Both of the above from one projection of the joints: ``(objective, reprojection_error)``
+    (compiled, frame by frame: :func:`st_opt._kernels.objective_and_reprojection`)."""
+    from . import _kernels
+    fm = _kernels.frame_major
+    return _kernels.objective_and_reprojection(fm(problem.projections), fm(problem.keypoints),
+                                               fm(problem.confidences), np.ascontiguousarray(joints, dtype=float))
 
 
 def least_squares_multipliers(b: np.ndarray, grad: np.ndarray) -> np.ndarray:
@@ -100,31 +87,29 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shar
     if constraint is None:
         feas = np.zeros(problem.n_frames)
         return KKT(feas, {"stationarity": lambda: _unconstrained_stationarity(problem, joints)}, "none")
-    feas = constraint.violation(joints)
+    from . import _kernels
+    tree = _kernels.tree(problem.skeleton)
+    X = np.ascontiguousarray(joints, dtype=float)
+    feas = _kernels.bone_length_violation(X, _kernels.frame_major(constraint.lengths), tree.child, tree.parent)
     state = {}
 
-    def gradient():
-        if "grad" not in state:
-            b = problem.skeleton.bone_vectors(joints)
-            state["b"], state["grad"] = b, problem.reduced.gradient(b)
-        return state["b"], state["grad"]
+    def residuals():
+        # Compiled, frame by frame: the reduced gradient through the tree, least-squares multipliers,
+        # the stationarity of the bones and of the root (d f / d root = 2 sum_i H_i (X_i - X_hat_i)).
+        if "stat" not in state:
+            red = problem.reduced
+            given = multipliers is not None
+            lam_in = np.ascontiguousarray(multipliers, dtype=float) if given else np.zeros((len(X), tree.child.size))
+            state["stat"], state["lam"] = _kernels.bone_kkt(
+                red.H, red.root_hessian_inv, red.joint_minimisers, red.b0, X, lam_in, given, tree.child,
+                tree.parent, tree.order, tree.up, tree.joint_bone)
+        return state["stat"], state["lam"]
 
     def lam():
-        if multipliers is not None:
-            return multipliers
-        if "lam" not in state:
-            state["lam"] = least_squares_multipliers(*gradient())
-        return state["lam"]
+        return multipliers if multipliers is not None else residuals()[1]
 
     def stationarity():
-        b, grad = gradient()
-        r = grad + 2.0 * lam()[..., None] * b
-        scale = _gradient_scale(problem, grad)
-        # The reduced gradient assumes the optimal root; check the root too (a solver could return
-        # good bones at a wrong place): d f / d root = 2 sum_i H_i (X_i - X_hat_i) = 0.
-        red = problem.reduced
-        root = 2.0 * np.einsum("fjab,fjb->fa", red.H, joints - red.joint_minimisers)
-        return np.maximum(np.max(np.abs(r), axis=(1, 2)), np.max(np.abs(root), axis=1)) / scale
+        return residuals()[0]
 
     compute = {"stationarity": stationarity, "multipliers": lam,
                "min_eig": lambda: min_eigenvalue(problem.reduced.A, lam())}
@@ -227,13 +212,6 @@ def _unconstrained_stationarity(problem, joints):
     grad = red.gradient(problem.skeleton.bone_vectors(joints))
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.max(np.abs(grad), axis=(1, 2)) / np.max(np.abs(red.beta), axis=(1, 2))
-
-
-def _gradient_scale(problem, grad):
-    """``||grad f||_inf``, floored at 1e-6 of ``||beta||_inf`` (the gradient at zero-length bones) so
-    that noise-free data, whose optimum has a vanishing gradient, do not divide rounding by rounding."""
-    floor = 1e-6 * np.max(np.abs(problem.reduced.beta), axis=(1, 2))
-    return np.maximum(np.max(np.abs(grad), axis=(1, 2)), np.maximum(floor, np.finfo(float).tiny))
 
 
 def min_eigenvalue(A: np.ndarray, multipliers: np.ndarray) -> np.ndarray:

@@ -16,6 +16,8 @@ objective separates over joints into 4x4 quadratic forms, the *normal blocks*.
 
 from __future__ import annotations
 
+from functools import cached_property
+
 import numpy as np
 
 __all__ = ["AlgebraicObjective", "observation_rows", "project", "pixel_residuals"]
@@ -49,24 +51,14 @@ def _homogeneous_projections(projections: np.ndarray, joints: np.ndarray) -> np.
 def _normal_blocks(projections: np.ndarray, keypoints: np.ndarray, confidences: np.ndarray) -> np.ndarray:
     r"""The 4x4 normal blocks :math:`N_i` of every frame and joint, shape (F, J, 4, 4).
 
-    Expanding the two rows of an observation gives
-    :math:`r_u^T r_u + r_v^T r_v = (u^2+v^2) p_3 p_3^T - u (p_3 p_1^T + p_1 p_3^T)
-    - v (p_3 p_2^T + p_2 p_3^T) + p_1 p_1^T + p_2 p_2^T`, four camera-only
-    matrices weighted by keypoint-only coefficients: one matrix product per batch.
+    :math:`N_i = \sum_k w_{ik} (r_u r_u^T + r_v r_v^T)` with the two rows
+    :math:`r_u = u\,p_3 - p_1`, :math:`r_v = v\,p_3 - p_2` of each observation, frame by frame in
+    compiled code (:func:`st_opt._kernels.normal_blocks`); cameras, keypoints or confidences
+    shared by all frames are read once.
     """
-    F, C, J, _ = keypoints.shape
-    shared = projections.strides[0] == 0          # cameras shared by all frames (a broadcast view)
-    P = projections[:1] if shared else projections
-    p1, p2, p3 = P[..., 0, :], P[..., 1, :], P[..., 2, :]
-    outer = lambda a, b: a[..., :, None] * b[..., None, :]
-    basis = np.stack([outer(p3, p3), -(outer(p3, p1) + outer(p1, p3)), -(outer(p3, p2) + outer(p2, p3)),
-                      outer(p1, p1) + outer(p2, p2)], axis=-3)            # (F, C, 4, 4, 4)
-    u, v = keypoints[..., 0], keypoints[..., 1]
-    coeff = np.stack([confidences * (u * u + v * v), confidences * u, confidences * v, confidences], axis=-1)
-    coeff = coeff.transpose(0, 2, 1, 3).reshape(F, J, 4 * C)               # (F, J, 4C)
-    if shared:                             # one (F*J, 4C) @ (4C, 16) product
-        return (coeff.reshape(F * J, 4 * C) @ basis[0].reshape(4 * C, 16)).reshape(F, J, 4, 4)
-    return np.matmul(coeff, basis.reshape(F, 4 * C, 16)).reshape(F, J, 4, 4)
+    from .. import _kernels
+    return _kernels.normal_blocks(_kernels.frame_major(projections), _kernels.frame_major(keypoints),
+                                  _kernels.frame_major(confidences))
 
 
 def project(projections: np.ndarray, joints: np.ndarray) -> np.ndarray:
@@ -104,7 +96,7 @@ class AlgebraicObjective:
     ----------
     normal : ndarray, shape (F, J, 4, 4)
         :math:`N_i = \sum_k w_{ik} \, r_{ik}^T r_{ik}`, so that
-        :math:`f(X) = \sum_i \tilde X_i^T N_i \tilde X_i`.
+        :math:`f(X) = \sum_i \tilde X_i^T N_i \tilde X_i` (computed on first access).
     hessian_blocks : ndarray, shape (F, J, 3, 3)
         :math:`H_i`, the top-left 3x3 block of :math:`N_i`; f is
         :math:`\sum_i X_i^T H_i X_i + 2 g_i^T X_i + c_i`.
@@ -116,9 +108,18 @@ class AlgebraicObjective:
         self.projections = projections
         self.keypoints = keypoints
         self.confidences = confidences
-        self.normal = _normal_blocks(projections, keypoints, confidences)
-        self.hessian_blocks = self.normal[..., :3, :3]
-        self.linear_terms = self.normal[..., :3, 3]
+
+    @cached_property
+    def normal(self) -> np.ndarray:
+        return _normal_blocks(self.projections, self.keypoints, self.confidences)
+
+    @property
+    def hessian_blocks(self) -> np.ndarray:
+        return self.normal[..., :3, :3]
+
+    @property
+    def linear_terms(self) -> np.ndarray:
+        return self.normal[..., :3, 3]
 
     def residuals(self, joints: np.ndarray) -> np.ndarray:
         """Algebraic residuals :math:`x_{ik} (p_k^T \\tilde X_i) - P_k^u \\tilde X_i`, shape (F, C, J, 2), unweighted."""
@@ -126,9 +127,12 @@ class AlgebraicObjective:
         return self.keypoints * h[..., 2:3] - h[..., :2]
 
     def value(self, joints: np.ndarray) -> np.ndarray:
-        """Objective per frame, shape (F,), in pixel^2 x (projective scale)^2."""
-        r = self.residuals(joints)
-        return np.einsum("fcj,fcj->f", self.confidences, np.einsum("fcjr,fcjr->fcj", r, r))
+        """Objective per frame, shape (F,), in pixel^2 x (projective scale)^2 (compiled,
+        :func:`st_opt._kernels.algebraic_objective`; non-finite joints give NaN)."""
+        from .. import _kernels
+        fm = _kernels.frame_major
+        return _kernels.algebraic_objective(fm(self.projections), fm(self.keypoints), fm(self.confidences),
+                                            np.ascontiguousarray(joints, dtype=float))
 
     def per_joint_minimisers_or_zero(self) -> np.ndarray:
         """Per-joint minimisers where a joint's block is invertible (two or more views), else 0."""

@@ -209,13 +209,9 @@ class Problem:
 
     @cached_property
     def _conditioning(self) -> np.ndarray:
-        from .._linalg import det3
-        H = self.objective.hessian_blocks
-        det = det3(H)
-        mean = np.einsum("fjaa->fj", H) / 3.0
-        with np.errstate(invalid="ignore", divide="ignore"):
-            ratio = np.where(mean > 0, det / mean**3, 0.0)
-        return np.where(self.view_counts() >= 2, np.clip(ratio, 0.0, 1.0), 0.0)
+        from .. import _kernels        # compiled, frame by frame, without storing the normal blocks
+        fm = _kernels.frame_major
+        return _kernels.joint_conditioning(fm(self.projections), fm(self.keypoints), fm(self.confidences))
 
     def determined_joints(self) -> np.ndarray:
         """Joints that at least two views observe, shape (F, J) bool (Property 1)."""

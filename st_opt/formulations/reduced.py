@@ -52,10 +52,16 @@ __all__ = ["ReducedQuadratic"]
 class ReducedQuadratic:
     """Eq. (8) for every frame of a problem, with its tree-structured operators.
 
+    The per-frame arrays are computed in compiled code, frame by frame
+    (:func:`st_opt._kernels.reduced_form`), so a frame's numbers do not depend on its batch.
+
     Parameters
     ----------
     skeleton : Skeleton
     objective : AlgebraicObjective
+    determined : ndarray, shape (F, J), optional
+        ``Problem.determined_joints()``; when given, joints that fewer than two views observe
+        get the weak prior of the module notes (frames whose joints are all determined are unchanged).
 
     Attributes
     ----------
@@ -69,21 +75,30 @@ class ReducedQuadratic:
     PRIOR_WEIGHT = 1e-6
 
     def __init__(self, skeleton: Skeleton, objective: AlgebraicObjective, determined: np.ndarray | None = None):
+        from .. import _kernels
         self.skeleton = skeleton
         self.objective = objective
-        H, g = objective.hessian_blocks, objective.linear_terms
+        self._tree = _kernels.tree(skeleton)
+        fm = _kernels.frame_major
+        (self.H, self.H_inv, self.joint_minimisers, self.root_hessian, self.root_hessian_inv, self.b0,
+         prior, under) = _kernels.reduced_form(fm(objective.projections), fm(objective.keypoints),
+                                               fm(objective.confidences), self._tree.child, self._tree.parent,
+                                               determined is not None, self.PRIOR_WEIGHT)
         self._prior = None          # (mu (F, 1), centre (F, 3), mask (F, J)) of the weak prior
         if determined is not None and not determined.all():
-            H, g, self._prior = _regularise(H, g, determined, self.PRIOR_WEIGHT)
-        self.H = H
-        self.H_inv = inv3(H)
-        self._half_H_inv = 0.5 * self.H_inv
-        self.joint_minimisers = -np.einsum("fjab,fjb->fja", self.H_inv, g)
-        self._S = skeleton.incidence()            # (J-1, J)
-        self._R = skeleton.paths()                # (J, J-1)
-        self.root_hessian = H.sum(axis=1)         # (F, 3, 3), sum_i H_i
-        self.root_hessian_inv = inv3(self.root_hessian)
-        self.b0 = self.skeleton.bone_vectors(self.joint_minimisers)
+            self._prior = (prior[:, :1], prior[:, 1:], under)
+
+    @property
+    def _half_H_inv(self) -> np.ndarray:
+        return 0.5 * self.H_inv
+
+    @cached_property
+    def _S(self) -> np.ndarray:
+        return self.skeleton.incidence()          # (J-1, J)
+
+    @cached_property
+    def _R(self) -> np.ndarray:
+        return self.skeleton.paths()              # (J, J-1)
 
     @cached_property
     def minimum(self) -> np.ndarray:
@@ -126,6 +141,14 @@ class ReducedQuadratic:
         r = -np.matmul(self.root_hessian_inv, HX.sum(axis=1))                   # (F, 3, k)
         HX += np.matmul(self.H, r[:, None])
         return 2.0 * np.matmul(self._R.T, HX.reshape(F, -1, 3 * k)).reshape(F, nb, 3, k)
+
+    def _apply_one(self, v: np.ndarray) -> np.ndarray:
+        """:math:`A v` for one bone-vector stack per frame, (F, J-1, 3), along the tree (compiled:
+        :func:`st_opt._kernels.tree_hessian_apply`)."""
+        from .. import _kernels
+        t = self._tree
+        return _kernels.tree_hessian_apply(self.H, self.root_hessian_inv, np.ascontiguousarray(v, dtype=float),
+                                           t.order, t.up, t.joint_bone)
 
     def _dense(self, apply, n_frames: int | None = None) -> np.ndarray:
         n = 3 * self.n_bones
@@ -170,7 +193,7 @@ class ReducedQuadratic:
     @cached_property
     def beta(self) -> np.ndarray:
         """:math:`\\beta = A b_0`, shape (F, J-1, 3)."""
-        return self.A_apply(self.b0[..., None])[..., 0]
+        return self._apply_one(self.b0)
 
     @cached_property
     def d(self) -> np.ndarray:
@@ -180,13 +203,15 @@ class ReducedQuadratic:
     # -- values ------------------------------------------------------------------------
     def root(self, b: np.ndarray) -> np.ndarray:
         """The optimal root position for bone vectors b (Eq. 7), shape (F, 3)."""
-        X = np.matmul(self._R, b)                                            # (F, J, 3), root at 0
-        resid = self.joint_minimisers - X
-        return np.einsum("fab,fb->fa", self.root_hessian_inv, np.einsum("fjab,fjb->fa", self.H, resid))
+        return self.joints(b)[:, self.skeleton.root]
 
     def joints(self, b: np.ndarray) -> np.ndarray:
-        """Joint positions for bone vectors b, with the optimal root: shape (F, J, 3)."""
-        return self.root(b)[:, None, :] + np.matmul(self._R, b)
+        """Joint positions for bone vectors b, with the optimal root: shape (F, J, 3) (compiled:
+        :func:`st_opt._kernels.joints_from_bones`)."""
+        from .. import _kernels
+        t = self._tree
+        return _kernels.joints_from_bones(self.joint_minimisers, self.H, self.root_hessian_inv,
+                                          np.ascontiguousarray(b, dtype=float), t.order, t.up, t.joint_bone)
 
     def value(self, b: np.ndarray) -> np.ndarray:
         """f(b) of Eq. (8) per frame, shape (F,), evaluated stably in joint coordinates."""
@@ -195,36 +220,7 @@ class ReducedQuadratic:
 
     def gradient(self, b: np.ndarray) -> np.ndarray:
         """:math:`A b - \\beta`, shape (F, J-1, 3)."""
-        return self.A_apply((b - self.b0)[..., None])[..., 0]
-
-
-def _regularise(H, g, determined, weight):
-    """Add the weak prior of the module notes to joints not ``determined`` (F, J) by the data.
-
-    Returns the regularised H and g and the prior's (mu, centre, mask) for evaluating it.
-    """
-    F, J = determined.shape
-    H = np.array(H)
-    g = np.array(g)
-    det = determined.astype(float)
-    n_det = det.sum(axis=1)
-    trace = np.einsum("fjaa->fj", H) / 3.0
-    with np.errstate(invalid="ignore", divide="ignore"):
-        scale = np.where(n_det > 0, (trace * det).sum(axis=1) / n_det, trace.mean(axis=1))
-    scale = np.where(scale > 0, scale, 1.0)
-    mu = weight * scale                                                   # (F,)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        X = -np.einsum("fjab,fjb->fja", inv3(H), g)                   # singular blocks give non-finite points
-    usable = determined & np.all(np.isfinite(X), axis=-1)
-    X = np.where(usable[..., None], X, 0.0)
-    det, n_det = usable.astype(float), usable.sum(axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        c = np.where(n_det[:, None] > 0, np.einsum("fj,fja->fa", det, X) / n_det[:, None], 0.0)
-    under = ~determined
-    m = mu[:, None] * under                                               # (F, J)
-    H[..., [0, 1, 2], [0, 1, 2]] += m[..., None]
-    g -= m[..., None] * c[:, None, :]
-    return H, g, (mu[:, None], c, under.astype(float))
+        return self._apply_one(np.asarray(b, dtype=float) - self.b0)
 
 
 class TreeFactorization:

@@ -23,8 +23,16 @@ SCA (Algorithm 1) reaches the target lengths in ``n_steps`` steps. Step i
   :math:`\ell^2 = (\|b\|^2 (N-i-1) + L^2) / (N-i)`.
 
 As in the official code, each step's multipliers use the current
-approximation :math:`T^{(i-1)}` (not :math:`T^{(0)} = A^{-1}`). The first T is
-:math:`A^{-1}` from its tree-sparse closed form; later ones are dense per frame.
+approximation :math:`T^{(i-1)}` (not :math:`T^{(0)} = A^{-1}`).
+
+Every step runs through the tree, frame by frame in compiled code
+(:func:`st_opt._kernels.structural_triangulation`): :math:`T^{(0)} = \tfrac12 S H^{-1} S^T`
+is block-diagonal in joint coordinates, an update only couples joints one more step apart
+along the tree (:math:`K^{(q+1)} = K^{(q)} - 2 K^{(q)} (S^T\Lambda_q S) K^{(q)}`), the products
+run over that sparsity, and the (J-1)-square system of Eq. (14) is solved by a sparse
+Cholesky factorisation in a fill-reducing order (LU with pivoting where it is not positive
+definite). No dense 3(J-1) matrix is formed; the coupling only fills in after
+:math:`\log_2` (tree diameter) steps, where the sparse and the dense work agree.
 """
 
 from __future__ import annotations
@@ -38,43 +46,6 @@ from ..result import SolverOutput, Status
 from .base import Solver, get_solver, register
 
 __all__ = ["StructuralTriangulation"]
-
-_CHUNK = 256   # frames per dense block: small enough to stay in cache (256 * 48 * 48 * 8 B = 4.7 MB)
-
-
-def solve_small_systems(M: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """Solve ``M x = r`` for a stack of small symmetric systems; frames whose M is singular get NaN.
-
-    The matrices of Eq. (14) are positive definite whenever T is, so a batched Cholesky
-    factorisation with two vectorised triangular solves comes first (about twice as fast as
-    LU on 16x16 stacks); LU takes over when a matrix is not positive definite.
-    """
-    try:
-        C = np.linalg.cholesky(M)
-    except np.linalg.LinAlgError:
-        return _solve_lu(M, r)
-    n = M.shape[-1]
-    y = np.empty_like(r)
-    for i in range(n):                                   # C y = r
-        y[:, i] = (r[:, i] - (C[:, i, :i] * y[:, :i]).sum(axis=1)) / C[:, i, i]
-    x = np.empty_like(r)
-    for i in range(n - 1, -1, -1):                       # C^T x = y
-        x[:, i] = (y[:, i] - (C[:, i + 1:, i] * x[:, i + 1:]).sum(axis=1)) / C[:, i, i]
-    return x
-
-
-def _solve_lu(M: np.ndarray, r: np.ndarray) -> np.ndarray:
-    try:
-        return np.linalg.solve(M, r[..., None])[..., 0]
-    except np.linalg.LinAlgError:
-        out = np.full(r.shape, np.nan)
-        for f in range(M.shape[0]):          # only reached when some frame is singular
-            try:
-                out[f] = np.linalg.solve(M[f], r[f])
-            except np.linalg.LinAlgError:
-                pass
-        return out
-
 
 @register
 class StructuralTriangulation(Solver):
@@ -110,16 +81,8 @@ class StructuralTriangulation(Solver):
             raise ProblemError(f"interpolation: expected 'length' or 'squared', got {interpolation!r}")
         if fallback not in ("newton", "none"):
             raise ProblemError(f"fallback: expected 'newton' or 'none', got {fallback!r}")
-        red = problem.reduced
-        L = problem.bone_lengths
         F = problem.n_frames
-        bones = np.empty_like(red.b0)
-        lam = np.empty((int(n_steps), F, red.n_bones))
-        violation = np.empty((int(n_steps) + 1, F))
-        for start in range(0, F, _CHUNK):
-            sl = slice(start, min(F, start + _CHUNK))
-            bones[sl], lam[:, sl], violation[:, sl] = _sca(red, sl, L[sl], int(n_steps), interpolation)
-        joints = red.joints(bones)
+        joints, lam, violation = _sca(problem, int(n_steps), interpolation)
         diverged = _diverged(violation)
         # Property 1: where a joint is under-observed or its views are nearly parallel, A is (nearly)
         # singular and the linearisation behind Eq. (14) is not valid: those frames go to the exact solver.
@@ -169,92 +132,14 @@ def _diverged(violation: np.ndarray) -> np.ndarray:
     return grew | worse | ~np.all(np.isfinite(violation), axis=0)
 
 
-def _sca(red, sl: slice, L: np.ndarray, N: int, interpolation: str):
-    """Run N steps of Algorithm 1 on the frames ``sl`` of a reduced quadratic."""
-    b = red.b0[sl]                                     # (F, nb, 3)
-    F, nb, _ = b.shape
-    n = 3 * nb
-    lam_steps = np.empty((N, F, nb))
-    violation = np.empty((N + 1, F))             # max | |b_j| - L_j | before and after each step
-    violation[0] = np.max(np.abs(np.linalg.norm(b, axis=-1) - L), axis=-1)
-    T = _InverseApproximation(red, sl)
-    diag = np.arange(nb)
-    for i in range(N):
-        s2 = np.einsum("fja,fja->fj", b, b)
-        if interpolation == "length":
-            target2 = ((np.sqrt(s2) * (N - i - 1) + L) / (N - i)) ** 2
-        else:
-            target2 = (s2 * (N - i - 1) + L**2) / (N - i)
-        Db = np.zeros((F, nb, 3, nb))                  # D_b: b_k placed in bone k's rows
-        Db[:, diag, :, diag] = b.transpose(1, 0, 2)
-        M, step = T.quadratic_form(Db.reshape(F, n, nb), b)             # D_b^T T D_b
-        lam = solve_small_systems(M, (s2 - target2) / 4.0)               # Eq. (14)
-        lam_steps[i] = lam
-        b = b - 2.0 * step(lam).reshape(F, nb, 3)                         # b - 2 T Lambda b  (Eq. 15)
-        T.update(lam)                                                    # T - 2 T Lambda T  (Eq. 15)
-        violation[i + 1] = np.max(np.abs(np.linalg.norm(b, axis=-1) - L), axis=-1)
-    return b, lam_steps, violation
+def _sca(problem, N: int, interpolation: str):
+    """N steps of Algorithm 1 on every frame, from the data (see the module notes).
 
-
-class _InverseApproximation:
-    """The SCA approximation T of :math:`(A + 2\\Lambda)^{-1}` for a block of frames.
-
-    T starts as :math:`T_0 = A^{-1}`, applied through its tree-sparse closed form.
-    Updates :math:`T_p = T_{p-1} - 2 T_{p-1} \\Lambda_p T_{p-1}` are kept pending
-    and applied to vectors recursively, which costs :math:`2^p` sparse products.
-    Because T is symmetric, the quadratic form a step needs,
-    :math:`X^T T_p X = X^T Y - 2 Y^T \\Lambda_p Y` with :math:`Y = T_{p-1} X`, and
-    its update direction :math:`T_p X \\lambda = Y\\lambda - 2 T_{p-1} \\Lambda_p Y \\lambda`,
-    only need :math:`T_{p-1}`. Beyond ``max_pending`` pending updates they are
-    folded into a dense T (one 3(J-1)-cubed product per update and frame).
-    """
-
-    max_pending = 2
-
-    def __init__(self, red, sl: slice):
-        self.red, self.sl = red, sl
-        self.T = None
-        self.pending: list[np.ndarray] = []
-
-    def _base(self, X):
-        if self.T is None:
-            F, n, k = X.shape
-            return self.red.A_inv_apply(X.reshape(F, n // 3, 3, k), self.sl).reshape(F, n, k)
-        return np.matmul(self.T, X)
-
-    def _apply(self, X, depth):
-        """:math:`T_{depth} X` for X of shape (F, n, k)."""
-        if depth == 0:
-            return self._base(X)
-        TX = self._apply(X, depth - 1)
-        lam3 = np.repeat(-2.0 * self.pending[depth - 1], 3, axis=1)
-        return TX + self._apply(lam3[..., None] * TX, depth - 1)
-
-    def quadratic_form(self, X: np.ndarray, b: np.ndarray):
-        """``(X^T T X, step)`` for the block-diagonal X = D_b; ``step(lam)`` is ``T X lam``."""
-        if len(self.pending) > self.max_pending:
-            self._fold()
-        F, n, nb = X.shape
-        p = len(self.pending)
-        Y = self._apply(X, max(p - 1, 0))                                # T_{p-1} X (T_0 X when p = 0)
-        M = np.einsum("fja,fjak->fjk", b, Y.reshape(F, nb, 3, nb))      # X^T Y, with X = D_b
-        if p == 0:
-            return M, lambda lam: np.matmul(Y, lam[..., None])[..., 0]
-        lam3 = np.repeat(-2.0 * self.pending[-1], 3, axis=1)             # diagonal of -2 Lambda_p
-        M = M + np.matmul(Y.transpose(0, 2, 1), lam3[..., None] * Y)
-
-        def step(lam):
-            Yl = np.matmul(Y, lam[..., None])                             # (F, n, 1)
-            return (Yl + self._apply(lam3[..., None] * Yl, p - 1))[..., 0]
-        return M, step
-
-    def _fold(self):
-        if self.T is None:
-            self.T = self.red.dense_A_inv(self.sl)
-        for lam in self.pending:
-            lam3 = np.repeat(-2.0 * lam, 3, axis=1)
-            self.T += np.matmul(self.T * lam3[:, None, :], self.T)
-        self.pending = []
-
-    def update(self, lam: np.ndarray) -> None:
-        self.pending.append(lam)
+    Returns the joints (F, J, 3) with the optimal root, the multipliers of every step (N, F, J-1)
+    and the largest | |b_j| - L_j | before and after each step (N + 1, F)."""
+    from .. import _kernels
+    from ..formulations.reduced import ReducedQuadratic
+    joints, lam, violation = _kernels.st_frames(
+        problem.projections, problem.keypoints, problem.confidences, problem.bone_lengths,
+        tuple(problem.skeleton.parents.tolist()), N, interpolation == "squared", ReducedQuadratic.PRIOR_WEIGHT)
+    return joints, lam.transpose(1, 0, 2), violation.T

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..formulations.objectives import observation_rows
 from ..result import SolverOutput, Status
 from .base import Solver, register
 
@@ -48,41 +47,13 @@ class DLT(Solver):
     defaults = {"normalize": True}
 
     def run(self, problem, normalize=True) -> SolverOutput:
-        P = problem.projections
-        if normalize:
-            N = _normalising_transform(P)                                          # (F, 4, 4)
-            P = np.matmul(P, N[:, None])
-        rows = observation_rows(P, problem.keypoints)                              # (F, C, J, 2, 4)
-        rows = rows * problem.confidences[..., None, None]
-        F, C, J = rows.shape[:3]
-        M = rows.transpose(0, 2, 1, 3, 4).reshape(F, J, 2 * C, 4)
-        _, _, vt = np.linalg.svd(M, full_matrices=False)
-        h = vt[..., -1, :]                                                         # (F, J, 4)
-        if normalize:
-            h = np.einsum("fab,fjb->fja", N, h)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            X = h[..., :3] / h[..., 3:4]
+        # Compiled, frame by frame (st_opt._kernels.dlt): the normalising transform from the camera
+        # centres (once when the cameras are shared), then per joint a Householder QR of the
+        # stacked rows and one-sided Jacobi on its R for the smallest right singular vector.
+        from .. import _kernels
+        fm = _kernels.frame_major
+        X = _kernels.dlt(fm(problem.projections), fm(problem.keypoints), fm(problem.confidences), bool(normalize))
         return _output(problem, X)
-
-
-def _normalising_transform(projections: np.ndarray) -> np.ndarray:
-    """Per frame, ``N`` with ``X~ = N Y~``: Y is the world seen from the camera centroid, in units
-    of the cameras' mean distance to it. Falls back to the identity for affine or coincident cameras."""
-    _, _, vt = np.linalg.svd(projections)                  # camera centres: null vectors of P
-    h = vt[..., -1, :]                                     # (F, C, 4)
-    F = projections.shape[0]
-    N = np.broadcast_to(np.eye(4), (F, 4, 4)).copy()
-    with np.errstate(divide="ignore", invalid="ignore"):
-        centres = h[..., :3] / h[..., 3:4]
-    finite = np.all(np.isfinite(centres), axis=(1, 2)) & np.all(np.abs(h[..., 3]) > 1e-12, axis=1)
-    if finite.any():
-        c = centres[finite].mean(axis=1)
-        scale = np.linalg.norm(centres[finite] - c[:, None], axis=-1).mean(axis=1)
-        ok = scale > 0
-        idx = np.flatnonzero(finite)[ok]
-        N[idx, :3, :3] *= scale[ok, None, None]
-        N[idx, :3, 3] = c[ok]
-    return N
 
 
 @register

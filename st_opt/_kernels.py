@@ -1,0 +1,1225 @@
+r"""Compiled per-frame kernels (numba), the arithmetic under ``st``, ``dlt``, ``ls`` and the diagnostics.
+
+Every kernel computes one frame at a time from that frame's data alone, looping over the frames
+inside compiled code; one frame and a batch of a hundred thousand go through the same code.
+Hence a frame's numbers do not depend on the batch it is solved in, on how a batch is split
+into blocks or chunks, or on the number of threads: they are the same to the last bit.
+
+Kernels are compiled on their first call and the machine code is cached on disk
+(``cache=True``: in the package's ``__pycache__``, or numba's user cache directory when that is
+not writable), so later processes load it instead of compiling. They release the GIL
+(``nogil=True``): :func:`st_opt.solve` runs blocks of frames on its own thread pool
+(:mod:`st_opt._parallel`). numba's ``prange`` is not used: its default threading layer
+(workqueue) aborts the process when parallel kernels are launched from several Python threads
+at once, which the block pool and Dask's threaded workers do.
+
+Conventions: arrays whose leading axis may be 1 instead of F (``projections``, ``keypoints``,
+``confidences`` shared by all frames) are read at frame 0; see :func:`frame_major`. Bones are
+indexed by their distal joint (``child[k]``, ``parent[k]``), in increasing joint order.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+
+import numpy as np
+from numba import njit
+
+__all__ = ["frame_major", "normal_blocks", "joint_conditioning", "reduced_form", "joints_from_bones",
+           "tree_hessian_apply", "algebraic_objective", "objective_and_reprojection", "bone_length_violation",
+           "bone_kkt", "structural_triangulation", "st_frames", "dlt", "sca_plan", "tree"]
+
+_jit = njit(cache=True, nogil=True, error_model="numpy")
+
+
+def frame_major(a: np.ndarray) -> np.ndarray:
+    """``a`` as a C-contiguous float64 array whose leading axis is F, or 1 when ``a`` is a view
+    broadcast along the frames (stride 0): shared data are then stored, and read, once."""
+    if a.ndim and a.shape[0] > 1 and a.strides[0] == 0:
+        a = a[:1]
+    return np.ascontiguousarray(a, dtype=np.float64)
+
+
+# ----------------------------------------------------------------------------------------------
+# 3x3 helpers
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _inv3(M, out):
+    """Inverse of a 3x3 matrix by the adjugate (as :func:`st_opt._linalg.inv3`); returns the determinant.
+    A singular M gives inf/NaN entries."""
+    a, b, c = M[0, 0], M[0, 1], M[0, 2]
+    d, e, f = M[1, 0], M[1, 1], M[1, 2]
+    g, h, i = M[2, 0], M[2, 1], M[2, 2]
+    A = e * i - f * h
+    B = f * g - d * i
+    C = d * h - e * g
+    det = a * A + b * B + c * C
+    out[0, 0] = A / det
+    out[0, 1] = (c * h - b * i) / det
+    out[0, 2] = (b * f - c * e) / det
+    out[1, 0] = B / det
+    out[1, 1] = (a * i - c * g) / det
+    out[1, 2] = (c * d - a * f) / det
+    out[2, 0] = C / det
+    out[2, 1] = (b * g - a * h) / det
+    out[2, 2] = (a * e - b * d) / det
+    return det
+
+
+# ----------------------------------------------------------------------------------------------
+# Normal blocks of the algebraic objective, Eq. (4)
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _frame_normal(P, x, w, N):
+    r"""The 4x4 normal blocks of one frame: :math:`N_i = \sum_k w_{ik} (r_u r_u^T + r_v r_v^T)`,
+    with :math:`r_u = u\,p_3 - p_1` and :math:`r_v = v\,p_3 - p_2` the two rows of observation
+    (i, k) (``P`` (C, 3, 4), ``x`` (C, J, 2), ``w`` (C, J); ``N`` (J, 4, 4) is overwritten)."""
+    C, J = w.shape
+    ru = np.empty(4)
+    rv = np.empty(4)
+    for j in range(J):
+        for a in range(4):
+            for b in range(4):
+                N[j, a, b] = 0.0
+        for k in range(C):
+            wk = w[k, j]
+            if wk == 0.0:
+                continue
+            u, v = x[k, j, 0], x[k, j, 1]
+            for a in range(4):
+                ru[a] = u * P[k, 2, a] - P[k, 0, a]
+                rv[a] = v * P[k, 2, a] - P[k, 1, a]
+            for a in range(4):
+                for b in range(a, 4):
+                    N[j, a, b] += wk * (ru[a] * ru[b] + rv[a] * rv[b])
+        for a in range(4):
+            for b in range(a):
+                N[j, a, b] = N[j, b, a]
+
+
+@_jit
+def normal_blocks(P, x, w):
+    """The normal blocks of every frame, shape (F, J, 4, 4) (see :func:`_frame_normal`)."""
+    F = max(P.shape[0], x.shape[0], w.shape[0])
+    J = w.shape[2]
+    N = np.empty((F, J, 4, 4))
+    for f in range(F):
+        _frame_normal(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)], w[min(f, w.shape[0] - 1)], N[f])
+    return N
+
+
+@_jit
+def joint_conditioning(P, x, w):
+    r"""Per frame and joint, :math:`\det H_i / (\mathrm{tr} H_i / 3)^3` clipped to [0, 1], 0 for a joint
+    that fewer than two views observe (confidence > 0); shape (F, J). See ``Problem.joint_conditioning``."""
+    F = max(P.shape[0], x.shape[0], w.shape[0])
+    J = w.shape[2]
+    out = np.zeros((F, J))
+    N = np.empty((J, 4, 4))
+    for f in range(F):
+        wf = w[min(f, w.shape[0] - 1)]
+        _frame_normal(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)], wf, N)
+        for j in range(J):
+            views = 0
+            for k in range(wf.shape[0]):
+                if wf[k, j] > 0.0:
+                    views += 1
+            if views < 2:
+                continue
+            H = N[j]
+            det = (H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
+                   - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
+                   + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+            mean = (H[0, 0] + H[1, 1] + H[2, 2]) / 3.0
+            if mean > 0.0:
+                ratio = det / mean ** 3
+                out[f, j] = ratio if ratio != ratio else min(max(ratio, 0.0), 1.0)   # np.clip keeps NaN
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The reduced quadratic, Eq. (7)-(8), per frame
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _frame_reduced(Nf, wf, regularise, weight, child, parent, H, Hinv, Xhat, RH, RHinv, b0, prior, under):
+    r"""The reduced form of one frame from its normal blocks ``Nf`` (J, 4, 4).
+
+    :math:`H_i` is the top-left 3x3 block of :math:`N_i`, :math:`g_i` its last column. When
+    ``regularise`` and some joint has fewer than two views (``wf`` (C, J) > 0), those joints get
+    the weak prior of :mod:`st_opt.formulations.reduced`: :math:`H_i + \mu I`,
+    :math:`g_i - \mu c`, with :math:`\mu` = ``weight`` times the mean :math:`\mathrm{tr}(H)/3` of the
+    observed joints and c the centroid of their least-squares points. Then
+    :math:`\hat X_i = -H_i^{-1} g_i`, the root Hessian :math:`\sum_i H_i` and its inverse, and
+    :math:`b_0 = \hat X_{child} - \hat X_{parent}`. Outputs are overwritten: ``H``, ``Hinv`` (J, 3, 3),
+    ``Xhat`` (J, 3), ``RH``, ``RHinv`` (3, 3), ``b0`` (J-1, 3), ``prior`` (4,) = (mu, c), ``under`` (J,).
+    """
+    C, J = wf.shape
+    g = np.empty((J, 3))
+    n_det = 0
+    for j in range(J):
+        views = 0
+        for k in range(C):
+            if wf[k, j] > 0.0:
+                views += 1
+        under[j] = 0.0 if views >= 2 else 1.0
+        if views >= 2:
+            n_det += 1
+        for a in range(3):
+            g[j, a] = Nf[j, a, 3]
+            for b in range(3):
+                H[j, a, b] = Nf[j, a, b]
+    for a in range(4):
+        prior[a] = 0.0
+    if regularise and n_det < J:
+        total = 0.0
+        for j in range(J):
+            trace = (H[j, 0, 0] + H[j, 1, 1] + H[j, 2, 2]) / 3.0
+            total += trace * (1.0 - under[j])
+        if n_det > 0:
+            scale = total / n_det
+        else:
+            total = 0.0
+            for j in range(J):
+                total += (H[j, 0, 0] + H[j, 1, 1] + H[j, 2, 2]) / 3.0
+            scale = total / J
+        if not scale > 0.0:
+            scale = 1.0
+        mu = weight * scale
+        tmp = np.empty((3, 3))
+        centre = np.zeros(3)
+        n_use = 0
+        for j in range(J):
+            if under[j] != 0.0:
+                continue
+            _inv3(H[j], tmp)
+            X0 = -(tmp[0, 0] * g[j, 0] + tmp[0, 1] * g[j, 1] + tmp[0, 2] * g[j, 2])
+            X1 = -(tmp[1, 0] * g[j, 0] + tmp[1, 1] * g[j, 1] + tmp[1, 2] * g[j, 2])
+            X2 = -(tmp[2, 0] * g[j, 0] + tmp[2, 1] * g[j, 1] + tmp[2, 2] * g[j, 2])
+            if np.isfinite(X0) and np.isfinite(X1) and np.isfinite(X2):
+                centre[0] += X0
+                centre[1] += X1
+                centre[2] += X2
+                n_use += 1
+        if n_use > 0:
+            for a in range(3):
+                centre[a] /= n_use
+        for j in range(J):
+            if under[j] != 0.0:
+                for a in range(3):
+                    H[j, a, a] += mu
+                    g[j, a] -= mu * centre[a]
+        prior[0] = mu
+        prior[1], prior[2], prior[3] = centre[0], centre[1], centre[2]
+    for a in range(3):
+        for b in range(3):
+            RH[a, b] = 0.0
+    for j in range(J):
+        _inv3(H[j], Hinv[j])
+        for a in range(3):
+            Xhat[j, a] = -(Hinv[j, a, 0] * g[j, 0] + Hinv[j, a, 1] * g[j, 1] + Hinv[j, a, 2] * g[j, 2])
+            for b in range(3):
+                RH[a, b] += H[j, a, b]
+    _inv3(RH, RHinv)
+    for k in range(child.shape[0]):
+        for a in range(3):
+            b0[k, a] = Xhat[child[k], a] - Xhat[parent[k], a]
+
+
+@_jit
+def reduced_form(P, x, w, child, parent, regularise, weight):
+    """:func:`_frame_reduced` for every frame, from the data: ``(H, Hinv, Xhat, RH, RHinv, b0, prior, under)``
+    with shapes (F, J, 3, 3) x 2, (F, J, 3), (F, 3, 3) x 2, (F, J-1, 3), (F, 4), (F, J)."""
+    F = max(P.shape[0], x.shape[0], w.shape[0])
+    J = w.shape[2]
+    nb = child.shape[0]
+    H = np.empty((F, J, 3, 3))
+    Hinv = np.empty((F, J, 3, 3))
+    Xhat = np.empty((F, J, 3))
+    RH = np.empty((F, 3, 3))
+    RHinv = np.empty((F, 3, 3))
+    b0 = np.empty((F, nb, 3))
+    prior = np.empty((F, 4))
+    under = np.empty((F, J))
+    N = np.empty((J, 4, 4))
+    for f in range(F):
+        wf = w[min(f, w.shape[0] - 1)]
+        _frame_normal(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)], wf, N)
+        _frame_reduced(N, wf, regularise, weight, child, parent, H[f], Hinv[f], Xhat[f], RH[f], RHinv[f], b0[f],
+                       prior[f], under[f])
+    return H, Hinv, Xhat, RH, RHinv, b0, prior, under
+
+
+@_jit
+def _frame_joints(Xhat, H, RHinv, b, order, up, joint_bone, X):
+    r"""Joints for bone vectors ``b`` (J-1, 3) with the optimal root of Eq. (7):
+    :math:`X = x_0 + R b`, :math:`x_0 = (\sum_i H_i)^{-1} \sum_i H_i (\hat X_i - (R b)_i)`, with R b
+    accumulated along the tree from the root (``order`` root first, ``up`` the joints' parents,
+    ``joint_bone`` the bone ending at each joint). ``X`` (J, 3) is overwritten."""
+    J = Xhat.shape[0]
+    root = order[0]
+    for a in range(3):
+        X[root, a] = 0.0
+    for t in range(1, J):
+        j = order[t]
+        k = joint_bone[j]
+        for a in range(3):
+            X[j, a] = X[up[j], a] + b[k, a]
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for j in range(J):
+        e0 = Xhat[j, 0] - X[j, 0]
+        e1 = Xhat[j, 1] - X[j, 1]
+        e2 = Xhat[j, 2] - X[j, 2]
+        s0 += H[j, 0, 0] * e0 + H[j, 0, 1] * e1 + H[j, 0, 2] * e2
+        s1 += H[j, 1, 0] * e0 + H[j, 1, 1] * e1 + H[j, 1, 2] * e2
+        s2 += H[j, 2, 0] * e0 + H[j, 2, 1] * e1 + H[j, 2, 2] * e2
+    r0 = RHinv[0, 0] * s0 + RHinv[0, 1] * s1 + RHinv[0, 2] * s2
+    r1 = RHinv[1, 0] * s0 + RHinv[1, 1] * s1 + RHinv[1, 2] * s2
+    r2 = RHinv[2, 0] * s0 + RHinv[2, 1] * s1 + RHinv[2, 2] * s2
+    for j in range(J):
+        X[j, 0] += r0
+        X[j, 1] += r1
+        X[j, 2] += r2
+
+
+@_jit
+def joints_from_bones(Xhat, H, RHinv, b, order, up, joint_bone):
+    """:func:`_frame_joints` for every frame: (F, J, 3) from bone vectors (F, J-1, 3)."""
+    F, J = Xhat.shape[0], Xhat.shape[1]
+    X = np.empty((F, J, 3))
+    for f in range(F):
+        _frame_joints(Xhat[f], H[f], RHinv[f], b[f], order, up, joint_bone, X[f])
+    return X
+
+
+@_jit
+def _frame_hessian_apply(H, RHinv, v, order, up, joint_bone, X, out):
+    r""":math:`A v` for one frame's bone vectors v (J-1, 3), through the root map (Eq. 8):
+    :math:`X = R v` along the tree, :math:`r = -(\sum_i H_i)^{-1} \sum_i H_i X_i`,
+    :math:`A v = 2 R^T H (1 r + X)`; :math:`R^T` sums each joint's term over the subtree a bone
+    carries (leaves first). ``X`` (J, 3) is scratch, ``out`` (J-1, 3) is overwritten."""
+    J = H.shape[0]
+    root = order[0]
+    for a in range(3):
+        X[root, a] = 0.0
+    for t in range(1, J):
+        j = order[t]
+        k = joint_bone[j]
+        for a in range(3):
+            X[j, a] = X[up[j], a] + v[k, a]
+    s0 = 0.0
+    s1 = 0.0
+    s2 = 0.0
+    for j in range(J):
+        s0 += H[j, 0, 0] * X[j, 0] + H[j, 0, 1] * X[j, 1] + H[j, 0, 2] * X[j, 2]
+        s1 += H[j, 1, 0] * X[j, 0] + H[j, 1, 1] * X[j, 1] + H[j, 1, 2] * X[j, 2]
+        s2 += H[j, 2, 0] * X[j, 0] + H[j, 2, 1] * X[j, 1] + H[j, 2, 2] * X[j, 2]
+    r0 = -(RHinv[0, 0] * s0 + RHinv[0, 1] * s1 + RHinv[0, 2] * s2)
+    r1 = -(RHinv[1, 0] * s0 + RHinv[1, 1] * s1 + RHinv[1, 2] * s2)
+    r2 = -(RHinv[2, 0] * s0 + RHinv[2, 1] * s1 + RHinv[2, 2] * s2)
+    for j in range(J):                                   # X <- H (1 r + X), 2x: the gradient's factor
+        e0, e1, e2 = X[j, 0] + r0, X[j, 1] + r1, X[j, 2] + r2
+        X[j, 0] = 2.0 * (H[j, 0, 0] * e0 + H[j, 0, 1] * e1 + H[j, 0, 2] * e2)
+        X[j, 1] = 2.0 * (H[j, 1, 0] * e0 + H[j, 1, 1] * e1 + H[j, 1, 2] * e2)
+        X[j, 2] = 2.0 * (H[j, 2, 0] * e0 + H[j, 2, 1] * e1 + H[j, 2, 2] * e2)
+    for t in range(J - 1, 0, -1):                        # subtree sums, leaves first
+        j = order[t]
+        k = joint_bone[j]
+        for a in range(3):
+            out[k, a] = X[j, a]
+            X[up[j], a] += X[j, a]
+
+
+@_jit
+def tree_hessian_apply(H, RHinv, V, order, up, joint_bone):
+    """:math:`A V` per frame for bone vectors V (F, J-1, 3) (see :func:`_frame_hessian_apply`)."""
+    F, J = H.shape[0], H.shape[1]
+    out = np.empty(V.shape)
+    X = np.empty((J, 3))
+    for f in range(F):
+        _frame_hessian_apply(H[f], RHinv[f], V[f], order, up, joint_bone, X, out[f])
+    return out
+
+
+# ----------------------------------------------------------------------------------------------
+# Diagnostics
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _frame_objective(P, x, w, X, masked):
+    r"""Eq. (4) for one frame, :math:`\sum_{i,k} w_{ik} \|x_{ik} (p_k^T \tilde X_i) - P_k^u \tilde X_i\|^2`,
+    and the mean pixel distance :math:`\|r_{ik}\| / |p_k^T \tilde X_i|` over the observations with
+    :math:`w_{ik} > 0`. With ``masked``, joints with a non-finite coordinate are left out of both
+    (the objective is NaN when no joint is finite, the error NaN when nothing is seen)."""
+    C, J = w.shape
+    total = 0.0
+    dist = 0.0
+    seen = 0
+    n_finite = 0
+    for j in range(J):
+        X0, X1, X2 = X[j, 0], X[j, 1], X[j, 2]
+        if masked:
+            if not (np.isfinite(X0) and np.isfinite(X1) and np.isfinite(X2)):
+                continue
+        n_finite += 1
+        for k in range(C):
+            h0 = P[k, 0, 0] * X0 + P[k, 0, 1] * X1 + P[k, 0, 2] * X2 + P[k, 0, 3]
+            h1 = P[k, 1, 0] * X0 + P[k, 1, 1] * X1 + P[k, 1, 2] * X2 + P[k, 1, 3]
+            h2 = P[k, 2, 0] * X0 + P[k, 2, 1] * X1 + P[k, 2, 2] * X2 + P[k, 2, 3]
+            r0 = x[k, j, 0] * h2 - h0
+            r1 = x[k, j, 1] * h2 - h1
+            rr = r0 * r0 + r1 * r1
+            total += w[k, j] * rr
+            if w[k, j] > 0.0:
+                dist += np.sqrt(rr) / np.abs(h2)
+                seen += 1
+    if masked and n_finite == 0:
+        total = np.nan
+    return total, dist / seen if seen > 0 else np.nan
+
+
+@_jit
+def algebraic_objective(P, x, w, X):
+    """Eq. (4) per frame for joints X (F, J, 3), shape (F,) (non-finite joints propagate)."""
+    F = X.shape[0]
+    out = np.empty(F)
+    for f in range(F):
+        out[f] = _frame_objective(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)],
+                                  w[min(f, w.shape[0] - 1)], X[f], False)[0]
+    return out
+
+
+@_jit
+def objective_and_reprojection(P, x, w, X):
+    """Per frame, Eq. (4) and the mean re-projection error in pixels over the finite joints (see
+    :func:`_frame_objective`): two arrays of shape (F,)."""
+    F = X.shape[0]
+    obj = np.empty(F)
+    err = np.empty(F)
+    for f in range(F):
+        obj[f], err[f] = _frame_objective(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)],
+                                          w[min(f, w.shape[0] - 1)], X[f], True)
+    return obj, err
+
+
+@_jit
+def bone_length_violation(X, L, child, parent):
+    """Per frame, max over bones of ``| |x_child - x_parent| - L |`` (NaN if any is NaN), shape (F,).
+    ``L`` is (F, J-1) or (1, J-1)."""
+    F = X.shape[0]
+    out = np.empty(F)
+    for f in range(F):
+        Lf = L[min(f, L.shape[0] - 1)]
+        worst = 0.0
+        for k in range(child.shape[0]):
+            d0 = X[f, child[k], 0] - X[f, parent[k], 0]
+            d1 = X[f, child[k], 1] - X[f, parent[k], 1]
+            d2 = X[f, child[k], 2] - X[f, parent[k], 2]
+            e = np.abs(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - Lf[k])
+            if e > worst or e != e:      # a NaN stays
+                worst = e
+        out[f] = worst
+    return out
+
+
+@_jit
+def bone_kkt(H, RHinv, Xhat, b0, X, lam, use_lam, child, parent, order, up, joint_bone):
+    r"""KKT residuals of joints X (F, J, 3) for the bone-length problem in reduced form (Eq. 8-9).
+
+    With :math:`\nabla f = A (b - b_0)` and multipliers :math:`\lambda` (``lam`` (F, J-1) where
+    ``use_lam``, else the least-squares ones :math:`-b_j^T \nabla_j f / (2\|b_j\|^2)`), the
+    stationarity is :math:`\max(\|\nabla f + 2\lambda_j b_j\|_\infty, \|2\sum_i H_i (X_i - \hat X_i)\|_\infty)`
+    (the second term checks the root) over :math:`\max(\|\nabla f\|_\infty, 10^{-6}\|\beta\|_\infty)`,
+    :math:`\beta = A b_0`. Returns ``(stationarity (F,), least-squares multipliers (F, J-1))``.
+    """
+    F, J = X.shape[0], X.shape[1]
+    nb = child.shape[0]
+    stat = np.empty(F)
+    lam_ls = np.empty((F, nb))
+    b = np.empty((nb, 3))
+    v = np.empty((nb, 3))
+    grad = np.empty((nb, 3))
+    beta = np.empty((nb, 3))
+    tmp = np.empty((J, 3))
+    tiny = np.finfo(np.float64).tiny
+    for f in range(F):
+        for k in range(nb):
+            for a in range(3):
+                b[k, a] = X[f, child[k], a] - X[f, parent[k], a]
+                v[k, a] = b[k, a] - b0[f, k, a]
+        _frame_hessian_apply(H[f], RHinv[f], v, order, up, joint_bone, tmp, grad)
+        _frame_hessian_apply(H[f], RHinv[f], b0[f], order, up, joint_bone, tmp, beta)
+        gmax = 0.0
+        bmax = 0.0
+        rmax = 0.0
+        for k in range(nb):
+            bg = b[k, 0] * grad[k, 0] + b[k, 1] * grad[k, 1] + b[k, 2] * grad[k, 2]
+            bb = b[k, 0] * b[k, 0] + b[k, 1] * b[k, 1] + b[k, 2] * b[k, 2]
+            lam_ls[f, k] = -bg / (2.0 * bb)
+            lk = lam[f, k] if use_lam else lam_ls[f, k]
+            for a in range(3):
+                r = np.abs(grad[k, a] + 2.0 * lk * b[k, a])
+                if r > rmax or r != r:
+                    rmax = r
+                g = np.abs(grad[k, a])
+                if g > gmax or g != g:
+                    gmax = g
+                be = np.abs(beta[k, a])
+                if be > bmax or be != be:
+                    bmax = be
+        for a in range(3):
+            s = 0.0
+            for j in range(J):
+                s += (H[f, j, a, 0] * (X[f, j, 0] - Xhat[f, j, 0]) + H[f, j, a, 1] * (X[f, j, 1] - Xhat[f, j, 1])
+                      + H[f, j, a, 2] * (X[f, j, 2] - Xhat[f, j, 2]))
+            r = np.abs(2.0 * s)
+            if r > rmax or r != r:
+                rmax = r
+        scale = max(gmax, max(1e-6 * bmax, tiny))
+        if gmax != gmax or bmax != bmax:
+            scale = np.nan
+        stat[f] = rmax / scale
+    return stat, lam_ls
+
+
+# ----------------------------------------------------------------------------------------------
+# Structural Triangulation with SCA, through the tree
+# ----------------------------------------------------------------------------------------------
+class ScaPlan:
+    r"""The sparsity structure SCA needs for one skeleton and number of steps (built once, cached).
+
+    Write :math:`T^{(0)} = A^{-1} = S K^{(0)} S^T` with :math:`K^{(0)} = \tfrac12 H^{-1}`
+    block-diagonal over joints (reduced.py). An SCA update
+    :math:`T^{(q+1)} = T^{(q)} - 2 T^{(q)} \Lambda_q T^{(q)}` is then
+    :math:`K^{(q+1)} = K^{(q)} - 2 K^{(q)} (S^T \Lambda_q S) K^{(q)}`, where :math:`S^T \Lambda_q S` is
+    the tree's Laplacian weighted by the multipliers: :math:`K^{(q)}` couples only joints at most
+    :math:`d_q = 2^q - 1` edges apart. Per level q the plan lists, for every joint, the joints
+    within :math:`d_q` (``nbr``); for every bone k, the joints within :math:`d_q` of either of
+    its ends (``reach``) and the bones with an end among those (``rows``: the non-zero rows of
+    column k of :math:`T^{(q)} D_b`). Per step i the plan holds a fill-reducing elimination
+    order (minimum degree) of the step's (J-1)-square system and the sparsity of its Cholesky
+    factor (``lcol``: the rows below the diagonal of every column). Arrays of ragged lists are
+    flattened with pointer arrays (``*_ptr[level, item]`` .. ``*_ptr[level, item + 1]``).
+    """
+
+    def __init__(self, parents: tuple, n_steps: int):
+        t = _tree(parents)
+        parents, J, root, kids = t.up, t.up.size, t.root, t.kids
+        child, parent = t.child, t.parent
+        nb = J - 1
+        dist = np.full((J, J), J + 1, dtype=np.int64)             # tree distances, by BFS from every joint
+        neighbours = [kids[j] + ([int(parents[j])] if parents[j] >= 0 else []) for j in range(J)]
+        for s in range(J):
+            dist[s, s] = 0
+            front = [s]
+            while front:
+                nxt = []
+                for a in front:
+                    for c in neighbours[a]:
+                        if dist[s, c] > dist[s, a] + 1:
+                            dist[s, c] = dist[s, a] + 1
+                            nxt.append(c)
+                front = nxt
+        ends_dist = np.minimum(np.minimum(dist[child][:, child], dist[child][:, parent]),
+                               np.minimum(dist[parent][:, child], dist[parent][:, parent]))   # (nb, nb)
+        depth = dist[root][child]
+        n_levels = max(n_steps - 1, 1)
+        self.n_steps, self.n_levels = n_steps, n_levels
+        self.child, self.parent, self.up, self.order, self.joint_bone = child, parent, parents, t.order, t.joint_bone
+        nbr, reach, rows = [], [], []
+        # 1 where K^(q) is kept as a full matrix: once it couples most pairs of joints, contiguous
+        # loops beat index lists (the extra entries are exact zeros, so this changes no number)
+        self.full = np.zeros(n_levels, dtype=np.int64)
+        for q in range(n_levels):
+            d = min(2 ** q - 1, J)
+            near = dist <= d
+            self.full[q] = int(near.mean() >= FULL_SHARE or (q > 0 and self.full[q - 1]))
+            nbr.append([np.flatnonzero(near[a]) for a in range(J)])
+            reach.append([np.flatnonzero(near[child[k]] | near[parent[k]]) for k in range(nb)])
+            rows.append([np.flatnonzero(ends_dist[:, k] <= d) for k in range(nb)])
+        self.nbr_ptr, self.nbr_idx = _flatten(nbr)
+        self.reach_ptr, self.reach_idx = _flatten(reach)
+        self.rows_ptr, self.rows_idx = _flatten(rows)
+        perms, lcols = [], []
+        for i in range(n_steps):
+            E = (ends_dist <= min(2 ** max(i - 1, 0) - 1, J)).astype(np.int64)
+            pattern = E > 0 if i == 0 else (E @ E) > 0
+            perm, cols = _minimum_degree(pattern, depth)
+            perms.append(perm)
+            lcols.append(cols)
+        self.perm = np.asarray(perms, dtype=np.int64)                    # (N, nb): position -> bone
+        self.pinv = np.argsort(self.perm, axis=1).astype(np.int64)        # bone -> position
+        self.lcol_ptr, self.lcol_idx = _flatten(lcols)
+
+
+#: Share of coupled joint pairs from which a level of K is handled as a full matrix (see ScaPlan).
+FULL_SHARE = 0.3
+
+
+def _flatten(lists):
+    """Per level, ragged lists of int arrays -> (ptr (levels, n + 1), flat indices) with global offsets."""
+    ptr = np.zeros((len(lists), len(lists[0]) + 1), dtype=np.int64)
+    flat = []
+    offset = 0
+    for q, level in enumerate(lists):
+        ptr[q, 0] = offset
+        for i, items in enumerate(level):
+            flat.append(np.asarray(items, dtype=np.int64))
+            offset += len(items)
+            ptr[q, i + 1] = offset
+    return ptr, (np.concatenate(flat) if flat else np.zeros(0, dtype=np.int64)).astype(np.int64)
+
+
+def _minimum_degree(pattern: np.ndarray, depth: np.ndarray):
+    """Greedy minimum-degree elimination of a symmetric pattern (ties: deepest bone first, then index).
+
+    Returns the order (position -> node) and, per position, the sorted positions of the
+    factor's below-diagonal non-zeros in that column (the node's neighbours when it is eliminated).
+    """
+    n = pattern.shape[0]
+    adj = [set(np.flatnonzero(pattern[i]).tolist()) - {i} for i in range(n)]
+    alive = set(range(n))
+    order, cols = [], []
+    while alive:
+        v = min(alive, key=lambda i: (len(adj[i]), -int(depth[i]), i))
+        nbrs = adj[v]
+        for a in nbrs:
+            adj[a] |= nbrs
+            adj[a].discard(a)
+            adj[a].discard(v)
+        order.append(v)
+        cols.append(sorted(nbrs))
+        alive.discard(v)
+    pos = np.empty(n, dtype=np.int64)
+    pos[order] = np.arange(n)
+    return np.asarray(order, dtype=np.int64), [np.sort(pos[np.asarray(c, dtype=np.int64)]) for c in cols]
+
+
+@lru_cache(maxsize=64)
+def sca_plan(parents: tuple, n_steps: int) -> ScaPlan:
+    """The cached :class:`ScaPlan` of a tree (``parents`` as a tuple) and a number of SCA steps."""
+    return ScaPlan(parents, n_steps)
+
+
+@_jit
+def _apply_T(K, nptr, nidx, q, full, child, parent, v, z, wv, out):
+    r""":math:`T^{(q)} v = S K^{(q)} S^T v` for bone vectors v (J-1, 3): scatter to the joints, one
+    sparse product with :math:`K^{(q)}` (``K`` (3J, 3J), joint pairs within :math:`d_q`; all of them
+    when ``full``), gather to the bones. ``z``, ``wv`` (3J,) are scratch; ``out`` (J-1, 3) is overwritten."""
+    n3 = z.shape[0]
+    for r in range(n3):
+        z[r] = 0.0
+    for k in range(child.shape[0]):
+        for c in range(3):
+            z[3 * child[k] + c] += v[k, c]
+            z[3 * parent[k] + c] -= v[k, c]
+    if full:
+        for r in range(n3):
+            s = 0.0
+            for c in range(n3):
+                s += K[r, c] * z[c]
+            wv[r] = s
+    else:
+        for a in range(n3 // 3):
+            for x in range(3):
+                r = 3 * a + x
+                s = 0.0
+                for t in range(nptr[q, a], nptr[q, a + 1]):
+                    c3 = 3 * nidx[t]
+                    s += K[r, c3] * z[c3] + K[r, c3 + 1] * z[c3 + 1] + K[r, c3 + 2] * z[c3 + 2]
+                wv[r] = s
+    for k in range(child.shape[0]):
+        for c in range(3):
+            out[k, c] = wv[3 * child[k] + c] - wv[3 * parent[k] + c]
+
+
+@_jit
+def _columns_T_D(K, q, full, b, plan_i, Y, wv):
+    r"""The non-zero entries of :math:`Y = T^{(q)} D_b` (D_b puts :math:`b_j` in bone j's column):
+    column j is :math:`S K^{(q)} (e_{c_j} - e_{p_j}) b_j`, non-zero on the bones ``rows[q, j]``
+    (K is symmetric: its block (a, c_j) is read as the transpose of (c_j, a), along a row).
+    ``Y`` (J-1, J-1, 3) receives ``Y[m, j]``; ``wv`` (3J,) is scratch, zero on entry and exit."""
+    child, parent, nptr, nidx, rptr, ridx, yptr, yidx = plan_i
+    nb = child.shape[0]
+    n3 = wv.shape[0]
+    for j in range(nb):
+        c3, p3 = 3 * child[j], 3 * parent[j]
+        if full:
+            for y in range(3):
+                by = b[j, y]
+                for col in range(n3):
+                    wv[col] += (K[c3 + y, col] - K[p3 + y, col]) * by
+        else:
+            b0, b1, b2 = b[j, 0], b[j, 1], b[j, 2]
+            for t in range(nptr[q, child[j]], nptr[q, child[j] + 1]):
+                a3 = 3 * nidx[t]
+                for x in range(3):
+                    wv[a3 + x] += K[c3, a3 + x] * b0 + K[c3 + 1, a3 + x] * b1 + K[c3 + 2, a3 + x] * b2
+            for t in range(nptr[q, parent[j]], nptr[q, parent[j] + 1]):
+                a3 = 3 * nidx[t]
+                for x in range(3):
+                    wv[a3 + x] -= K[p3, a3 + x] * b0 + K[p3 + 1, a3 + x] * b1 + K[p3 + 2, a3 + x] * b2
+        for t in range(yptr[q, j], yptr[q, j + 1]):
+            m = yidx[t]
+            for c in range(3):
+                Y[m, j, c] = wv[3 * child[m] + c] - wv[3 * parent[m] + c]
+        if full:
+            for col in range(n3):
+                wv[col] = 0.0
+        else:
+            for t in range(rptr[q, j], rptr[q, j + 1]):
+                a3 = 3 * ridx[t]
+                wv[a3] = 0.0
+                wv[a3 + 1] = 0.0
+                wv[a3 + 2] = 0.0
+
+
+@_jit
+def _update_K(Kold, Knew, q, full_old, full_new, lam, child, parent, nptr, nidx, rptr, ridx, Vt):
+    r""":math:`K^{(q+1)} = K^{(q)} - 2 \sum_k \lambda_k v_k v_k^T` with
+    :math:`v_k = K^{(q)} (e_{c_k} - e_{p_k})` (non-zero on the joints ``reach[q, k]``), written on the
+    joint pairs within :math:`d_{q+1}` (upper triangle, then mirrored, so K stays exactly
+    symmetric); ``full_*``: the level's pattern is every pair (contiguous loops). ``Vt`` (3, 3J) is
+    scratch, zero on entry and exit."""
+    n3 = Kold.shape[0]
+    J = n3 // 3
+    q1 = q + 1
+    if full_new:
+        if full_old:
+            for r in range(n3):
+                for c in range(n3):
+                    Knew[r, c] = Kold[r, c]
+        else:
+            for r in range(n3):
+                for c in range(n3):
+                    Knew[r, c] = 0.0
+    else:
+        for a in range(J):
+            for t in range(nptr[q1, a], nptr[q1, a + 1]):
+                c3 = 3 * nidx[t]
+                for x in range(3):
+                    for y in range(3):
+                        Knew[3 * a + x, c3 + y] = 0.0
+    if not full_old:
+        for a in range(J):
+            for t in range(nptr[q, a], nptr[q, a + 1]):
+                c3 = 3 * nidx[t]
+                for x in range(3):
+                    for y in range(3):
+                        Knew[3 * a + x, c3 + y] = Kold[3 * a + x, c3 + y]
+    for k in range(child.shape[0]):
+        ck3, pk3 = 3 * child[k], 3 * parent[k]
+        s = -2.0 * lam[k]
+        if full_old:
+            for z in range(3):
+                for col in range(n3):
+                    Vt[z, col] = Kold[ck3 + z, col] - Kold[pk3 + z, col]
+            for r in range(n3):
+                v0, v1, v2 = s * Vt[0, r], s * Vt[1, r], s * Vt[2, r]
+                for c in range(r, n3):
+                    Knew[r, c] += v0 * Vt[0, c] + v1 * Vt[1, c] + v2 * Vt[2, c]
+        else:
+            for t in range(nptr[q, child[k]], nptr[q, child[k] + 1]):
+                a3 = 3 * nidx[t]
+                for z in range(3):
+                    for x in range(3):
+                        Vt[z, a3 + x] += Kold[ck3 + z, a3 + x]
+            for t in range(nptr[q, parent[k]], nptr[q, parent[k] + 1]):
+                a3 = 3 * nidx[t]
+                for z in range(3):
+                    for x in range(3):
+                        Vt[z, a3 + x] -= Kold[pk3 + z, a3 + x]
+            for t in range(rptr[q, k], rptr[q, k + 1]):
+                a3 = 3 * ridx[t]
+                for x in range(3):
+                    r = a3 + x
+                    v0, v1, v2 = s * Vt[0, r], s * Vt[1, r], s * Vt[2, r]
+                    for u in range(t, rptr[q, k + 1]):
+                        c3 = 3 * ridx[u]
+                        for y in range(x if u == t else 0, 3):
+                            c = c3 + y
+                            Knew[r, c] += v0 * Vt[0, c] + v1 * Vt[1, c] + v2 * Vt[2, c]
+            for t in range(rptr[q, k], rptr[q, k + 1]):
+                a3 = 3 * ridx[t]
+                for z in range(3):
+                    for x in range(3):
+                        Vt[z, a3 + x] = 0.0
+    if full_old:                                         # zero Vt (it was filled densely)
+        for z in range(3):
+            for col in range(n3):
+                Vt[z, col] = 0.0
+    if full_new:                                         # mirror: lower from upper
+        for r in range(n3):
+            for c in range(r + 1, n3):
+                Knew[c, r] = Knew[r, c]
+    else:
+        for a in range(J):
+            for t in range(nptr[q1, a], nptr[q1, a + 1]):
+                c3 = 3 * nidx[t]
+                for x in range(3):
+                    for y in range(3):
+                        if c3 + y < 3 * a + x:
+                            Knew[3 * a + x, c3 + y] = Knew[c3 + y, 3 * a + x]
+
+
+@_jit
+def _assemble(b, Y, lam_prev, with_update, q, yptr, yidx, pinv, lower, Mout):
+    r"""The step's system :math:`D_b^T T^{(i)} D_b = D_b^T Y - 2 Y^T \Lambda Y` (the second term
+    only ``with_update``, :math:`\Lambda` = ``lam_prev``), from the entries of Y on its pattern.
+    ``lower``: into the lower triangle of ``Mout`` in elimination order (``pinv``: bone ->
+    position; the caller zeroed it); else the full matrix in bone order."""
+    nb = b.shape[0]
+    for j in range(nb):
+        for t in range(yptr[q, j], yptr[q, j + 1]):
+            m = yidx[t]
+            val = b[m, 0] * Y[m, j, 0] + b[m, 1] * Y[m, j, 1] + b[m, 2] * Y[m, j, 2]
+            if lower:
+                if pinv[m] >= pinv[j]:
+                    Mout[pinv[m], pinv[j]] += val
+            else:
+                Mout[m, j] += val
+    if with_update:
+        for r in range(nb):
+            s = -2.0 * lam_prev[r]
+            for t in range(yptr[q, r], yptr[q, r + 1]):
+                m = yidx[t]
+                for u in range(yptr[q, r], yptr[q, r + 1]):
+                    j = yidx[u]
+                    if lower and pinv[m] < pinv[j]:
+                        continue
+                    val = s * (Y[r, m, 0] * Y[r, j, 0] + Y[r, m, 1] * Y[r, j, 1] + Y[r, m, 2] * Y[r, j, 2])
+                    if lower:
+                        Mout[pinv[m], pinv[j]] += val
+                    else:
+                        Mout[m, j] += val
+
+
+@_jit
+def _sparse_cholesky_solve(Lb, lptr, lidx, i, perm, rhs, y, out):
+    r"""Solve with the lower triangle of ``Lb`` (elimination order) by a sparse Cholesky factorisation
+    in place (column k's below-diagonal rows: ``lidx[lptr[i, k]:lptr[i, k + 1]]``, fill included).
+    Returns False, leaving ``out`` untouched, when a pivot is not positive (M not positive definite)."""
+    nb = rhs.shape[0]
+    for k in range(nb):
+        d = Lb[k, k]
+        if not d > 0.0:
+            return False
+        d = np.sqrt(d)
+        Lb[k, k] = d
+        for t in range(lptr[i, k], lptr[i, k + 1]):
+            Lb[lidx[t], k] /= d
+        for t in range(lptr[i, k], lptr[i, k + 1]):
+            r = lidx[t]
+            lrk = Lb[r, k]
+            for s in range(lptr[i, k], t + 1):
+                c = lidx[s]
+                Lb[r, c] -= lrk * Lb[c, k]
+    for k in range(nb):
+        y[k] = rhs[perm[k]]
+    for k in range(nb):                                  # L y = rhs
+        y[k] /= Lb[k, k]
+        for t in range(lptr[i, k], lptr[i, k + 1]):
+            y[lidx[t]] -= Lb[lidx[t], k] * y[k]
+    for k in range(nb - 1, -1, -1):                      # L^T x = y
+        s = y[k]
+        for t in range(lptr[i, k], lptr[i, k + 1]):
+            s -= Lb[lidx[t], k] * y[lidx[t]]
+        y[k] = s / Lb[k, k]
+    for k in range(nb):
+        out[perm[k]] = y[k]
+    return True
+
+
+@_jit
+def _lu_solve(M, rhs, out):
+    """Solve a dense system by LU with partial pivoting (M is overwritten); NaN when M is singular."""
+    n = rhs.shape[0]
+    x = rhs.copy()
+    for k in range(n):
+        p = k
+        big = np.abs(M[k, k])
+        for r in range(k + 1, n):
+            if np.abs(M[r, k]) > big:
+                big = np.abs(M[r, k])
+                p = r
+        if not big > 0.0:
+            for r in range(n):
+                out[r] = np.nan
+            return
+        if p != k:
+            for c in range(n):
+                M[k, c], M[p, c] = M[p, c], M[k, c]
+            x[k], x[p] = x[p], x[k]
+        for r in range(k + 1, n):
+            f = M[r, k] / M[k, k]
+            if f != 0.0:
+                for c in range(k + 1, n):
+                    M[r, c] -= f * M[k, c]
+                x[r] -= f * x[k]
+    for k in range(n - 1, -1, -1):
+        s = x[k]
+        for c in range(k + 1, n):
+            s -= M[k, c] * out[c]
+        out[k] = s / M[k, k]
+
+
+@_jit
+def _max_length_error(b, L):
+    worst = 0.0
+    for k in range(b.shape[0]):
+        e = np.abs(np.sqrt(b[k, 0] * b[k, 0] + b[k, 1] * b[k, 1] + b[k, 2] * b[k, 2]) - L[k])
+        if e > worst or e != e:
+            worst = e
+    return worst
+
+
+@_jit
+def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, vec, vec2, vec3, rhs, sol, lam, viol):
+    r"""Algorithm 1 (SCA, Eq. 14-16) on one frame, through the tree; ``b`` (J-1, 3) is updated in place.
+
+    Step i (0-based) aims at target lengths (``squared``: Eq. 16; else the official code's
+    length interpolation), solves :math:`(D_b^T T^{(i)} D_b)\,\lambda_i = \tfrac14(\|b\|^2 - \ell^2)`
+    (Eq. 14) and sets :math:`b \leftarrow b - 2 T^{(i)} D_b \lambda_i` (Eq. 15), with
+    :math:`T^{(i)} = T^{(i-1)} - 2T^{(i-1)}\Lambda_{i-1}T^{(i-1)}` the official code's current
+    approximation. With :math:`Y = T^{(i-1)} D_b` the system is :math:`D_b^T Y - 2Y^T\Lambda_{i-1}Y`
+    and the step :math:`Y\lambda_i - 2T^{(i-1)}\Lambda_{i-1}Y\lambda_i`, so :math:`K^{(q)}` (see
+    :class:`ScaPlan`) is formed only up to q = i - 1 and every product runs over the tree's
+    sparsity. The (J-1)-square system is solved by a sparse Cholesky factorisation, or by LU with
+    pivoting when it is not positive definite (NaN when singular). Writes ``lam`` (N, J-1) and
+    ``viol`` (N + 1,), the largest | |b_j| - L_j | before and after each step.
+    """
+    (child, parent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full) = plan
+    nb = child.shape[0]
+    J = Hinv.shape[0]
+    viol[0] = _max_length_error(b, L)
+    K0 = Kbuf[0]
+    for a in range(J):
+        for x in range(3):
+            for y in range(3):
+                K0[3 * a + x, 3 * a + y] = 0.5 * Hinv[a, x, y]
+    plan_i = (child, parent, nptr, nidx, rptr, ridx, yptr, yidx)
+    for i in range(n_steps):
+        q = max(i - 1, 0)
+        if i >= 2:
+            _update_K(Kbuf[(i - 2) % 2], Kbuf[(i - 1) % 2], i - 2, full[i - 2] != 0, full[i - 1] != 0, lam[i - 2],
+                      child, parent, nptr, nidx, rptr, ridx, V)
+        K = Kbuf[q % 2]
+        left = n_steps - i
+        for k in range(nb):
+            s2 = b[k, 0] * b[k, 0] + b[k, 1] * b[k, 1] + b[k, 2] * b[k, 2]
+            if squared:
+                target2 = (s2 * (left - 1) + L[k] * L[k]) / left
+            else:
+                t = (np.sqrt(s2) * (left - 1) + L[k]) / left
+                target2 = t * t
+            rhs[k] = (s2 - target2) / 4.0
+        _columns_T_D(K, q, full[q] != 0, b, plan_i, Y, wv)
+        for r in range(nb):
+            for c in range(r + 1):
+                Lb[r, c] = 0.0
+        _assemble(b, Y, lam[i - 1], i >= 1, q, yptr, yidx, pinv[i], True, Lb)
+        if not _sparse_cholesky_solve(Lb, lptr, lidx, i, perm[i], rhs, sol, lam[i]):
+            for r in range(nb):
+                for c in range(nb):
+                    Md[r, c] = 0.0
+            _assemble(b, Y, lam[i - 1], i >= 1, q, yptr, yidx, pinv[i], False, Md)
+            _lu_solve(Md, rhs, lam[i])
+        li = lam[i]
+        for m in range(nb):                              # vec = Y lambda_i
+            s0 = 0.0
+            s1 = 0.0
+            s2 = 0.0
+            for t in range(yptr[q, m], yptr[q, m + 1]):
+                j = yidx[t]
+                s0 += Y[m, j, 0] * li[j]
+                s1 += Y[m, j, 1] * li[j]
+                s2 += Y[m, j, 2] * li[j]
+            vec[m, 0] = s0
+            vec[m, 1] = s1
+            vec[m, 2] = s2
+        if i >= 1:                                       # vec -= 2 T^(i-1) Lambda_(i-1) vec
+            lp = lam[i - 1]
+            for m in range(nb):
+                for c in range(3):
+                    vec2[m, c] = lp[m] * vec[m, c]
+            _apply_T(K, nptr, nidx, q, full[q] != 0, child, parent, vec2, z, wv, vec3)
+            for m in range(nb):
+                for c in range(3):
+                    vec[m, c] -= 2.0 * vec3[m, c]
+            for r in range(3 * J):
+                wv[r] = 0.0
+        for m in range(nb):
+            for c in range(3):
+                b[m, c] -= 2.0 * vec[m, c]
+        viol[i + 1] = _max_length_error(b, L)
+
+
+@_jit
+def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, child, parent, up, order,
+                             joint_bone, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full):
+    """ST with SCA for every frame, from the data: joints (F, J, 3), the multipliers of every step
+    (F, N, J-1) and the largest bone-length error before and after each step (F, N + 1).
+
+    Per frame: the normal blocks, the reduced form (:func:`_frame_reduced`), SCA from
+    :math:`b_0` (:func:`_frame_sca`) and the joints with the optimal root (:func:`_frame_joints`).
+    Nothing of size F other than the outputs is allocated."""
+    F = max(P.shape[0], x.shape[0], w.shape[0])
+    J = w.shape[2]
+    nb = J - 1
+    joints = np.empty((F, J, 3))
+    lam = np.empty((F, n_steps, nb))
+    viol = np.empty((F, n_steps + 1))
+    N = np.empty((J, 4, 4))
+    H = np.empty((J, 3, 3))
+    Hinv = np.empty((J, 3, 3))
+    Xhat = np.empty((J, 3))
+    RH = np.empty((3, 3))
+    RHinv = np.empty((3, 3))
+    b = np.empty((nb, 3))
+    prior = np.empty(4)
+    under = np.empty(J)
+    Kbuf = np.zeros((2, 3 * J, 3 * J))
+    Y = np.zeros((nb, nb, 3))
+    Lb = np.zeros((nb, nb))
+    Md = np.zeros((nb, nb))
+    wv = np.zeros(3 * J)
+    z = np.zeros(3 * J)
+    V = np.zeros((3, 3 * J))
+    vec = np.zeros((nb, 3))
+    vec2 = np.zeros((nb, 3))
+    vec3 = np.zeros((nb, 3))
+    rhs = np.zeros(nb)
+    sol = np.zeros(nb)
+    plan = (child, parent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full)
+    for f in range(F):
+        wf = w[min(f, w.shape[0] - 1)]
+        _frame_normal(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)], wf, N)
+        _frame_reduced(N, wf, regularise, weight, child, parent, H, Hinv, Xhat, RH, RHinv, b, prior, under)
+        _frame_sca(Hinv, b, L[min(f, L.shape[0] - 1)], n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V,
+                   vec, vec2, vec3, rhs, sol, lam[f], viol[f])
+        _frame_joints(Xhat, H, RHinv, b, order, up, joint_bone, joints[f])
+    return joints, lam, viol
+
+
+# ----------------------------------------------------------------------------------------------
+# DLT
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _normalising_transform(P, N):
+    r"""``N`` (4, 4) with :math:`\tilde X = N \tilde Y`: Y is the world seen from the centroid c of the
+    camera centres, in units of their mean distance s to it (``N = [[s I, c], [0, 1]]``). A centre
+    is the null vector of P, the signed 3x3 minors; the identity when a camera is affine
+    (unit null vector with :math:`|h_4| \le 10^{-12}`) or the centres coincide."""
+    C = P.shape[0]
+    for a in range(4):
+        for c in range(4):
+            N[a, c] = 1.0 if a == c else 0.0
+    centres = np.empty((C, 3))
+    cols = np.empty(3, dtype=np.int64)
+    for k in range(C):
+        h = np.empty(4)
+        for i in range(4):
+            n = 0
+            for c in range(4):
+                if c != i:
+                    cols[n] = c
+                    n += 1
+            a0, a1, a2 = P[k, 0, cols[0]], P[k, 0, cols[1]], P[k, 0, cols[2]]
+            b0, b1, b2 = P[k, 1, cols[0]], P[k, 1, cols[1]], P[k, 1, cols[2]]
+            c0, c1, c2 = P[k, 2, cols[0]], P[k, 2, cols[1]], P[k, 2, cols[2]]
+            det = a0 * (b1 * c2 - b2 * c1) - a1 * (b0 * c2 - b2 * c0) + a2 * (b0 * c1 - b1 * c0)
+            h[i] = det if i % 2 == 0 else -det
+        norm = np.sqrt(h[0] * h[0] + h[1] * h[1] + h[2] * h[2] + h[3] * h[3])
+        if not (norm > 0.0 and np.abs(h[3]) > 1e-12 * norm):
+            return
+        for a in range(3):
+            centres[k, a] = h[a] / h[3]
+            if not np.isfinite(centres[k, a]):
+                return
+    mean = np.zeros(3)
+    for k in range(C):
+        for a in range(3):
+            mean[a] += centres[k, a]
+    for a in range(3):
+        mean[a] /= C
+    scale = 0.0
+    for k in range(C):
+        d0, d1, d2 = centres[k, 0] - mean[0], centres[k, 1] - mean[1], centres[k, 2] - mean[2]
+        scale += np.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+    scale /= C
+    if scale > 0.0:
+        for a in range(3):
+            N[a, a] = scale
+            N[a, 3] = mean[a]
+
+
+@_jit
+def _null_vector(A, h):
+    r"""The right singular vector of the smallest singular value of A (m x 4, m >= 4, overwritten):
+    Householder QR to a 4x4 R, then one-sided (Hestenes) Jacobi on R, which is accurate to rounding
+    in every singular vector. ``h`` (4,) receives it (unit norm)."""
+    m = A.shape[0]
+    for c in range(4):                                   # Householder: A <- Q^T A
+        norm = 0.0
+        for r in range(c, m):
+            norm += A[r, c] * A[r, c]
+        norm = np.sqrt(norm)
+        if norm == 0.0:
+            continue
+        alpha = -norm if A[c, c] >= 0.0 else norm
+        v0 = A[c, c] - alpha
+        vnorm2 = v0 * v0
+        for r in range(c + 1, m):
+            vnorm2 += A[r, c] * A[r, c]
+        if vnorm2 == 0.0:
+            continue
+        for cc in range(c + 1, 4):
+            s = v0 * A[c, cc]
+            for r in range(c + 1, m):
+                s += A[r, c] * A[r, cc]
+            s = 2.0 * s / vnorm2
+            A[c, cc] -= s * v0
+            for r in range(c + 1, m):
+                A[r, cc] -= s * A[r, c]
+        A[c, c] = alpha
+        for r in range(c + 1, m):
+            A[r, c] = 0.0
+    R = np.zeros((4, 4))
+    for r in range(4):
+        for c in range(r, 4):
+            R[r, c] = A[r, c]
+    V = np.zeros((4, 4))
+    for a in range(4):
+        V[a, a] = 1.0
+    eps = 2.220446049250313e-16
+    for sweep in range(60):
+        rotated = False
+        for p in range(3):
+            for q in range(p + 1, 4):
+                alpha = 0.0
+                beta = 0.0
+                gamma = 0.0
+                for r in range(4):
+                    alpha += R[r, p] * R[r, p]
+                    beta += R[r, q] * R[r, q]
+                    gamma += R[r, p] * R[r, q]
+                if gamma == 0.0 or np.abs(gamma) <= eps * np.sqrt(alpha * beta):
+                    continue
+                rotated = True
+                zeta = (beta - alpha) / (2.0 * gamma)
+                t = (1.0 if zeta >= 0.0 else -1.0) / (np.abs(zeta) + np.sqrt(1.0 + zeta * zeta))
+                c = 1.0 / np.sqrt(1.0 + t * t)
+                s = c * t
+                for r in range(4):
+                    rp, rq = R[r, p], R[r, q]
+                    R[r, p] = c * rp - s * rq
+                    R[r, q] = s * rp + c * rq
+                    vp, vq = V[r, p], V[r, q]
+                    V[r, p] = c * vp - s * vq
+                    V[r, q] = s * vp + c * vq
+        if not rotated:
+            break
+    best = 0
+    smallest = np.inf
+    for c in range(4):
+        s = R[0, c] * R[0, c] + R[1, c] * R[1, c] + R[2, c] * R[2, c] + R[3, c] * R[3, c]
+        if s < smallest:
+            smallest = s
+            best = c
+    for a in range(4):
+        h[a] = V[a, best]
+
+
+@_jit
+def dlt(P, x, w, normalize):
+    r"""Per-joint weighted linear-eigen triangulation (see ``st_opt.solvers.linear.DLT``): for joint
+    i the rows :math:`w_{ik} (x_{ik} p_k'^T - P_k'^u)` of every view, with :math:`P' = P N` in the
+    normalised world of :func:`_normalising_transform` (the identity without ``normalize``), and
+    :math:`\tilde X_i = N h`, h the null vector (:func:`_null_vector`). Joints (F, J, 3); rows of
+    zero weight are kept (they change nothing)."""
+    F = max(P.shape[0], x.shape[0], w.shape[0])
+    C, J = w.shape[1], w.shape[2]
+    X = np.empty((F, J, 3))
+    N = np.eye(4)
+    Pn = np.empty((C, 3, 4))
+    A = np.empty((max(2 * C, 4), 4))
+    h = np.empty(4)
+    last = -1
+    for f in range(F):
+        fp = min(f, P.shape[0] - 1)
+        if fp != last:                                    # shared cameras: normalise once
+            last = fp
+            if normalize:
+                _normalising_transform(P[fp], N)
+            for k in range(C):
+                for r in range(3):
+                    for c in range(4):
+                        s = 0.0
+                        for t in range(4):
+                            s += P[fp, k, r, t] * N[t, c]
+                        Pn[k, r, c] = s
+        xf = x[min(f, x.shape[0] - 1)]
+        wf = w[min(f, w.shape[0] - 1)]
+        for j in range(J):
+            for r in range(A.shape[0]):
+                for c in range(4):
+                    A[r, c] = 0.0
+            for k in range(C):
+                wk = wf[k, j]
+                for c in range(4):
+                    A[2 * k, c] = wk * (xf[k, j, 0] * Pn[k, 2, c] - Pn[k, 0, c])
+                    A[2 * k + 1, c] = wk * (xf[k, j, 1] * Pn[k, 2, c] - Pn[k, 1, c])
+            _null_vector(A, h)
+            for a in range(3):
+                X[f, j, a] = (N[a, 0] * h[0] + N[a, 1] * h[1] + N[a, 2] * h[2] + N[a, 3] * h[3]) / \
+                    (N[3, 0] * h[0] + N[3, 1] * h[1] + N[3, 2] * h[2] + N[3, 3] * h[3])
+    return X
+
+
+def st_frames(projections, keypoints, confidences, lengths, parents: tuple, n_steps: int, squared: bool,
+              prior_weight: float):
+    """:func:`structural_triangulation` with the cached plan of the tree ``parents`` (a tuple).
+
+    Inputs as in :class:`~st_opt.Problem` (leading axis F, or 1 for data shared by all frames);
+    returns ``(joints (F, J, 3), step multipliers (F, N, J-1), step feasibility (F, N + 1))``."""
+    plan = sca_plan(parents, int(n_steps))
+    return structural_triangulation(
+        frame_major(projections), frame_major(keypoints), frame_major(confidences), frame_major(lengths), True,
+        float(prior_weight), int(n_steps), bool(squared), plan.child, plan.parent, plan.up, plan.order,
+        plan.joint_bone, plan.nbr_ptr, plan.nbr_idx, plan.reach_ptr, plan.reach_idx, plan.rows_ptr, plan.rows_idx,
+        plan.perm, plan.pinv, plan.lcol_ptr, plan.lcol_idx, plan.full)
+
+
+class Tree:
+    """A skeleton's tree as the kernels take it (int64 arrays): ``child``, ``parent`` per bone,
+    ``up`` (every joint's parent, -1 at the root), ``order`` (root first, parents before
+    children) and ``joint_bone`` (the bone ending at each joint, -1 at the root)."""
+
+    def __init__(self, parents: tuple):
+        up = np.asarray(parents, dtype=np.int64)
+        J = up.size
+        root = int(np.flatnonzero(up < 0)[0])
+        self.up = up
+        self.root = root
+        self.child = np.array([j for j in range(J) if j != root], dtype=np.int64)
+        self.parent = up[self.child]
+        self.joint_bone = np.full(J, -1, dtype=np.int64)
+        self.joint_bone[self.child] = np.arange(J - 1)
+        kids = [[] for _ in range(J)]
+        for j in self.child:
+            kids[up[j]].append(int(j))
+        order = [root]
+        for j in order:
+            order.extend(kids[j])
+        self.order = np.asarray(order, dtype=np.int64)
+        self.kids = kids
+
+
+@lru_cache(maxsize=64)
+def _tree(parents: tuple) -> Tree:
+    return Tree(parents)
+
+
+def tree(skeleton) -> Tree:
+    """The cached :class:`Tree` of a :class:`~st_opt.Skeleton`."""
+    return _tree(tuple(skeleton.parents.tolist()))
