@@ -957,8 +957,9 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
 @_jit
 def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, child, parent, up, order,
                              joint_bone, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full):
-    """ST with SCA for every frame, from the data: joints (F, J, 3), the multipliers of every step
-    (F, N, J-1) and the largest bone-length error before and after each step (F, N + 1).
+    """ST with SCA for every frame, from the data: bone vectors (F, J-1, 3), joints (F, J, 3), the
+    multipliers of every step (F, N, J-1) and the largest bone-length error before and after each
+    step (F, N + 1).
 
     Per frame: the normal blocks, the reduced form (:func:`_frame_reduced`), SCA from
     :math:`b_0` (:func:`_frame_sca`) and the joints with the optimal root (:func:`_frame_joints`).
@@ -966,6 +967,7 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
     F = max(P.shape[0], x.shape[0], w.shape[0])
     J = w.shape[2]
     nb = J - 1
+    bones = np.empty((F, nb, 3))
     joints = np.empty((F, J, 3))
     lam = np.empty((F, n_steps, nb))
     viol = np.empty((F, n_steps + 1))
@@ -975,7 +977,6 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
     Xhat = np.empty((J, 3))
     RH = np.empty((3, 3))
     RHinv = np.empty((3, 3))
-    b = np.empty((nb, 3))
     prior = np.empty(4)
     under = np.empty(J)
     Kbuf = np.zeros((2, 3 * J, 3 * J))
@@ -994,11 +995,12 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
     for f in range(F):
         wf = w[min(f, w.shape[0] - 1)]
         _frame_normal(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)], wf, N)
+        b = bones[f]
         _frame_reduced(N, wf, regularise, weight, child, parent, H, Hinv, Xhat, RH, RHinv, b, prior, under)
         _frame_sca(Hinv, b, L[min(f, L.shape[0] - 1)], n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V,
                    vec, vec2, vec3, rhs, sol, lam[f], viol[f])
         _frame_joints(Xhat, H, RHinv, b, order, up, joint_bone, joints[f])
-    return joints, lam, viol
+    return bones, joints, lam, viol
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1181,7 +1183,8 @@ def st_frames(projections, keypoints, confidences, lengths, parents: tuple, n_st
     """:func:`structural_triangulation` with the cached plan of the tree ``parents`` (a tuple).
 
     Inputs as in :class:`~st_opt.Problem` (leading axis F, or 1 for data shared by all frames);
-    returns ``(joints (F, J, 3), step multipliers (F, N, J-1), step feasibility (F, N + 1))``."""
+    returns ``(bones (F, J-1, 3), joints (F, J, 3), step multipliers (F, N, J-1), step feasibility
+    (F, N + 1))``."""
     plan = sca_plan(parents, int(n_steps))
     return structural_triangulation(
         frame_major(projections), frame_major(keypoints), frame_major(confidences), frame_major(lengths), True,

@@ -1,16 +1,21 @@
 """Thread-level parallelism over blocks of frames.
 
-numpy releases the GIL inside its array loops, BLAS and LAPACK calls, so the
-vectorised solvers run blocks of frames on several threads in one process.
-The number of threads defaults to the machine's cores (at most 8) and can be
-set with the ``ST_OPT_THREADS`` environment variable or per call. While blocks
-run, BLAS is limited to one thread (threadpoolctl): otherwise every small matrix
+numpy releases the GIL inside its array loops, BLAS and LAPACK calls, and the
+compiled kernels (:mod:`st_opt._kernels`) release it too, so the vectorised
+solvers run blocks of frames on several threads in one process. The number of
+threads defaults to the machine's cores (at most 8) and can be set with the
+``ST_OPT_THREADS`` environment variable or per call. While several blocks run,
+BLAS is limited to one thread (threadpoolctl): otherwise every small matrix
 product would also start BLAS threads, the two levels would fight over the same
-cores, and results would depend on the thread count in their last bits.
+cores, and results could depend on the thread count in their last bits. A call
+that is a single block (a single frame, a small batch, one thread) runs on the
+caller's thread with neither the pool nor the limit: both cost more than the
+work of one frame.
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -21,6 +26,9 @@ __all__ = ["default_threads", "thread_map", "frame_blocks", "single_threaded_bla
 
 _POOLS: dict[int, ThreadPoolExecutor] = {}
 _LOCK = threading.Lock()
+
+
+_CORES = max(1, min(8, os.cpu_count() or 1))       # read once: os.cpu_count() costs ~10 us a call
 
 
 def default_threads() -> int:
@@ -34,7 +42,7 @@ def default_threads() -> int:
         if n < 1:
             raise ProblemError(f"ST_OPT_THREADS: expected a positive integer, got {env!r}")
         return n
-    return max(1, min(8, os.cpu_count() or 1))
+    return _CORES
 
 
 def check_threads(threads) -> int:
@@ -60,13 +68,17 @@ def thread_map(fn, items, threads: int):
 _CONTROLLER = None
 
 
-def single_threaded_blas():
+def single_threaded_blas(blocks: int | None = None):
     """A context in which BLAS uses one thread (threadpoolctl; its libraries are inspected once).
 
     Entered once per :func:`st_opt.solve`, so that the arithmetic, and the results to the last
-    bit, are the same for any number of threads and blocks.
+    bit, are the same for any number of threads and blocks. With ``blocks`` <= 1 (the work runs
+    as one block on the caller's thread, nothing competes for the cores) it does nothing: entering
+    and leaving the limit costs ~20 us, more than solving a frame.
     """
     global _CONTROLLER
+    if blocks is not None and blocks <= 1:
+        return contextlib.nullcontext()
     from threadpoolctl import ThreadpoolController
     with _LOCK:
         if _CONTROLLER is None:

@@ -94,11 +94,16 @@ def test_usage_errors_are_one_line_exit_2(args, needle, tmp_path):
 
 
 def test_bench_prints_the_timing_table(capsys):
-    assert main(["bench", "--frames", "20", "--slow-frames", "2", "--repeats", "1"]) == 0
-    out = capsys.readouterr().out
-    lines = out.splitlines()
-    assert lines[1].split()[:4] == ["method", "frames", "ms/frame", "x"]
-    methods = [l.split("  ")[0].strip() for l in lines[2:]]
-    assert methods[:5] == ["dlt", "st (3 steps)", "st (9 steps)", "newton", "ipopt"]
-    dlt = lines[2].split()
-    assert dlt[1] == "20" and dlt[3] == "1"            # dlt is its own unit
+    assert main(["bench", "--frames", "20", "--one-frame-calls", "2", "--dense-frames", "2", "--slow-frames", "2",
+                 "--repeats", "1"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[1].split()[:4] == ["path", "frames", "us/frame", "x"]
+    rows = [[c.strip() for c in l.split("  ") if c.strip()] for l in lines[2:11]]
+    assert [r[0] for r in rows] == ["dense per-frame ST, 3 steps (numpy, 48x48 inverses)", "st (3 steps), batched",
+                                    "st (3 steps), one frame", "dlt, batched", "dlt, one frame", "newton, batched",
+                                    "newton, one frame", "ipopt, per frame", "st (9 steps), batched"]
+    assert rows[0][1:4:2] == ["1", "1"]                 # one frame per call; the baseline is its own unit
+    assert rows[1][1] == "20" and rows[2][1] == "1" and rows[7][1] == "2"
+    assert rows[2][-1].endswith(" us")                  # a one-frame row shows its Problem() part
+    assert [l.split(":")[0] for l in lines[11:15]] == ["st (3 steps), batched", "st (3 steps), one frame",
+                                                       "dlt, one frame", "ipopt, per frame"]

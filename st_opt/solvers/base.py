@@ -132,7 +132,7 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
         return solve_robust(problem, method, threshold=None if robust is True else robust, threads=threads, **opts)
     blocks = frame_blocks(problem.n_frames, n_threads) if solver.parallel_frames else [slice(0, problem.n_frames)]
     parts = [problem] if len(blocks) == 1 else [problem.subset(b) for b in blocks]
-    with single_threaded_blas():
+    with single_threaded_blas(len(parts)):
         start = time.perf_counter()
         outs = thread_map(lambda p: solver.run(p, **opts), parts, n_threads)
         elapsed = time.perf_counter() - start

@@ -81,8 +81,9 @@ class StructuralTriangulation(Solver):
             raise ProblemError(f"interpolation: expected 'length' or 'squared', got {interpolation!r}")
         if fallback not in ("newton", "none"):
             raise ProblemError(f"fallback: expected 'newton' or 'none', got {fallback!r}")
+        L = problem.bone_lengths
         F = problem.n_frames
-        joints, lam, violation = _sca(problem, int(n_steps), interpolation)
+        bones, joints, lam, violation = _sca(problem, int(n_steps), interpolation)
         diverged = _diverged(violation)
         # Property 1: where a joint is under-observed or its views are nearly parallel, A is (nearly)
         # singular and the linearisation behind Eq. (14) is not valid: those frames go to the exact solver.
@@ -135,11 +136,12 @@ def _diverged(violation: np.ndarray) -> np.ndarray:
 def _sca(problem, N: int, interpolation: str):
     """N steps of Algorithm 1 on every frame, from the data (see the module notes).
 
-    Returns the joints (F, J, 3) with the optimal root, the multipliers of every step (N, F, J-1)
-    and the largest | |b_j| - L_j | before and after each step (N + 1, F)."""
+    Returns the bone vectors (F, J-1, 3), the joints (F, J, 3) with the optimal root, the
+    multipliers of every step (N, F, J-1) and the largest | |b_j| - L_j | before and after each
+    step (N + 1, F)."""
     from .. import _kernels
     from ..formulations.reduced import ReducedQuadratic
-    joints, lam, violation = _kernels.st_frames(
+    bones, joints, lam, violation = _kernels.st_frames(
         problem.projections, problem.keypoints, problem.confidences, problem.bone_lengths,
         tuple(problem.skeleton.parents.tolist()), N, interpolation == "squared", ReducedQuadratic.PRIOR_WEIGHT)
-    return joints, lam.transpose(1, 0, 2), violation.T
+    return bones, joints, lam.transpose(1, 0, 2), violation.T
