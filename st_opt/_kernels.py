@@ -778,20 +778,25 @@ def _assemble(b, Y, lam_prev, with_update, q, yptr, yidx, pinv, lower, Mout):
                     Mout[pinv[m], pinv[j]] += val
             else:
                 Mout[m, j] += val
-    if with_update:
+    if with_update:                                      # symmetric: each pair once
         for r in range(nb):
             s = -2.0 * lam_prev[r]
             for t in range(yptr[q, r], yptr[q, r + 1]):
                 m = yidx[t]
-                for u in range(yptr[q, r], yptr[q, r + 1]):
+                Yr0, Yr1, Yr2 = Y[r, m, 0], Y[r, m, 1], Y[r, m, 2]
+                for u in range(t, yptr[q, r + 1]):
                     j = yidx[u]
-                    if lower and pinv[m] < pinv[j]:
-                        continue
-                    val = s * (Y[r, m, 0] * Y[r, j, 0] + Y[r, m, 1] * Y[r, j, 1] + Y[r, m, 2] * Y[r, j, 2])
+                    val = s * (Yr0 * Y[r, j, 0] + Yr1 * Y[r, j, 1] + Yr2 * Y[r, j, 2])
                     if lower:
-                        Mout[pinv[m], pinv[j]] += val
+                        a, c = pinv[m], pinv[j]
+                        if a >= c:
+                            Mout[a, c] += val
+                        else:
+                            Mout[c, a] += val
                     else:
                         Mout[m, j] += val
+                        if j != m:
+                            Mout[j, m] += val
 
 
 @_jit
@@ -979,18 +984,18 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
     RHinv = np.empty((3, 3))
     prior = np.empty(4)
     under = np.empty(J)
-    Kbuf = np.zeros((2, 3 * J, 3 * J))
-    Y = np.zeros((nb, nb, 3))
-    Lb = np.zeros((nb, nb))
-    Md = np.zeros((nb, nb))
+    Kbuf = np.empty((2, 3 * J, 3 * J))     # every entry is written before it is read (see the plan)
+    Y = np.empty((nb, nb, 3))
+    Lb = np.empty((nb, nb))
+    Md = np.empty((nb, nb))
     wv = np.zeros(3 * J)
     z = np.zeros(3 * J)
     V = np.zeros((3, 3 * J))
-    vec = np.zeros((nb, 3))
-    vec2 = np.zeros((nb, 3))
-    vec3 = np.zeros((nb, 3))
-    rhs = np.zeros(nb)
-    sol = np.zeros(nb)
+    vec = np.empty((nb, 3))
+    vec2 = np.empty((nb, 3))
+    vec3 = np.empty((nb, 3))
+    rhs = np.empty(nb)
+    sol = np.empty(nb)
     plan = (child, parent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full)
     for f in range(F):
         wf = w[min(f, w.shape[0] - 1)]

@@ -34,7 +34,8 @@ __all__ = ["DenseST", "PATHS", "speed_rows", "format_speed", "four_ratios", "who
 
 
 class DenseST:
-    """ST + SCA (length interpolation, as the official code) for one frame with dense matrices.
+    """ST + SCA for one frame with dense matrices (length interpolation, as the official code, or
+    ``squared``: Eq. 16 as printed).
 
     Parameters
     ----------
@@ -55,7 +56,7 @@ class DenseST:
         self.E = np.kron(np.ones((J, 1)), np.eye(3))             # (3J, 3): the root, repeated
         self.E31 = np.kron(np.eye(self.n_bones), np.ones((3, 1)))  # (3(J-1), J-1): a bone's coordinates
 
-    def __call__(self, projections, keypoints, confidences, lengths, n_steps: int = 3) -> np.ndarray:
+    def __call__(self, projections, keypoints, confidences, lengths, n_steps: int = 3, squared: bool = False) -> np.ndarray:
         """Joints (J, 3) from projections (C, 3, 4), keypoints (C, J, 2) px, confidences (C, J),
         lengths (J-1,)."""
         P, x, w, L = projections, keypoints, confidences, lengths
@@ -77,9 +78,12 @@ class DenseST:
         nb = self.n_bones
         for i in range(n_steps):
             s = np.linalg.norm(b.reshape(nb, 3), axis=1)
-            target = (s * (n_steps - i - 1) + L) / (n_steps - i)
+            if squared:
+                target2 = (s**2 * (n_steps - i - 1) + L**2) / (n_steps - i)
+            else:
+                target2 = ((s * (n_steps - i - 1) + L) / (n_steps - i)) ** 2
             Db = b[:, None] * self.E31                                       # b_j in bone j's column
-            lam = np.linalg.solve(Db.T @ T @ Db, (s**2 - target**2) / 4.0)   # Eq. (14)
+            lam = np.linalg.solve(Db.T @ T @ Db, (s**2 - target2) / 4.0)     # Eq. (14)
             T = T - 2.0 * (T * np.repeat(lam, 3)) @ T                        # Eq. (15)
             b = T @ beta
         x0 = root @ DE.T @ (Xhat - self.G @ b)

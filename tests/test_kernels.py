@@ -1,0 +1,189 @@
+"""The compiled kernels against independent dense numpy implementations, and their frame independence.
+
+Tolerances: the kernels and the references solve the same small systems in float64 by different
+routes (sparse Cholesky in a fill-reducing order against dense inverses, QR + Jacobi against
+LAPACK's SVD), so they agree to rounding amplified by the systems' conditioning: 1e-9 relative on
+these well-posed scenes (measured: 1e-13 to 1e-11), far below any change of algorithm (using
+T^(0) in every SCA step moves joints by ~1e-2 relative, test_official.py). Frame independence is
+exact: a frame's numbers must be bitwise the same alone and inside any batch.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import st_opt
+from st_opt import _kernels
+from st_opt.experiments.timing import DenseST, chain_skeleton, tree_scene, wholebody_skeleton
+from conftest import relative_error
+
+TOL = 1e-9
+
+
+def _skeletons():
+    return [st_opt.skeletons.get("h36m"), wholebody_skeleton(face=False), chain_skeleton(40)]
+
+
+@pytest.mark.parametrize("skeleton", _skeletons(), ids=lambda s: f"{s.name}-{s.n_joints}")
+@pytest.mark.parametrize("n_steps,squared", [(1, False), (3, False), (5, False), (9, False), (3, True)])
+def test_sca_through_the_tree_matches_dense_sca(skeleton, n_steps, squared):
+    """Every step through the tree (sparse K updates, full levels, sparse Cholesky) equals dense SCA."""
+    P, x, L = tree_scene(skeleton, 4, sigma=2.0, seed=n_steps)
+    problem = st_opt.Problem(skeleton, P, x, bone_lengths=L)
+    res = st_opt.solve(problem, "st", n_steps=n_steps, interpolation="squared" if squared else "length",
+                       fallback="none")
+    dense = DenseST(skeleton)
+    w = np.ones(x.shape[:-1])
+    for f in range(len(x)):
+        assert relative_error(res.joints[f], dense(P, x[f], w[f], L[f], n_steps, squared)) < TOL
+
+
+def test_step_systems_fall_back_to_lu_when_not_positive_definite():
+    """The sparse Cholesky solve refuses an indefinite system (leaving the answer untouched) and LU with
+    partial pivoting solves it; a singular system gives NaN. (Two opposite cameras make most frames'
+    step systems indefinite, but those frames are too ill-conditioned to compare implementations on.)"""
+    skel = st_opt.skeletons.get("h36m")
+    plan = _kernels.sca_plan(tuple(skel.parents.tolist()), 3)
+    nb, i = skel.n_bones, 2
+    rng = np.random.default_rng(1)
+    rhs = rng.standard_normal(nb)
+    pattern = _step_pattern(plan, i, nb)
+    for spd in (True, False):
+        B = np.where(pattern, rng.standard_normal((nb, nb)), 0.0)
+        M = B + B.T + (2 * nb * np.eye(nb) if spd else 0)           # zero off the step's pattern
+        Lb = np.tril(M[np.ix_(plan.perm[i], plan.perm[i])])
+        out = np.full(nb, 7.0)
+        ok = _kernels._sparse_cholesky_solve(Lb, plan.lcol_ptr, plan.lcol_idx, i, plan.perm[i], rhs, np.empty(nb), out)
+        assert ok == spd
+        if spd:
+            assert relative_error(out, np.linalg.solve(M, rhs)) < TOL
+        else:
+            assert np.all(out == 7.0)
+            _kernels._lu_solve(M.copy(), rhs, out)
+            assert relative_error(out, np.linalg.solve(M, rhs)) < TOL
+    M[:, 3] = 0.0                                               # exactly singular: a zero pivot
+    _kernels._lu_solve(M, rhs, out)
+    assert np.isnan(out).all()
+
+
+def test_dlt_matches_the_svd():
+    """QR + one-sided Jacobi gives LAPACK's smallest right singular vector."""
+    scene = st_opt.synthetic.scene(4, "half", 6.0, 20, seed=2)
+    problem = scene.problem()
+    for normalize in (True, False):
+        got = st_opt.solve(problem, "dlt", normalize=normalize).joints
+        P = problem.projections
+        if normalize:
+            N = np.stack([_kernels_normalising(P[f, :, :, :]) for f in range(len(P))])
+            P = np.matmul(P, N[:, None])
+        rows = (problem.keypoints[..., None] * P[:, :, None, 2:3, :] - P[:, :, None, :2, :])
+        rows = rows * problem.confidences[..., None, None]
+        F, C, J = rows.shape[:3]
+        _, _, vt = np.linalg.svd(rows.transpose(0, 2, 1, 3, 4).reshape(F, J, 2 * C, 4))
+        h = vt[..., -1, :]
+        if normalize:
+            h = np.einsum("fab,fjb->fja", N, h)
+        assert relative_error(got, h[..., :3] / h[..., 3:4]) < TOL
+
+
+def _kernels_normalising(P):
+    """The camera-centroid normalisation, computed with LAPACK (the centres as SVD null vectors)."""
+    h = np.linalg.svd(P)[2][:, -1, :]
+    centres = h[:, :3] / h[:, 3:4]
+    c = centres.mean(axis=0)
+    N = np.eye(4)
+    N[:3, :3] *= np.linalg.norm(centres - c, axis=1).mean()
+    N[:3, 3] = c
+    return N
+
+
+def test_diagnostics_match_numpy():
+    """Objective, re-projection error, feasibility and stationarity against their numpy definitions."""
+    scene = st_opt.synthetic.scene(4, "round", 6.0, 15, seed=4)
+    problem = scene.problem()
+    res = st_opt.solve(problem, "st")
+    X = res.joints
+    h = np.einsum("fcab,fjb->fcja", problem.projections[..., :3], X) + problem.projections[:, :, None, :, 3]
+    r = problem.keypoints * h[..., 2:3] - h[..., :2]
+    w = problem.confidences
+    assert np.allclose(res.objective, np.einsum("fcj,fcjr,fcjr->f", w, r, r), rtol=1e-12)
+    assert np.allclose(res.reprojection_error, (np.linalg.norm(r, axis=-1) / np.abs(h[..., 2])).mean(axis=(1, 2)),
+                       rtol=1e-12)
+    b = scene.skeleton.bone_vectors(X)
+    assert np.allclose(res.kkt.feasibility, np.abs(np.linalg.norm(b, axis=-1) - scene.bone_lengths).max(axis=1),
+                       rtol=1e-12, atol=1e-12)
+    red = problem.reduced
+    grad = red.A_apply((b - red.b0)[..., None])[..., 0]                # the dense numpy operator
+    lam = -np.einsum("fja,fja->fj", b, grad) / (2 * np.einsum("fja,fja->fj", b, b))
+    assert np.allclose(res.kkt.multipliers, lam, rtol=1e-9, atol=1e-9 * np.abs(lam).max())
+    stat = np.abs(grad + 2 * lam[..., None] * b).max(axis=(1, 2))
+    root = np.abs(2 * np.einsum("fjab,fjb->fa", red.H, X - red.joint_minimisers)).max(axis=1)
+    scale = np.maximum(np.abs(grad).max(axis=(1, 2)), 1e-6 * np.abs(red.beta).max(axis=(1, 2)))
+    assert np.allclose(res.kkt.stationarity, np.maximum(stat, root) / scale, rtol=1e-6)
+
+
+def test_reduced_form_matches_its_definition():
+    """H, the per-joint points, b0 and the prior of under-observed joints, from the normal blocks."""
+    scene = st_opt.synthetic.scene(4, "round", 6.0, 6, seed=6)
+    w = np.ones(scene.keypoints.shape[:-1])
+    w[2, 1:, 5] = 0.0                                            # joint 5 of frame 2: one view
+    w[4, :, 7] = 0.0                                             # joint 7 of frame 4: no view
+    problem = scene.problem(confidences=w)
+    red = problem.reduced
+    N = problem.objective.normal
+    H, g = N[..., :3, :3].copy(), N[..., :3, 3].copy()
+    for f, j in ((2, 5), (4, 7)):
+        others = [k for k in range(17) if k != j]
+        mu = 1e-6 * np.mean(np.trace(H[f, others], axis1=1, axis2=2) / 3)
+        c = np.mean([-np.linalg.solve(H[f, k], g[f, k]) for k in others], axis=0)
+        H[f, j] += mu * np.eye(3)
+        g[f, j] -= mu * c
+    assert np.allclose(red.H, H, rtol=1e-14, atol=0)
+    Xhat = -np.linalg.solve(H, g[..., None])[..., 0]
+    assert relative_error(red.joint_minimisers, Xhat) < TOL      # the prior's blocks have condition ~1e6
+    assert np.array_equal(red.b0, scene.skeleton.bone_vectors(red.joint_minimisers))
+
+
+def test_a_frame_is_the_same_alone_and_in_any_batch():
+    """Bitwise: the per-frame kernels make the batch (and so the split into blocks) irrelevant."""
+    scene = st_opt.synthetic.scene(3, "half", 6.0, 30, seed=8)
+    problem = scene.problem()
+    for method, opts in (("st", {"n_steps": 3}), ("st", {"n_steps": 9, "fallback": "none"}), ("dlt", {}), ("ls", {})):
+        whole = st_opt.solve(problem, method, **opts)
+        for sl in (slice(0, 1), slice(7, 8), slice(3, 20), slice(29, 30)):
+            part = st_opt.solve(problem.subset(sl), method, **opts)
+            assert np.array_equal(part.joints, whole.joints[sl], equal_nan=True), (method, sl)
+            assert np.array_equal(part.objective, whole.objective[sl], equal_nan=True)
+            assert np.array_equal(part.kkt.feasibility, whole.kkt.feasibility[sl], equal_nan=True)
+        one = st_opt.solve(problem.frame(7), method, **opts)
+        assert np.array_equal(one.joints, whole.joints[7], equal_nan=True)
+
+
+def test_sca_plan_patterns_cover_the_factor():
+    """The symbolic factor holds the step's pattern and elimination fill: a dense Cholesky of a random
+    positive definite matrix on the pattern has no non-zero outside the plan's columns."""
+    skel = wholebody_skeleton(face=False)
+    plan = _kernels.sca_plan(tuple(skel.parents.tolist()), 4)
+    rng = np.random.default_rng(0)
+    nb = skel.n_bones
+    for i in range(4):
+        cols = [plan.lcol_idx[plan.lcol_ptr[i, k]:plan.lcol_ptr[i, k + 1]] for k in range(nb)]
+        allowed = np.eye(nb, dtype=bool)
+        for k, c in enumerate(cols):
+            allowed[c, k] = True
+        pattern = _step_pattern(plan, i, nb)
+        M = np.where(pattern, rng.uniform(0.1, 1.0, (nb, nb)), 0.0)
+        M = 0.5 * (M + M.T) + nb * np.eye(nb)                  # positive definite, non-zero on the pattern
+        perm = plan.perm[i]
+        Lf = np.linalg.cholesky(M[np.ix_(perm, perm)])
+        assert not np.any((np.abs(Lf) > 1e-300) & ~allowed), i
+
+
+def _step_pattern(plan, i, nb):
+    """The non-zeros of step i's system: bones coupled through T^(i) (from the plan's row lists)."""
+    q = max(i - 1, 0)
+    E = np.zeros((nb, nb), dtype=bool)
+    for j in range(nb):
+        E[plan.rows_idx[plan.rows_ptr[q, j]:plan.rows_ptr[q, j + 1]], j] = True
+    return E if i == 0 else (E.astype(int) @ E.astype(int)) > 0
