@@ -27,7 +27,7 @@ from numba import njit
 
 __all__ = ["frame_major", "normal_blocks", "joint_conditioning", "reduced_form", "joints_from_bones",
            "tree_hessian_apply", "algebraic_objective", "objective_and_reprojection", "bone_length_violation",
-           "bone_kkt", "structural_triangulation", "st_frames", "dlt", "sca_plan", "tree"]
+           "bone_kkt", "structural_triangulation", "st_frames", "sca_diverged", "dlt", "sca_plan", "tree"]
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
@@ -1006,6 +1006,25 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
                    vec, vec2, vec3, rhs, sol, lam[f], viol[f])
         _frame_joints(Xhat, H, RHinv, b, order, up, joint_bone, joints[f])
     return bones, joints, lam, viol
+
+
+@_jit
+def sca_diverged(viol):
+    """Per frame, whether SCA went wrong, from the largest bone-length errors before and after each
+    step (F, N + 1): a step grew it by more than half (over a floor of 1e-9), the last step ended
+    above the start, or a value is not finite (see ``st_opt.solvers.closed_form``)."""
+    F, n = viol.shape
+    out = np.zeros(F, dtype=np.bool_)
+    for f in range(F):
+        v = viol[f]
+        bad = not (v[n - 1] <= v[0])
+        for i in range(n):
+            if not np.isfinite(v[i]):
+                bad = True
+            if i > 0 and v[i] > 1.5 * (v[i - 1] if v[i - 1] > 1e-9 else 1e-9):
+                bad = True
+        out[f] = bad
+    return out
 
 
 # ----------------------------------------------------------------------------------------------

@@ -187,3 +187,18 @@ def _step_pattern(plan, i, nb):
     for j in range(nb):
         E[plan.rows_idx[plan.rows_ptr[q, j]:plan.rows_ptr[q, j + 1]], j] = True
     return E if i == 0 else (E.astype(int) @ E.astype(int)) > 0
+
+
+def test_divergence_flags_match_their_definition():
+    """The compiled SCA watch equals its numpy statement, NaN, inf and ties included."""
+    from st_opt.solvers.closed_form import _diverged
+    rng = np.random.default_rng(0)
+    v = rng.uniform(0, 1, (4, 5000)) * rng.choice([1e-12, 1.0, 10.0], size=(4, 5000))
+    v[:, ::97] = np.nan
+    v[2, ::89] = np.inf
+    v[1, ::7] = v[0, ::7] * 1.5
+    v[3, ::11] = v[0, ::11]
+    with np.errstate(invalid="ignore"):
+        grew = np.any(v[1:] > 1.5 * np.maximum(v[:-1], 1e-9), axis=0)
+        expected = grew | (v[-1] > v[0]) | ~np.all(np.isfinite(v), axis=0)
+    assert np.array_equal(_diverged(v), expected)

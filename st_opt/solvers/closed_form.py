@@ -126,11 +126,10 @@ class StructuralTriangulation(Solver):
 
 
 def _diverged(violation: np.ndarray) -> np.ndarray:
-    """Frames whose SCA went wrong, from the (N + 1, F) largest bone-length errors per step."""
-    with np.errstate(invalid="ignore"):
-        grew = np.any(violation[1:] > 1.5 * np.maximum(violation[:-1], 1e-9), axis=0)
-        worse = violation[-1] > violation[0]
-    return grew | worse | ~np.all(np.isfinite(violation), axis=0)
+    """Frames whose SCA went wrong, from the (N + 1, F) largest bone-length errors per step: a step
+    grew the error by more than half, the last ended above the start, or a value is not finite."""
+    from .. import _kernels
+    return _kernels.sca_diverged(np.ascontiguousarray(violation.T))
 
 
 def _sca(problem, N: int, interpolation: str):
