@@ -3,7 +3,8 @@
     python benchmarks/bench_exact.py [--frames 2000] [--ipopt-frames 100] [--sigma 4] [--repeats 3]
 
 - batched ``newton`` against batched ``st`` (3 steps), microseconds per frame (target: <= 2x);
-- ``ipopt`` per frame against the dense per-frame ST baseline of bench_core.py (target: <= 3x).
+- ``ipopt`` per frame against the tight dense per-frame ST baseline (st_opt.experiments.timing.DenseST,
+  BLAS on one thread; target: <= 3x).
 Virtual data, 17 joints, 4 cameras. Medians of --repeats runs; each method is timed on a fresh
 Problem, so nothing is cached between methods except IPOPT's compiled solver (built once, as
 in use: the first, compiling call is reported separately).
@@ -23,7 +24,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import st_opt  # noqa: E402
 from _timing import timed  # noqa: E402
-from dense_reference import dense_st_frame  # noqa: E402
+from st_opt.experiments.timing import DenseST  # noqa: E402
 
 
 def main(argv=None):
@@ -43,14 +44,16 @@ def main(argv=None):
     first = time.perf_counter() - t
     st_opt.solve(mk(slice(0, 10)), "newton")                                    # warm-up
     w = np.ones(x.shape[:-1])
+    dense = DenseST(skel)
+    from threadpoolctl import threadpool_limits
     # Each repeat times every method in turn, so each ratio compares timings taken moments apart.
     times = {k: [] for k in ("st", "newton", "ipopt", "dense")}
     for _ in range(args.repeats):
         times["st"].append(timed(lambda: st_opt.solve(mk(), "st", n_steps=3)) / F)
         times["newton"].append(timed(lambda: st_opt.solve(mk(), "newton")) / F)
         times["ipopt"].append(timed(lambda: st_opt.solve(mk(slice(0, n)), "ipopt")) / n)
-        times["dense"].append(timed(lambda: [dense_st_frame(skel.parents, P, x[f], w[f], L[f], 3)
-                                             for f in range(n)]) / n)
+        with threadpool_limits(1, user_api="blas"):
+            times["dense"].append(timed(lambda: [dense(P, x[f], w[f], L[f], 3) for f in range(n)]) / n)
     med = statistics.median
     ratio = lambda a, b: med([p / q for p, q in zip(times[a], times[b])])
     res = st_opt.solve(mk(), "newton")

@@ -66,22 +66,25 @@ def scaling(path, threads, repeats):
     skeletons = [st_opt.skeletons.get("h36m"), st_opt.Skeleton(BODY_25, name="body25"),
                  timing.wholebody_skeleton(face=False), timing.wholebody_skeleton(face=True),
                  timing.chain_skeleton(133)]
-    by_joints = timing.scaling_rows(skeletons, frame_counts=(1000,), repeats=repeats, threads=threads)
+    print(f"{'skeleton':<16} {'joints':>6} {'frames':>7} {'method':<22} {'us/frame':>10}")
+    show = lambda r: print(f"{r['skeleton']:<16} {r['joints']:>6} {r['frames']:>7} {r['method']:<22} "
+                           f"{r['us_per_frame']:>10.4g}", flush=True)
+    by_joints = timing.scaling_rows(skeletons, frame_counts=(1000,), repeats=repeats, threads=threads, progress=show)
     by_frames = timing.scaling_rows([skeletons[0]], frame_counts=(1, 10, 100, 1000, 10000, 100000),
                                     methods=(("st (3 steps)", "st", {"n_steps": 3}), ("dlt", "dlt", {}),
                                              ("newton", "newton", {})),
-                                    dense_frames=100, repeats=repeats, threads=threads)
-    print(f"{'skeleton':<16} {'joints':>6} {'frames':>7} {'method':<22} {'us/frame':>10}")
-    for r in by_joints + by_frames:
-        print(f"{r['skeleton']:<16} {r['joints']:>6} {r['frames']:>7} {r['method']:<22} {r['us_per_frame']:>10.4g}")
+                                    dense_frames=100, repeats=repeats, threads=threads, progress=show)
     from matplotlib.figure import Figure
+    from matplotlib.ticker import NullLocator
+    colours = {"dense ST (3 steps)": "k", "st (3 steps)": "tab:green", "st (1 step)": "tab:olive", "dlt": "tab:blue",
+               "newton": "tab:purple"}
     fig = Figure(figsize=(11, 4.4), dpi=100, layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
     methods = sorted({r["method"] for r in by_joints}, key=lambda m: (m.startswith("dense"), m))
     for m in methods:
         pts = sorted((r["joints"], r["us_per_frame"]) for r in by_joints
                      if r["method"] == m and not r["skeleton"].startswith("chain"))
-        line, = ax1.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=m)
+        line, = ax1.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=m, color=colours.get(m))
         chain = [r for r in by_joints if r["method"] == m and r["skeleton"].startswith("chain")]
         if chain:
             ax1.plot([chain[0]["joints"]], [chain[0]["us_per_frame"]], "s", color=line.get_color(), mfc="none", ms=9)
@@ -90,6 +93,7 @@ def scaling(path, threads, repeats):
     ax1.plot(J, ref * J / 17, ":", color="grey", label="linear in J (from st at 17)")
     ax1.set(xscale="log", yscale="log", xlabel="joints J (squares: a chain of 133)", ylabel="us per frame",
             title="cost per frame against joints (1000 frames, whole solve())")
+    ax1.xaxis.set_minor_locator(NullLocator())
     ax1.set_xticks([17, 25, 65, 133], labels=["17", "25", "65", "133"])
     ax1.legend(fontsize=8)
     for m in sorted({r["method"] for r in by_frames}):
@@ -97,7 +101,7 @@ def scaling(path, threads, repeats):
         if m.startswith("dense"):
             ax2.axhline(pts[0][1], color="k", ls="--", label=f"{m} (per frame)")
         else:
-            ax2.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=m)
+            ax2.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=m, color=colours.get(m))
     ax2.set(xscale="log", yscale="log", xlabel="frames per solve() call", ylabel="us per frame",
             title="cost per frame against frames (h36m, 17 joints)")
     ax2.legend(fontsize=8)

@@ -96,3 +96,12 @@ def test_dense_benchmark_baseline_matches_official():
         x = dense_st_frame(PARENTS, case["projections"], case["keypoints_2d"], case["confidences"],
                            case["bone_lengths"], case["n_steps"])
         assert relative_error(x, case["x_st"]) < TOL
+
+
+def test_tight_dense_baseline_matches_official():
+    """The speed table's baseline (st_opt.experiments.timing.DenseST) computes the official outputs."""
+    from st_opt.experiments.timing import DenseST
+    dense = DenseST(st_opt.skeletons.get("h36m-root-first"))
+    for case in CASES:
+        x = dense(case["projections"], case["keypoints_2d"], case["confidences"], case["bone_lengths"], case["n_steps"])
+        assert relative_error(x, case["x_st"]) < TOL

@@ -30,7 +30,7 @@ from ..skeleton import Skeleton
 from ..solvers import available_solvers, solve
 
 __all__ = ["DenseST", "PATHS", "speed_rows", "format_speed", "four_ratios", "wholebody_skeleton",
-           "chain_skeleton", "tree_scene", "scaling_rows"]
+           "chain_skeleton", "tree_scene", "SCALING_METHODS", "scaling_rows"]
 
 
 class DenseST:
@@ -269,19 +269,29 @@ def tree_scene(skeleton: Skeleton, n_frames: int, cameras: int = 4, sigma: float
     return P, x, skeleton.bone_lengths(X)
 
 
-def scaling_rows(skeletons, frame_counts=(1000,), methods=(("st (3 steps)", "st", {"n_steps": 3, "fallback": "none"}),
-                                                              ("st (1 step)", "st", {"n_steps": 1, "fallback": "none"}),
-                                                              ("dlt", "dlt", {}), ("newton", "newton", {})),
-                 dense_frames: int = 20, repeats: int = 3, threads: int | None = None, seed: int = 0) -> list[dict]:
+#: The methods of the cost-against-joints measurement, without st's fallback: random trees make
+#: frames where SCA diverges, and those would time newton instead.
+SCALING_METHODS = (("st (3 steps)", "st", {"n_steps": 3, "fallback": "none"}),
+                   ("st (1 step)", "st", {"n_steps": 1, "fallback": "none"}), ("dlt", "dlt", {}))
+
+
+def scaling_rows(skeletons, frame_counts=(1000,), methods=SCALING_METHODS, dense_frames: int = 20, repeats: int = 3,
+                 threads: int | None = None, seed: int = 0, progress=None) -> list[dict]:
     """Microseconds per frame of whole ``solve()`` calls for each skeleton and frame count, and of the
     dense baseline (first ``dense_frames`` frames, BLAS on one thread); medians over ``repeats``.
+    The h36m skeleton gets the bundled real poses (:func:`st_opt.synthetic.scene`), others
+    :func:`tree_scene`'s random ones.
 
     Returns rows with ``skeleton``, ``joints``, ``frames``, ``method``, ``us_per_frame``."""
     from threadpoolctl import threadpool_limits
     rows = []
     for skel in skeletons:
         F = max(frame_counts)
-        P, x, L = tree_scene(skel, F, seed=seed)
+        if skel == synthetic.skeletons.get("h36m"):
+            scene = synthetic.scene(4, "round", 4.0, F, seed=seed)
+            P, x, L = scene.projections, scene.keypoints, scene.bone_lengths
+        else:
+            P, x, L = tree_scene(skel, F, seed=seed)
         w = np.ones(x.shape[:-1])
         dense = DenseST(skel)
         nd = min(dense_frames, F)
@@ -290,6 +300,8 @@ def scaling_rows(skeletons, frame_counts=(1000,), methods=(("st (3 steps)", "st"
             t = statistics.median(_per_call(lambda i: dense(P, x[i], w[i], L[i]), nd) for _ in range(repeats))
         rows.append({"skeleton": skel.name, "joints": skel.n_joints, "frames": nd, "method": "dense ST (3 steps)",
                      "us_per_frame": 1e6 * t})
+        if progress is not None:
+            progress(rows[-1])
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)
             for label, method, options in methods:
@@ -299,4 +311,6 @@ def scaling_rows(skeletons, frame_counts=(1000,), methods=(("st (3 steps)", "st"
                     t = statistics.median(_per_call(lambda i: call(), 1) for _ in range(repeats)) / n
                     rows.append({"skeleton": skel.name, "joints": skel.n_joints, "frames": n, "method": label,
                                  "us_per_frame": 1e6 * t})
+                    if progress is not None:
+                        progress(rows[-1])
     return rows
