@@ -13,8 +13,9 @@
    tree 25, COCO-WholeBody-like trees of 65 and 133 joints, a chain of 133) and against the number
    of frames (1 to 100,000, h36m), drawn to PATH with the rows printed.
 3. ``--memory F``: the peak memory of ``solve(Problem(...), "st")`` on F frames, measured in a
-   fresh process (peak resident set size, ``resource.getrusage``; the compiled kernels allocate
-   outside Python's tracemalloc), against the bytes of its input and output arrays.
+   fresh process (Linux): the peak resident set size is reset just before the call
+   (/proc/self/clear_refs) and read after it (VmHWM), because the compiled kernels allocate
+   outside Python's tracemalloc; against the bytes of the call's input and output arrays.
 """
 
 from __future__ import annotations
@@ -112,14 +113,21 @@ def scaling(path, threads, repeats):
 
 
 _MEMORY_CHILD = r"""
-import json, resource, sys, numpy as np
+import json, sys, numpy as np
 import st_opt
+
+def status(key):                                    # kB, from Linux's per-process memory counters
+    with open("/proc/self/status") as fh:
+        return next(int(l.split()[1]) for l in fh if l.startswith(key + ":"))
+
 d = np.load(sys.argv[1])
 P, x, w, L = d["projections"], d["keypoints"], d["confidences"], d["lengths"]
 st_opt.solve(st_opt.Problem(st_opt.skeletons.get("h36m"), P, x[:10], w[:10], L[:10]), "st")    # load the kernels
-base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+base = status("VmRSS")
+with open("/proc/self/clear_refs", "w") as fh:      # reset the peak (VmHWM) to the current size
+    fh.write("5")
 res = st_opt.solve(st_opt.Problem(st_opt.skeletons.get("h36m"), P, x, w, L), "st")
-peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+peak = status("VmHWM")
 per_frame = [res.joints, res.objective, res.reprojection_error, res.status, res.iterations, res.multipliers,
              res.lower_bound, res.certified, res.joint_status, res.kkt.feasibility]
 per_frame += [v for v in res.extras.values() if isinstance(v, np.ndarray)]
