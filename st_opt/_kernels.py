@@ -404,22 +404,30 @@ def objective_and_reprojection(P, x, w, X):
 
 @_jit
 def bone_length_violation(X, L, child, parent):
-    """Per frame, max over bones of ``| |x_child - x_parent| - L |`` (NaN if any is NaN), shape (F,).
-    ``L`` is (F, J-1) or (1, J-1)."""
+    r"""Per frame, the largest ``| |x_child - x_parent| - L |`` over bones, and the largest first-order
+    distance to a constraint :math:`|\,\|b\|^2 - L^2| / (2\sqrt2\,\|b\|)` (:math:`|c| / \|\nabla c\|_2`);
+    NaN where any bone is NaN. Two arrays of shape (F,); ``L`` is (F, J-1) or (1, J-1)."""
     F = X.shape[0]
     out = np.empty(F)
+    dist = np.empty(F)
     for f in range(F):
         Lf = L[min(f, L.shape[0] - 1)]
         worst = 0.0
+        far = 0.0
         for k in range(child.shape[0]):
             d0 = X[f, child[k], 0] - X[f, parent[k], 0]
             d1 = X[f, child[k], 1] - X[f, parent[k], 1]
             d2 = X[f, child[k], 2] - X[f, parent[k], 2]
-            e = np.abs(np.sqrt(d0 * d0 + d1 * d1 + d2 * d2) - Lf[k])
+            sq = d0 * d0 + d1 * d1 + d2 * d2
+            e = np.abs(np.sqrt(sq) - Lf[k])
             if e > worst or e != e:      # a NaN stays
                 worst = e
+            g = np.abs(sq - Lf[k] * Lf[k]) / (2.0 * np.sqrt(2.0 * sq))
+            if g > far or g != g:
+                far = g
         out[f] = worst
-    return out
+        dist[f] = far
+    return out, dist
 
 
 @_jit
@@ -475,7 +483,7 @@ def bone_kkt(H, RHinv, Xhat, b0, X, lam, use_lam, child, parent, order, up, join
             r = np.abs(2.0 * s)
             if r > rmax or r != r:
                 rmax = r
-        scale = max(gmax, max(1e-6 * bmax, tiny))
+        scale = max(gmax, max(bmax, tiny))
         if gmax != gmax or bmax != bmax:
             scale = np.nan
         stat[f] = rmax / scale

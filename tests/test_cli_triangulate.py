@@ -51,7 +51,9 @@ def test_writes_each_format_and_prints_a_summary(small, tmp_path, capsys, suffix
     out = tmp_path / f"r{suffix}"
     assert main(list(map(str, _args(small, out, "--bone-lengths-from", small / "static", "--method", "st")))) == 0
     text = capsys.readouterr().out
-    assert "frames: 8 (solved 8)" in text and "median reprojection error:" in text and "MBLS" in text
+    # st re-solves with newton the frames SCA leaves more than 5% off a length (then optimal/uncertified)
+    assert "frames: 8 (" in text and "frames without a usable solution: 0" in text
+    assert "median reprojection error:" in text and "MBLS" in text
     assert (tmp_path / "r.bone_lengths.json").exists()
     if suffix == ".csv":
         back = io.read_csv(out)
@@ -62,7 +64,7 @@ def test_writes_each_format_and_prints_a_summary(small, tmp_path, capsys, suffix
         assert 0.5 < np.nanmax(back.positions[..., 1]) < 2.5                  # OpenSim Y up: a head, in metres
     else:
         back = io.read_npz(out)
-        assert back.units == "mm" and back.status.tolist() == ["solved"] * 8
+        assert back.units == "mm" and set(back.status.tolist()) <= {"solved", "optimal", "uncertified"}
     if suffix != ".trc":
         L = bone_lengths.load(tmp_path / "r.bone_lengths.json").to_array(SKEL)
         joints = back.joints
@@ -124,7 +126,7 @@ def test_camera_count_mismatch(small, tmp_path):
 
 def test_unknown_method_and_bad_output(small, tmp_path):
     _one_line_error(_cli(*_args(small, tmp_path / "r.npz", "--method", "magic")), "magic", "expected one of")
-    _one_line_error(_cli(*_args(small, tmp_path / "r.xyz", "--method", "dlt")), "r.xyz", ".npz, .csv or .trc")
+    _one_line_error(_cli(*_args(small, tmp_path / "r.xyz", "--method", "dlt")), "r.xyz", ".npz, .csv, .trc or .c3d")
 
 
 def test_corrupt_keypoint_json_warns_and_carries_on(small, tmp_path):

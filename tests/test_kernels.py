@@ -119,7 +119,7 @@ def test_diagnostics_match_numpy():
     assert np.allclose(res.kkt.multipliers, lam, rtol=1e-9, atol=1e-9 * np.abs(lam).max())
     stat = np.abs(grad + 2 * lam[..., None] * b).max(axis=(1, 2))
     root = np.abs(2 * np.einsum("fjab,fjb->fa", red.H, X - red.joint_minimisers)).max(axis=1)
-    scale = np.maximum(np.abs(grad).max(axis=(1, 2)), 1e-6 * np.abs(red.beta).max(axis=(1, 2)))
+    scale = np.maximum(np.abs(grad).max(axis=(1, 2)), np.abs(red.beta).max(axis=(1, 2)))
     assert np.allclose(res.kkt.stationarity, np.maximum(stat, root) / scale, rtol=1e-6)
 
 

@@ -26,8 +26,9 @@ import numpy as np
 from .. import synthetic
 from ..exceptions import ProblemError
 from ..formulations.problem import Problem
+from ..drivers import solve
 from ..skeleton import Skeleton
-from ..solvers import available_solvers, solve
+from ..solvers import available_solvers
 
 __all__ = ["DenseST", "PATHS", "speed_rows", "format_speed", "four_ratios", "wholebody_skeleton",
            "chain_skeleton", "tree_scene", "SCALING_METHODS", "scaling_rows"]

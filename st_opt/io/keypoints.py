@@ -18,6 +18,7 @@ from typing import Callable
 import numpy as np
 
 from ..cameras import Cameras, check_camera_count
+from .._validation import check_number
 from .._warnings import warn
 from ..exceptions import DataError
 from ._atomic import atomic_write, read_npz_arrays
@@ -32,15 +33,17 @@ class DataWarning(UserWarning):
 
 @dataclass
 class Keypoints:
-    """2D detections of one subject in C views over F frames.
+    """2D detections of one subject in C views over F frames (or of every person: candidates).
 
     Attributes
     ----------
-    keypoints : ndarray, shape (F, C, K, 2)
-        Pixel coordinates as detected (lens distortion not removed); 0 where missing.
-    confidences : ndarray, shape (F, C, K)
+    keypoints : ndarray, shape (F, C, K, 2), or (F, C, P, K, 2) with candidates
+        Pixel coordinates as detected (lens distortion not removed); 0 where missing. With
+        candidates (``read_openpose(..., candidates=True)``) every person of a view is kept,
+        in the order of the frame file, on an axis of P = the most people in any view.
+    confidences : ndarray, shape (F, C, K), or (F, C, P, K) with candidates
         Detector confidences; 0 marks a missing observation (not detected, unreadable file,
-        or a view where the subject was not found).
+        a view where the subject was not found, or a person slot the view does not fill).
     camera_names : tuple of str, (C,)
         The folders (or the names stored in the npz file).
     frames : ndarray, shape (F,), int
@@ -48,7 +51,8 @@ class Keypoints:
     n_people : ndarray, shape (F, C), int
         People detected in each view (-1 where the frame file is missing or unreadable).
     subject : ndarray, shape (F, C), int
-        Index, in the frame file, of the person taken as the subject (-1: none used).
+        Index, in the frame file, of the person taken as the subject (-1: none used; -1
+        everywhere with candidates, which are chosen later, per joint).
     joint_names : tuple of str or None
         Names of the K keypoints when known.
     source : str
@@ -75,7 +79,12 @@ class Keypoints:
 
     @property
     def n_keypoints(self) -> int:
-        return int(self.keypoints.shape[2])
+        return int(self.keypoints.shape[-2])
+
+    @property
+    def has_candidates(self) -> bool:
+        """True when every person of each view is kept (a candidate axis after the cameras)."""
+        return self.keypoints.ndim == 5
 
 
 # -- OpenPose ------------------------------------------------------------------------------
@@ -112,7 +121,7 @@ def camera_folders(path) -> list[Path]:
 
 def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | None = None,
                   association_threshold: float = 40.0, association_min_confidence: float = 0.3,
-                  progress: Callable[[int, int], None] | None = None) -> Keypoints:
+                  progress: Callable[[int, int], None] | None = None, candidates: bool = False) -> Keypoints:
     """Read OpenPose JSON output: one folder per camera, one file per frame.
 
     Parameters
@@ -136,11 +145,17 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
         Keypoints used to decide the association need at least this confidence.
     progress : callable(done, total), optional
         Called as frame files are read.
+    candidates : bool
+        Keep every person of each view instead of selecting a subject: keypoints
+        (F, C, P, K, 2) in the order of the frame files, for :func:`st_opt.candidates.choose_candidates`
+        (``load_recording(..., candidates=True)`` does it). ``cameras`` and the association
+        options are then not used.
 
     Returns
     -------
     Keypoints
-        Raw detections (distorted pixels), shape (F, C, K, 2), of the chosen subject.
+        Raw detections (distorted pixels), shape (F, C, K, 2), of the chosen subject, or
+        (F, C, P, K, 2) of every person with ``candidates``.
 
     Raises
     ------
@@ -152,8 +167,11 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
     -----
     DataWarning
         For every corrupt or unreadable frame file (named): that observation is missing and the
-        other frames carry on.
+        other frames carry on. Once for all the keypoints whose confidence is negative or not
+        finite, or whose coordinates are not finite (counted): they are missing observations.
     """
+    check_number(association_threshold, "association_threshold", 0, exclusive=True, what="a distance in pixels")
+    check_number(association_min_confidence, "association_min_confidence", 0, what="a confidence")
     if isinstance(folders, (str, Path)):
         root = Path(folders)
         dirs = camera_folders(root)
@@ -186,16 +204,19 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
     people: list[list] = [[None] * C for _ in range(F)]          # per frame, per view: (P, K, 3) or None
     K = n_keypoints
     row = {n: i for i, n in enumerate(frames.tolist())}
+    invalid = _InvalidValues()
     for c, numbered in enumerate(per_camera):
         for number, f in numbered.items():
             arr = _read_openpose_file(f, K)
             if arr is not None:
+                arr[invalid.flag(arr[..., 2], f, arr[..., :2])] = 0.0
                 if K is None and arr.shape[0]:
                     K = arr.shape[1]
                 people[row[number]][c] = arr
             done += 1
             if progress is not None:
                 progress(done, total)
+    invalid.report(root)
     if K is None:
         raise DataError(f"{root}: no person in any readable frame file; expected OpenPose pose_keypoints_2d")
     n_people = np.full((F, C), -1, dtype=int)
@@ -207,6 +228,10 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
                               f"frame {int(frames[f])} of this view is treated as missing", DataWarning)
                 arr = people[f][c] = None
             n_people[f, c] = -1 if arr is None else arr.shape[0]
+    if candidates:
+        xy, conf = _every_person(people, K, max(1, int(n_people.max(initial=0))))
+        return Keypoints(keypoints=xy, confidences=conf, camera_names=tuple(d.name for d in dirs), frames=frames,
+                         n_people=n_people, subject=np.full((F, C), -1, dtype=int), source=str(root))
     xy, conf, subject = select_subject(people, K, cameras, association_threshold, association_min_confidence)
     many = np.flatnonzero((n_people > 1).any(axis=1))
     if cameras is None and many.size:
@@ -216,6 +241,20 @@ def read_openpose(folders, cameras: Cameras | None = None, n_keypoints: int | No
                      n_people=n_people, subject=subject, source=str(root))
 
 
+def _every_person(people, K: int, P: int):
+    """Every person of every view, padded: keypoints (F, C, P, K, 2) and confidences (F, C, P, K)."""
+    F = len(people)
+    C = len(people[0]) if F else 0
+    xy = np.zeros((F, C, P, K, 2))
+    conf = np.zeros((F, C, P, K))
+    for f, frame in enumerate(people):
+        for c, arr in enumerate(frame):
+            if arr is not None and arr.shape[0]:
+                xy[f, c, :arr.shape[0]] = arr[:, :, :2]
+                conf[f, c, :arr.shape[0]] = arr[:, :, 2]
+    return xy, conf
+
+
 def _read_openpose_file(path: Path, K: int | None):
     """People of one frame file, shape (P, K, 3), or None (with a warning) if it cannot be used."""
     try:
@@ -223,8 +262,12 @@ def _read_openpose_file(path: Path, K: int | None):
         persons = doc["people"]
         rows = []
         for person in persons:
-            flat = np.asarray(person["pose_keypoints_2d"], dtype=float)
-            if flat.ndim != 1 or flat.size % 3 or not np.all(np.isfinite(flat)):
+            values = person["pose_keypoints_2d"]
+            if not isinstance(values, list) or any(isinstance(v, bool) or not isinstance(v, (int, float))
+                                                   for v in values):
+                raise ValueError("pose_keypoints_2d should be a list of numbers (x, y, confidence triples)")
+            flat = np.asarray(values, dtype=float)
+            if flat.size % 3:
                 raise ValueError(f"pose_keypoints_2d of {flat.size} values is not x, y, confidence triples")
             rows.append(flat.reshape(-1, 3))
         if rows and len({r.shape[0] for r in rows}) > 1:
@@ -236,6 +279,34 @@ def _read_openpose_file(path: Path, K: int | None):
     if not rows:
         return np.zeros((0, K or 0, 3))
     return np.stack(rows)
+
+
+class _InvalidValues:
+    """Observations inside keypoint files whose confidence is negative or not finite (or, for files
+    that give coordinates with a confidence, whose coordinates are not finite while the confidence is
+    not 0): they become missing observations, and :meth:`report` warns once, counting them."""
+
+    def __init__(self):
+        self.count, self.files, self.first = 0, 0, None
+
+    def flag(self, confidences: np.ndarray, where, xy: np.ndarray | None = None) -> np.ndarray:
+        """The invalid observations (bool, the shape of ``confidences``), counted."""
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(confidences) | (confidences < 0)
+        if xy is not None:
+            bad |= ~np.all(np.isfinite(xy), axis=-1) & (confidences != 0)
+        if bad.any():
+            self.count += int(bad.sum())
+            self.files += 1
+            self.first = self.first or str(where)
+        return bad
+
+    def report(self, source) -> None:
+        if not self.count:
+            return
+        files = f" in {self.files} frame file(s) (first: {self.first})" if self.first != str(source) else ""
+        warn(f"{source}: {self.count} observation(s) with a negative or non-finite confidence or coordinate"
+             f"{files}; they are treated as missing observations", DataWarning)
 
 
 def select_subject(people, n_keypoints: int, cameras: Cameras | None = None, threshold: float = 40.0,
@@ -371,7 +442,8 @@ def read_keypoints_npz(path) -> Keypoints:
     Keys: ``keypoints`` (F, C, J, 2) pixels, or (F, C, J, 3) with the confidence last;
     optional ``confidences`` (F, C, J) (default: the third channel, else ones where the
     keypoints are finite), ``camera_names`` (C,), ``frames`` (F,), ``joint_names`` (J,).
-    Non-finite keypoints are missing observations (confidence 0).
+    Non-finite keypoints are missing observations (confidence 0). So are negative or non-finite
+    confidences of finite keypoints, with one :class:`DataWarning` that counts them.
 
     Raises
     ------
@@ -382,12 +454,12 @@ def read_keypoints_npz(path) -> Keypoints:
     arrays = read_npz_arrays(path, "keypoint file")
     if "keypoints" not in arrays:
         raise DataError(f"{path}: no 'keypoints' array; expected keys keypoints (F, C, J, 2|3) [, confidences]")
-    x = np.asarray(arrays["keypoints"], dtype=float)
+    x = _numbers(arrays["keypoints"], path, "keypoints")
     if x.ndim != 4 or x.shape[-1] not in (2, 3):
         raise DataError(f"{path}: 'keypoints' should have shape (F, C, J, 2) or (F, C, J, 3), got {x.shape}")
     F, C, J = x.shape[:3]
     if "confidences" in arrays:
-        w = np.asarray(arrays["confidences"], dtype=float)
+        w = _numbers(arrays["confidences"], path, "confidences")
         if w.shape != (F, C, J):
             raise DataError(f"{path}: 'confidences' should have shape {(F, C, J)}, got {w.shape}")
     elif x.shape[-1] == 3:
@@ -395,11 +467,12 @@ def read_keypoints_npz(path) -> Keypoints:
     else:
         w = np.ones((F, C, J))
     xy = x[..., :2].copy()
-    missing = ~np.all(np.isfinite(xy), axis=-1) | ~np.isfinite(w)
+    finite = np.all(np.isfinite(xy), axis=-1)            # a non-finite keypoint is missing, whatever its weight
+    invalid = _InvalidValues()
+    missing = ~finite | invalid.flag(np.where(finite, w, 0.0), path)
+    invalid.report(path)
     w = np.where(missing, 0.0, w)
     xy[missing] = 0.0
-    if np.any(w < 0):
-        raise DataError(f"{path}: 'confidences' holds negative values; expected weights >= 0")
     names = tuple(str(n) for n in arrays["camera_names"]) if "camera_names" in arrays else tuple(
         f"cam{i + 1}" for i in range(C))
     if len(names) != C:
@@ -410,6 +483,13 @@ def read_keypoints_npz(path) -> Keypoints:
     return Keypoints(keypoints=xy, confidences=w, camera_names=names, frames=frames,
                      n_people=seen.astype(int), subject=np.where(seen, 0, -1), joint_names=joint_names,
                      source=str(path))
+
+
+def _numbers(array: np.ndarray, path, key: str) -> np.ndarray:
+    """A float copy of a numeric npz array; text, booleans and objects are a :class:`DataError` naming the key."""
+    if array.dtype.kind not in "iuf":
+        raise DataError(f"{path}: {key!r} should hold numbers, got dtype {array.dtype}")
+    return np.asarray(array, dtype=float)
 
 
 def write_keypoints_npz(keypoints: Keypoints, path, compress: bool = True, dtype=np.float64) -> Path:

@@ -44,7 +44,6 @@ class DLT(Solver):
     name = "dlt"
     ignores_constraints = True
     parallel_frames = True
-    defaults = {"normalize": True}
 
     def run(self, problem, normalize=True) -> SolverOutput:
         # Compiled, frame by frame (st_opt._kernels.dlt): the normalising transform from the camera
