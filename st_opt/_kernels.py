@@ -541,7 +541,9 @@ class ScaPlan:
         for q in range(n_levels):
             d = min(2 ** q - 1, J)
             near = dist <= d
-            self.full[q] = int(near.mean() >= FULL_SHARE or (q > 0 and self.full[q - 1]))
+            # never level 0: K^(0) is written on its diagonal blocks only (every other entry of its
+            # buffer is stale from the previous frame)
+            self.full[q] = int(q > 0 and (near.mean() >= FULL_SHARE or self.full[q - 1]))
             nbr.append([np.flatnonzero(near[a]) for a in range(J)])
             reach.append([np.flatnonzero(near[child[k]] | near[parent[k]]) for k in range(nb)])
             rows.append([np.flatnonzero(ends_dist[:, k] <= d) for k in range(nb)])

@@ -22,7 +22,10 @@ TOL = 1e-9
 
 
 def _skeletons():
-    return [st_opt.skeletons.get("h36m"), wholebody_skeleton(face=False), chain_skeleton(40)]
+    """Trees whose SCA levels take every code path: small ones couple all joints after one update
+    (full levels from q = 1), h36m and the 65-joint tree stay sparse for several, a long chain longer."""
+    return [chain_skeleton(3), st_opt.Skeleton([-1, 0, 0, 0], name="star"), st_opt.skeletons.get("h36m"),
+            wholebody_skeleton(face=False), chain_skeleton(40)]
 
 
 @pytest.mark.parametrize("skeleton", _skeletons(), ids=lambda s: f"{s.name}-{s.n_joints}")
@@ -71,8 +74,10 @@ def test_dlt_matches_the_svd():
     """QR + one-sided Jacobi gives LAPACK's smallest right singular vector."""
     scene = st_opt.synthetic.scene(4, "half", 6.0, 20, seed=2)
     problem = scene.problem()
+    fm = _kernels.frame_major
     for normalize in (True, False):
-        got = st_opt.solve(problem, "dlt", normalize=normalize).joints
+        # the kernel itself: solve() would re-solve a joint the raw variant puts behind a camera
+        got = _kernels.dlt(fm(problem.projections), fm(problem.keypoints), fm(problem.confidences), normalize)
         P = problem.projections
         if normalize:
             N = np.stack([_kernels_normalising(P[f, :, :, :]) for f in range(len(P))])
@@ -131,7 +136,7 @@ def test_reduced_form_matches_its_definition():
     w[4, :, 7] = 0.0                                             # joint 7 of frame 4: no view
     problem = scene.problem(confidences=w)
     red = problem.reduced
-    N = problem.objective.normal
+    N = problem.algebraic.normal
     H, g = N[..., :3, :3].copy(), N[..., :3, 3].copy()
     for f, j in ((2, 5), (4, 7)):
         others = [k for k in range(17) if k != j]
@@ -145,10 +150,15 @@ def test_reduced_form_matches_its_definition():
     assert np.array_equal(red.b0, scene.skeleton.bone_vectors(red.joint_minimisers))
 
 
-def test_a_frame_is_the_same_alone_and_in_any_batch():
-    """Bitwise: the per-frame kernels make the batch (and so the split into blocks) irrelevant."""
-    scene = st_opt.synthetic.scene(3, "half", 6.0, 30, seed=8)
-    problem = scene.problem()
+@pytest.mark.parametrize("skeleton", [None, chain_skeleton(3)], ids=["h36m", "chain-3"])
+def test_a_frame_is_the_same_alone_and_in_any_batch(skeleton):
+    """Bitwise: the per-frame kernels make the batch (and so the split into blocks) irrelevant; the
+    kernels' scratch carries nothing from one frame to the next."""
+    if skeleton is None:
+        problem = st_opt.synthetic.scene(3, "half", 6.0, 30, seed=8).problem()
+    else:
+        P, x, L = tree_scene(skeleton, 30, cameras=3, sigma=6.0, seed=8)
+        problem = st_opt.Problem(skeleton, P, x, bone_lengths=L)
     for method, opts in (("st", {"n_steps": 3}), ("st", {"n_steps": 9, "fallback": "none"}), ("dlt", {}), ("ls", {})):
         whole = st_opt.solve(problem, method, **opts)
         for sl in (slice(0, 1), slice(7, 8), slice(3, 20), slice(29, 30)):
