@@ -108,9 +108,12 @@ def length_scale(problem, joints: np.ndarray | None = None) -> np.ndarray:
     if L is None:
         with np.errstate(invalid="ignore"):
             L = problem.skeleton.bone_lengths(joints) if joints is not None else np.full((problem.n_frames, 1), np.nan)
-    with np.errstate(invalid="ignore"):
-        ell = np.nanmedian(np.where(np.isfinite(L), L, np.nan), axis=1) if np.isfinite(L).any() else \
-            np.full(L.shape[0], np.nan)
+    finite = np.isfinite(L)
+    if finite.all():                 # the same medians; np.nanmedian's masked path costs ~0.7 ms a call
+        ell = np.median(L, axis=1)
+    else:
+        with np.errstate(invalid="ignore"):
+            ell = np.nanmedian(np.where(finite, L, np.nan), axis=1) if finite.any() else np.full(L.shape[0], np.nan)
     return np.where(np.isfinite(ell) & (ell > 0), ell, 1.0)
 
 
