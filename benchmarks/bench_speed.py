@@ -9,9 +9,10 @@
    repeat; then issue 15's four ratios. In the same run, the dense baseline against the
    official-algorithm reference of benchmarks/dense_reference.py (built from the 3JC-square
    matrices as the official code does), so the baseline's tightness is on record.
-2. ``--scaling PATH``: microseconds per frame against the number of joints (h36m 17, a BODY_25
-   tree 25, COCO-WholeBody-like trees of 65 and 133 joints, a chain of 133) and against the number
-   of frames (1 to 100,000, h36m), drawn to PATH with the rows printed.
+2. ``--scaling PATH``: microseconds per frame of the compiled kernels (ST with 1 and 3 steps, DLT;
+   one thread) and of the dense baseline against the number of joints (h36m 17, a BODY_25 tree 25,
+   COCO-WholeBody-like trees of 65 and 133 joints, a chain of 133), and of whole solve() calls
+   against the number of frames (1 to 100,000, h36m); drawn to PATH with the rows printed.
 3. ``--memory F``: the peak memory of ``solve(Problem(...), "st")`` on F frames, measured in a
    fresh process (Linux): the peak resident set size is reset just before the call
    (/proc/self/clear_refs) and read after it (VmHWM), because the compiled kernels allocate
@@ -70,15 +71,19 @@ def scaling(path, threads, repeats):
     print(f"{'skeleton':<16} {'joints':>6} {'frames':>7} {'method':<22} {'us/frame':>10}")
     show = lambda r: print(f"{r['skeleton']:<16} {r['joints']:>6} {r['frames']:>7} {r['method']:<22} "
                            f"{r['us_per_frame']:>10.4g}", flush=True)
-    by_joints = timing.scaling_rows(skeletons, frame_counts=(1000,), repeats=repeats, threads=threads, progress=show)
+    by_joints = timing.kernel_scaling_rows(skeletons, frames=1000, repeats=repeats)
+    for r in by_joints:
+        show(r)
+    by_joints += timing.scaling_rows(skeletons, frame_counts=(1000,), methods=(), repeats=repeats, threads=threads,
+                                     progress=show)                  # the dense baseline
     by_frames = timing.scaling_rows([skeletons[0]], frame_counts=(1, 10, 100, 1000, 10000, 100000),
                                     methods=(("st (3 steps)", "st", {"n_steps": 3}), ("dlt", "dlt", {}),
                                              ("newton", "newton", {})),
                                     dense_frames=100, repeats=repeats, threads=threads, progress=show)
     from matplotlib.figure import Figure
     from matplotlib.ticker import NullLocator
-    colours = {"dense ST (3 steps)": "k", "st (3 steps)": "tab:green", "st (1 step)": "tab:olive", "dlt": "tab:blue",
-               "newton": "tab:purple"}
+    colours = {"dense ST (3 steps)": "k", "st kernel (3 steps)": "tab:green", "st kernel (1 step)": "tab:olive",
+               "dlt kernel": "tab:blue", "st (3 steps)": "tab:green", "dlt": "tab:blue", "newton": "tab:purple"}
     fig = Figure(figsize=(11, 4.4), dpi=100, layout="constrained")
     ax1, ax2 = fig.subplots(1, 2)
     methods = sorted({r["method"] for r in by_joints}, key=lambda m: (m.startswith("dense"), m))
@@ -90,10 +95,10 @@ def scaling(path, threads, repeats):
         if chain:
             ax1.plot([chain[0]["joints"]], [chain[0]["us_per_frame"]], "s", color=line.get_color(), mfc="none", ms=9)
     J = np.array([17, 133])
-    ref = next(r["us_per_frame"] for r in by_joints if r["method"] == "st (3 steps)" and r["joints"] == 17)
+    ref = next(r["us_per_frame"] for r in by_joints if r["method"] == "st kernel (3 steps)" and r["joints"] == 17)
     ax1.plot(J, ref * J / 17, ":", color="grey", label="linear in J (from st at 17)")
     ax1.set(xscale="log", yscale="log", xlabel="joints J (squares: a chain of 133)", ylabel="us per frame",
-            title="cost per frame against joints (1000 frames, whole solve())")
+            title="against joints: compiled kernels, 1000 frames, one thread")
     ax1.xaxis.set_minor_locator(NullLocator())
     ax1.set_xticks([17, 25, 65, 133], labels=["17", "25", "65", "133"])
     ax1.legend(fontsize=8)
@@ -104,7 +109,7 @@ def scaling(path, threads, repeats):
         else:
             ax2.plot([p[0] for p in pts], [p[1] for p in pts], "o-", label=m, color=colours.get(m))
     ax2.set(xscale="log", yscale="log", xlabel="frames per solve() call", ylabel="us per frame",
-            title="cost per frame against frames (h36m, 17 joints)")
+            title="against frames: whole solve(Problem(...)), h36m, 17 joints")
     ax2.legend(fontsize=8)
     fig.suptitle(f"st_opt, {hardware()}", fontsize=9)
     Path(path).parent.mkdir(parents=True, exist_ok=True)

@@ -31,7 +31,7 @@ from ..skeleton import Skeleton
 from ..solvers import available_solvers
 
 __all__ = ["DenseST", "PATHS", "speed_rows", "format_speed", "four_ratios", "wholebody_skeleton",
-           "chain_skeleton", "tree_scene", "SCALING_METHODS", "scaling_rows"]
+           "chain_skeleton", "tree_scene", "SCALING_METHODS", "scaling_rows", "kernel_scaling_rows"]
 
 
 class DenseST:
@@ -288,11 +288,7 @@ def scaling_rows(skeletons, frame_counts=(1000,), methods=SCALING_METHODS, dense
     rows = []
     for skel in skeletons:
         F = max(frame_counts)
-        if skel == synthetic.skeletons.get("h36m"):
-            scene = synthetic.scene(4, "round", 4.0, F, seed=seed)
-            P, x, L = scene.projections, scene.keypoints, scene.bone_lengths
-        else:
-            P, x, L = tree_scene(skel, F, seed=seed)
+        P, x, L = _scene_of(skel, F, seed)
         w = np.ones(x.shape[:-1])
         dense = DenseST(skel)
         nd = min(dense_frames, F)
@@ -314,4 +310,34 @@ def scaling_rows(skeletons, frame_counts=(1000,), methods=SCALING_METHODS, dense
                                  "us_per_frame": 1e6 * t})
                     if progress is not None:
                         progress(rows[-1])
+    return rows
+
+
+def _scene_of(skeleton, n_frames, seed):
+    if skeleton == synthetic.skeletons.get("h36m"):
+        scene = synthetic.scene(4, "round", 4.0, n_frames, seed=seed)
+        return scene.projections, scene.keypoints, scene.bone_lengths
+    return tree_scene(skeleton, n_frames, seed=seed)
+
+
+def kernel_scaling_rows(skeletons, frames: int = 1000, repeats: int = 3, seed: int = 0) -> list[dict]:
+    """Microseconds per frame of the compiled kernels alone (one thread, no Problem, no diagnostics):
+    ST with 1 and 3 SCA steps from the data to the joints, and DLT; medians over ``repeats``.
+
+    Returns rows with ``skeleton``, ``joints``, ``frames``, ``method``, ``us_per_frame``."""
+    from .. import _kernels
+    rows = []
+    for skel in skeletons:
+        P, x, L = _scene_of(skel, frames, seed)
+        P3 = np.ascontiguousarray(P[None])
+        w = np.ones(x.shape[:-1])
+        parents = tuple(skel.parents.tolist())
+        calls = [("st kernel (1 step)", lambda: _kernels.st_frames(P3, x, w, L, parents, 1, False, 1e-6)),
+                 ("st kernel (3 steps)", lambda: _kernels.st_frames(P3, x, w, L, parents, 3, False, 1e-6)),
+                 ("dlt kernel", lambda: _kernels.dlt(P3, x, w, True))]
+        for label, call in calls:
+            call()
+            t = statistics.median(_per_call(lambda i: call(), 1) for _ in range(repeats)) / frames
+            rows.append({"skeleton": skel.name, "joints": skel.n_joints, "frames": frames, "method": label,
+                         "us_per_frame": 1e6 * t})
     return rows
