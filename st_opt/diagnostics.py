@@ -105,15 +105,17 @@ def length_scale(problem, joints: np.ndarray | None = None) -> np.ndarray:
     """Per frame, the median given bone length, or (without fixed lengths) the median bone length of
     ``joints``; 1 where neither is finite and positive. Shape (F,), calibration units."""
     L = problem.bone_lengths
-    if L is None:
-        with np.errstate(invalid="ignore"):
-            L = problem.skeleton.bone_lengths(joints) if joints is not None else np.full((problem.n_frames, 1), np.nan)
+    if L is not None:                                   # validated: finite and positive
+        return np.median(L, axis=1)
+    if joints is None:
+        return np.ones(problem.n_frames)
+    with np.errstate(invalid="ignore"):
+        L = problem.skeleton.bone_lengths(joints)
     finite = np.isfinite(L)
-    if finite.all():                 # the same medians; np.nanmedian's masked path costs ~0.7 ms a call
+    if finite.all():
         ell = np.median(L, axis=1)
-    else:
-        with np.errstate(invalid="ignore"):
-            ell = np.nanmedian(np.where(finite, L, np.nan), axis=1) if finite.any() else np.full(L.shape[0], np.nan)
+    else:                                                # frames with no finite bone get the scale 1
+        ell = np.nanmedian(np.where(finite.any(axis=1, keepdims=True), L, 1.0), axis=1)
     return np.where(np.isfinite(ell) & (ell > 0), ell, 1.0)
 
 

@@ -15,10 +15,8 @@ import pytest
 from st_opt import bone_lengths, io, skeletons
 from st_opt.cli import main
 
-from conftest import ROOT, SHARED
+from conftest import BALANCING, QCA, ROOT, STATIC, frame_files
 
-DEMO = SHARED / "pose2sim-demo"
-QCA = DEMO / "calibration" / "Calib.qca.txt"
 SKEL = skeletons.get("body25b")
 
 
@@ -26,11 +24,11 @@ SKEL = skeletons.get("body25b")
 def small(tmp_path_factory):
     """The first 8 frames of the real balancing trial and the static trial, copied."""
     root = tmp_path_factory.mktemp("small")
-    for trial, n in (("balancing", 8), ("static", 12)):
-        for cam in sorted((DEMO / trial).iterdir()):
-            (root / trial / cam.name).mkdir(parents=True)
-            for f in sorted(cam.glob("*.json"))[:n]:
-                shutil.copy(f, root / trial / cam.name / f.name)
+    for trial, n in ((BALANCING, 8), (STATIC, 12)):
+        for cam in sorted(trial.iterdir()):
+            (root / trial.name / cam.name).mkdir(parents=True)
+            for f in frame_files(cam, n)[:n]:
+                shutil.copy(f, root / trial.name / cam.name / f.name)
     return root
 
 
@@ -132,7 +130,7 @@ def test_unknown_method_and_bad_output(small, tmp_path):
 def test_corrupt_keypoint_json_warns_and_carries_on(small, tmp_path):
     root = tmp_path / "kp"
     shutil.copytree(small / "balancing", root)
-    bad = sorted((root / "cam2_json").glob("*.json"))[3]
+    bad = frame_files(root / "cam2_json", 4)[3]
     bad.write_text(bad.read_text()[:150])
     out = tmp_path / "r.npz"
     proc = _cli(*_args(small, out, "--method", "dlt", keypoints=root))
@@ -169,3 +167,18 @@ def test_triangulate_on_dask_workers_gives_the_serial_result(small, tmp_path):
     assert main([str(a) for a in base + ["--output", chunked, "--workers", "2", "--chunk-frames", "3"]]) == 0
     a, b = io.read_npz(serial), io.read_npz(chunked)
     assert np.array_equal(a.joints, b.joints, equal_nan=True)
+
+
+def test_a_warning_during_a_progress_bar_gets_a_line_of_its_own(capsys, monkeypatch):
+    import warnings
+    from st_opt.cli._common import Progress, warnings_to_stderr
+    monkeypatch.setattr(warnings, "showwarning", warnings.showwarning)      # restored after the test
+    warnings_to_stderr()
+    bar = Progress("reading", 4, delay=0.0)
+    bar.update(1)
+    warnings.warn("a corrupt frame file", RuntimeWarning)
+    bar.update(4)
+    bar.close()
+    lines = capsys.readouterr().err.replace("\r", "\n").splitlines()
+    assert "st-opt: warning: a corrupt frame file" in lines                 # not glued to the bar's text
+    assert lines[-1].startswith("reading [") and "4/4" in lines[-1]

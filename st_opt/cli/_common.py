@@ -20,6 +20,8 @@ __all__ = ["Progress", "add_input_arguments", "add_bone_length_arguments", "reso
 
 #: Frames solved per call when showing progress (results do not depend on it: methods work per frame).
 CHUNK = 2000
+#: The progress bar whose line is on stderr now, if any (a warning first ends that line).
+_OPEN_BAR = None
 
 
 class Progress:
@@ -36,40 +38,69 @@ class Progress:
         self.start = time.monotonic()
         self.drawn = False
         self._last = 0.0
+        self._width = 0
 
-    def update(self, done: int, total: int | None = None) -> None:
+    def update(self, done: int, total: int | None = None, label: str | None = None) -> None:
+        """``done`` of ``total`` steps; ``label`` (optional) names the step now under way."""
         if total is not None:
             self.total = max(int(total), 1)
+        relabel = label is not None and label != self.label
+        if label is not None:
+            self.label = label
         now = time.monotonic()
-        if now - self.start < self.delay or (now - self._last < 0.1 and done < self.total):
+        if now - self.start < self.delay or (now - self._last < 0.1 and done < self.total and not relabel):
             return
         self._last = now
         frac = min(max(done / self.total, 0.0), 1.0)
         fill = int(round(frac * self.width))
-        self.stream.write(f"\r{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {done}/{self.total} "
-                          f"{now - self.start:5.1f}s")
+        text = f"{self.label} [{'#' * fill}{'.' * (self.width - fill)}] {done}/{self.total} {now - self.start:5.1f}s"
+        pad = max(0, self._width - len(text))             # a shorter label must not leave the old one's tail
+        self.stream.write("\r" + text + " " * pad)
+        self._width = len(text)
         self.stream.flush()
         self.drawn = True
+        global _OPEN_BAR
+        _OPEN_BAR = self
 
-    def close(self) -> None:
-        if self.drawn:
+    def break_line(self) -> None:
+        """End the bar's line, so that other output starts on a line of its own; the next update redraws it."""
+        global _OPEN_BAR
+        if _OPEN_BAR is self:
             self.stream.write("\n")
             self.stream.flush()
+            self._width = 0
+            _OPEN_BAR = None
+
+    def close(self) -> None:
+        global _OPEN_BAR
+        if self.drawn and _OPEN_BAR is self:
+            self.stream.write("\n")
+            self.stream.flush()
+        if _OPEN_BAR is self:
+            _OPEN_BAR = None
 
     __call__ = update
 
 
 def warnings_to_stderr() -> None:
-    """Show library warnings (a corrupt frame file, ...) as one line each: ``st-opt: warning: ...``, and
-    numpy's floating-point warnings not at all. :func:`st_opt.cli.main` does this for every command."""
+    """Show library warnings (a corrupt frame file, ...) as one line each: ``st-opt: warning: ...`` (on a line
+    of their own when a progress bar is drawn), and numpy's floating-point warnings not at all.
+    :func:`st_opt.cli.main` does this for every command."""
     from ._safety import _show
-    warnings.showwarning = _show
+
+    def show(message, category, filename, lineno, file=None, line=None):
+        if _OPEN_BAR is not None:
+            _OPEN_BAR.break_line()
+        _show(message, category, filename, lineno, file, line)
+    warnings.showwarning = show
 
 
-def add_input_arguments(p, keypoints_help: str = "folder of per-camera OpenPose JSON folders, or an .npz file"):
+def add_input_arguments(p, keypoints_help: str = "2D keypoints: a folder holding one OpenPose JSON folder per camera "
+                                                 "(in the calibration's camera order), or an .npz file of arrays "
+                                                 "(F, C, J, 2|3)"):
     p.add_argument("--calibration", required=True, metavar="FILE",
                    help="calibration: .toml (aniposelib/Pose2Sim), .qca.txt (Qualisys), .npz/.json (projections)")
-    p.add_argument("--keypoints", required=True, metavar="DIR", help=keypoints_help)
+    p.add_argument("--keypoints", required=True, metavar="DIR|FILE.npz", help=keypoints_help)
     p.add_argument("--skeleton", required=True, metavar="NAME",
                    help="skeleton preset: body25b, coco17, halpe26 (detector presets) or another preset name")
     p.add_argument("--min-confidence", type=float, default=0.0, metavar="X",
@@ -92,9 +123,10 @@ def add_cluster_arguments(p, workers_help: str, scheduler_help: str):
 def add_bone_length_arguments(p):
     lengths = p.add_mutually_exclusive_group()
     lengths.add_argument("--bone-lengths", metavar="FILE", help="JSON of named bone lengths (calibration units)")
-    lengths.add_argument("--bone-lengths-from", metavar="DIR",
-                         help="estimate the bone lengths from this static-trial keypoint folder (DLT, per-bone "
-                              "median, mirrored average) and write them next to the output")
+    lengths.add_argument("--bone-lengths-from", metavar="DIR|FILE.npz",
+                         help="estimate the bone lengths from this static trial's keypoints (an OpenPose folder or "
+                              "an .npz file; DLT, per-bone median, mirrored average) and write them next to the "
+                              "output")
 
 
 def derived_lengths_path(args, output) -> Path | None:
@@ -230,7 +262,7 @@ def summary_lines(recording, result, skeleton, reference_lengths=None) -> list[s
                      f"(frames {frame_ranges(frames[flagged], limit=None)})")
     if reference_lengths is not None:
         lines.append(f"PIB (bones within 0.8-1.2 of the given lengths): "
-                     f"{100 * metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
+                     f"{metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
         lines.append(largest_length_error(skeleton, result, reference_lengths, frames))
     return lines
 

@@ -52,9 +52,10 @@ def register(sub) -> None:
     p.add_argument("--slow-frames", type=int, default=20, help="frames of the ipopt call (default 20)")
     p.add_argument("--repeats", type=int, default=5, help="repeats; medians are reported (default 5)")
     p.add_argument("--cameras", type=int, default=4, help="virtual cameras (default 4)")
-    p.add_argument("--layout", choices=("round", "half"), default="round")
-    p.add_argument("--sigma", type=float, default=4.0, help="pixel noise (default 4)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--layout", choices=("round", "half"), default="round",
+                   help="cameras on a full circle around the subject or on a half circle (default round)")
+    p.add_argument("--sigma", type=float, default=4.0, help="pixel noise, standard deviation in pixels (default 4)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the virtual poses and noise (default 0)")
     p.add_argument("--threads", type=int, default=0,
                    help="threads of the batched calls (default 0: the library default, all cores up to 8)")
     p.set_defaults(func=run)
