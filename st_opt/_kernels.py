@@ -250,20 +250,27 @@ def reduced_form(P, x, w, child, parent, regularise, weight):
 
 
 @_jit
-def _frame_joints(Xhat, H, RHinv, b, order, up, joint_bone, X):
-    r"""Joints for bone vectors ``b`` (J-1, 3) with the optimal root of Eq. (7):
-    :math:`X = x_0 + R b`, :math:`x_0 = (\sum_i H_i)^{-1} \sum_i H_i (\hat X_i - (R b)_i)`, with R b
-    accumulated along the tree from the root (``order`` root first, ``up`` the joints' parents,
-    ``joint_bone`` the bone ending at each joint). ``X`` (J, 3) is overwritten."""
-    J = Xhat.shape[0]
+def _tree_offsets(v, order, up, joint_bone, X):
+    """``X`` (J, 3) = R v: every joint's offset from the root, summing bone vectors v (J-1, 3) along
+    the tree from the root (``order`` root first, ``up`` the parents, ``joint_bone`` the bone ending
+    at each joint)."""
     root = order[0]
     for a in range(3):
         X[root, a] = 0.0
-    for t in range(1, J):
+    for t in range(1, X.shape[0]):
         j = order[t]
         k = joint_bone[j]
         for a in range(3):
-            X[j, a] = X[up[j], a] + b[k, a]
+            X[j, a] = X[up[j], a] + v[k, a]
+
+
+@_jit
+def _frame_joints(Xhat, H, RHinv, b, order, up, joint_bone, X):
+    r"""Joints for bone vectors ``b`` (J-1, 3) with the optimal root of Eq. (7):
+    :math:`X = x_0 + R b`, :math:`x_0 = (\sum_i H_i)^{-1} \sum_i H_i (\hat X_i - (R b)_i)`.
+    ``X`` (J, 3) is overwritten."""
+    J = Xhat.shape[0]
+    _tree_offsets(b, order, up, joint_bone, X)
     s0 = 0.0
     s1 = 0.0
     s2 = 0.0
@@ -300,14 +307,7 @@ def _frame_hessian_apply(H, RHinv, v, order, up, joint_bone, X, out):
     :math:`A v = 2 R^T H (1 r + X)`; :math:`R^T` sums each joint's term over the subtree a bone
     carries (leaves first). ``X`` (J, 3) is scratch, ``out`` (J-1, 3) is overwritten."""
     J = H.shape[0]
-    root = order[0]
-    for a in range(3):
-        X[root, a] = 0.0
-    for t in range(1, J):
-        j = order[t]
-        k = joint_bone[j]
-        for a in range(3):
-            X[j, a] = X[up[j], a] + v[k, a]
+    _tree_offsets(v, order, up, joint_bone, X)
     s0 = 0.0
     s1 = 0.0
     s2 = 0.0

@@ -26,13 +26,16 @@ As in the official code, each step's multipliers use the current
 approximation :math:`T^{(i-1)}` (not :math:`T^{(0)} = A^{-1}`).
 
 Every step runs through the tree, frame by frame in compiled code
-(:func:`st_opt._kernels.structural_triangulation`): :math:`T^{(0)} = \tfrac12 S H^{-1} S^T`
-is block-diagonal in joint coordinates, an update only couples joints one more step apart
-along the tree (:math:`K^{(q+1)} = K^{(q)} - 2 K^{(q)} (S^T\Lambda_q S) K^{(q)}`), the products
-run over that sparsity, and the (J-1)-square system of Eq. (14) is solved by a sparse
-Cholesky factorisation in a fill-reducing order (LU with pivoting where it is not positive
-definite). No dense 3(J-1) matrix is formed; the coupling only fills in after
-:math:`\log_2` (tree diameter) steps, where the sparse and the dense work agree.
+(:func:`st_opt._kernels.structural_triangulation`): with :math:`T^{(i)} = S K^{(i)} S^T`,
+:math:`K^{(0)} = \tfrac12 H^{-1}` is block-diagonal over joints and an update only couples
+joints further apart along the tree, :math:`K^{(q+1)} = K^{(q)} - 2 K^{(q)} (S^T\Lambda_q S) K^{(q)}`
+(distance :math:`2^q - 1`); each step needs :math:`K^{(i-1)}` only (the system is
+:math:`D_b^T Y - 2 Y^T \Lambda_{i-1} Y` with :math:`Y = T^{(i-1)} D_b`), all products run over
+that sparsity, and the (J-1)-square system of Eq. (14) is solved by a sparse Cholesky
+factorisation in a fill-reducing order (LU with pivoting where it is not positive definite). Once
+the coupling reaches most pairs of joints (after about :math:`\log_2` of the tree's diameter
+steps: 3 on h36m), that level is handled as a full (3J)-square matrix, which the algorithm then
+is; the default 3 steps never get there on trees of 17 joints or more.
 """
 
 from __future__ import annotations
