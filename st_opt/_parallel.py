@@ -4,18 +4,16 @@ numpy releases the GIL inside its array loops, BLAS and LAPACK calls, and the
 compiled kernels (:mod:`st_opt._kernels`) release it too, so the vectorised
 solvers run blocks of frames on several threads in one process. The number of
 threads defaults to the machine's cores (at most 8) and can be set with the
-``ST_OPT_THREADS`` environment variable or per call. While several blocks run,
+``ST_OPT_THREADS`` environment variable or per call. While blocks run, even one,
 BLAS is limited to one thread (threadpoolctl): otherwise every small matrix
 product would also start BLAS threads, the two levels would fight over the same
-cores, and results could depend on the thread count in their last bits. A call
+cores, and results would depend on the thread count in their last bits. A call
 that is a single block (a single frame, a small batch, one thread) runs on the
-caller's thread with neither the pool nor the limit: both cost more than the
-work of one frame.
+caller's thread without the pool.
 """
 
 from __future__ import annotations
 
-import contextlib
 import os
 import threading
 from concurrent.futures import ThreadPoolExecutor
@@ -68,17 +66,14 @@ def thread_map(fn, items, threads: int):
 _CONTROLLER = None
 
 
-def single_threaded_blas(blocks: int | None = None):
+def single_threaded_blas():
     """A context in which BLAS uses one thread (threadpoolctl; its libraries are inspected once).
 
     Entered once per :func:`st_opt.solve`, so that the arithmetic, and the results to the last
-    bit, are the same for any number of threads and blocks. With ``blocks`` <= 1 (the work runs
-    as one block on the caller's thread, nothing competes for the cores) it does nothing: entering
-    and leaving the limit costs ~20 us, more than solving a frame.
+    bit, are the same for any number of threads and blocks. (Also for a single block: solvers
+    that use BLAS, sdp through cvxpy for one, give other last bits with BLAS on two threads.)
     """
     global _CONTROLLER
-    if blocks is not None and blocks <= 1:
-        return contextlib.nullcontext()
     from threadpoolctl import ThreadpoolController
     with _LOCK:
         if _CONTROLLER is None:

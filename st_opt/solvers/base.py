@@ -212,7 +212,7 @@ def run(problem, method: str, threads: int | None = None, collect: list | None =
     n_threads = check_threads(threads)
     blocks = frame_blocks(problem.n_frames, n_threads) if solver.parallel_frames else [slice(0, problem.n_frames)]
     parts = [problem] if len(blocks) == 1 else [problem.subset(b) for b in blocks]
-    with single_threaded_blas(len(parts)):
+    with single_threaded_blas():
         start = time.perf_counter()
         outs = thread_map(lambda p: solver.run(p, **opts), parts, n_threads)
         elapsed = time.perf_counter() - start
