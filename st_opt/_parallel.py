@@ -1,12 +1,15 @@
 """Thread-level parallelism over blocks of frames.
 
-numpy releases the GIL inside its array loops, BLAS and LAPACK calls, so the
-vectorised solvers run blocks of frames on several threads in one process.
-The number of threads defaults to the machine's cores (at most 8) and can be
-set with the ``ST_OPT_THREADS`` environment variable or per call. While blocks
-run, BLAS is limited to one thread (threadpoolctl): otherwise every small matrix
+numpy releases the GIL inside its array loops, BLAS and LAPACK calls, and the
+compiled kernels (:mod:`st_opt._kernels`) release it too, so the vectorised
+solvers run blocks of frames on several threads in one process. The number of
+threads defaults to the machine's cores (at most 8) and can be set with the
+``ST_OPT_THREADS`` environment variable or per call. While blocks run, even one,
+BLAS is limited to one thread (threadpoolctl): otherwise every small matrix
 product would also start BLAS threads, the two levels would fight over the same
-cores, and results would depend on the thread count in their last bits.
+cores, and results would depend on the thread count in their last bits. A call
+that is a single block (a single frame, a small batch, one thread) runs on the
+caller's thread without the pool.
 """
 
 from __future__ import annotations
@@ -23,6 +26,9 @@ _POOLS: dict[int, ThreadPoolExecutor] = {}
 _LOCK = threading.Lock()
 
 
+_CORES = max(1, min(8, os.cpu_count() or 1))       # read once: os.cpu_count() costs ~10 us a call
+
+
 def default_threads() -> int:
     """Threads used when a call does not say: ``ST_OPT_THREADS`` or the core count (1 to 8)."""
     env = os.environ.get("ST_OPT_THREADS")
@@ -34,7 +40,7 @@ def default_threads() -> int:
         if n < 1:
             raise ProblemError(f"ST_OPT_THREADS: expected a positive integer, got {env!r}")
         return n
-    return max(1, min(8, os.cpu_count() or 1))
+    return _CORES
 
 
 def check_threads(threads) -> int:
@@ -64,7 +70,8 @@ def single_threaded_blas():
     """A context in which BLAS uses one thread (threadpoolctl; its libraries are inspected once).
 
     Entered once per :func:`st_opt.solve`, so that the arithmetic, and the results to the last
-    bit, are the same for any number of threads and blocks.
+    bit, are the same for any number of threads and blocks. (Also for a single block: solvers
+    that use BLAS, sdp through cvxpy for one, give other last bits with BLAS on two threads.)
     """
     global _CONTROLLER
     from threadpoolctl import ThreadpoolController

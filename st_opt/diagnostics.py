@@ -76,23 +76,20 @@ def reprojection_error(problem, joints: np.ndarray) -> np.ndarray:
 
 
 def objective_and_reprojection(problem, joints: np.ndarray):
-    """Both of the above from one projection of the joints: ``(objective, reprojection_error)``."""
-    from .formulations.objectives import _homogeneous_projections
-    X, finite = _located(joints)
-    h = _homogeneous_projections(problem.projections, X)                    # (F, C, J, 3)
-    x = problem.keypoints
-    r = x * h[..., 2:3] - h[..., :2]                                        # algebraic residuals, Eq. (4)
-    if isinstance(problem.objective, Algebraic):
-        w = problem.confidences * finite[:, None, :]
-        objective = np.where(finite.any(axis=1), np.einsum("fcj,fcjr,fcjr->f", w, r, r), np.nan)
-    else:
+    """Both of the above from one projection of the joints: ``(objective, reprojection_error)``.
+
+    Eq. (4) over the finite joints and the mean pixel error are computed frame by frame in compiled
+    code (:func:`st_opt._kernels.objective_and_reprojection`); another objective, and soft terms,
+    are evaluated by their terms."""
+    from . import _kernels
+    fm = _kernels.frame_major
+    objective, reproj = _kernels.objective_and_reprojection(fm(problem.projections), fm(problem.keypoints),
+                                                            fm(problem.confidences),
+                                                            np.ascontiguousarray(joints, dtype=float))
+    if not isinstance(problem.objective, Algebraic):
         objective = _finite_term_values(problem.objective, joints)
     for term in problem.soft_terms:
         objective = objective + _finite_term_values(term, joints)
-    seen = (problem.confidences > 0) & finite[:, None, :]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        d = np.sqrt(np.einsum("fcjr,fcjr->fcj", r, r)) / np.abs(h[..., 2])  # pixels: |r| / depth
-        reproj = np.where(seen, d, 0.0).sum(axis=(1, 2)) / seen.sum(axis=(1, 2))
     return objective, reproj
 
 
@@ -210,34 +207,35 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shar
         zeros = np.zeros(problem.n_frames)
         return KKT(zeros, {"stationarity": lambda: _unconstrained_stationarity(problem, joints)}, "none",
                    relative_feasibility=zeros)
-    feas = constraint.violation(joints)
-    b = problem.skeleton.bone_vectors(joints)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        sq = np.einsum("fja,fja->fj", b, b)
-        distance = np.abs(sq - constraint.lengths ** 2) / (2.0 * np.sqrt(2.0 * sq))   # |c| / |grad c|_2
-        rel = np.max(distance, axis=1) / length_scale(problem)
+    # Compiled, frame by frame (st_opt._kernels): the violation and each frame's largest first-order
+    # distance to the constraints |c| / |grad c|_2 = | |b|^2 - L^2 | / (2 sqrt(2) |b|) now; the
+    # stationarity and least-squares multipliers on first access.
+    from . import _kernels
+    tree = _kernels.tree(problem.skeleton)
+    X = np.ascontiguousarray(joints, dtype=float)
+    feas, distance = _kernels.bone_length_violation(X, _kernels.frame_major(constraint.lengths), tree.child,
+                                                    tree.parent)
+    rel = distance / length_scale(problem)
     state = {}
 
-    def gradient():
-        if "grad" not in state:
-            state["grad"] = problem.reduced.gradient(b)
-        return state["grad"]
+    def residuals():
+        # The reduced gradient A (b - b0) through the tree, the multipliers' residual per bone, and the
+        # root (a solver could return good bones at a wrong place): d f / d root = sum_i grad_i f = 0;
+        # relative to max(||grad f||_inf, gradient_scale) = max(||grad f||_inf, ||beta||_inf).
+        if "stat" not in state:
+            red = problem.reduced
+            given = multipliers is not None
+            lam_in = np.ascontiguousarray(multipliers, dtype=float) if given else np.zeros((len(X), tree.child.size))
+            state["stat"], state["lam"] = _kernels.bone_kkt(
+                red.H, red.root_hessian_inv, red.joint_minimisers, red.b0, X, lam_in, given, tree.child,
+                tree.parent, tree.order, tree.up, tree.joint_bone)
+        return state["stat"], state["lam"]
 
     def lam():
-        if multipliers is not None:
-            return multipliers
-        if "lam" not in state:
-            state["lam"] = bone_length_multipliers(b, gradient())
-        return state["lam"]
+        return multipliers if multipliers is not None else residuals()[1]
 
     def stationarity():
-        grad = gradient()
-        r = grad + 2.0 * lam()[..., None] * b
-        scale = _gradient_scale(problem, grad)
-        # The reduced gradient assumes the optimal root; check the root too (a solver could return
-        # good bones at a wrong place): d f / d root = sum_i grad_i f = 0.
-        root = problem.objective.gradient(joints).sum(axis=1)
-        return np.maximum(np.max(np.abs(r), axis=(1, 2)), np.max(np.abs(root), axis=1)) / scale
+        return residuals()[0]
 
     compute = {"stationarity": stationarity, "multipliers": lam,
                "min_eig": lambda: min_eigenvalue(problem.reduced.A, lam())}
