@@ -258,10 +258,15 @@ def _chunked(problem, solver, opts, threads, executor, chunk_frames, progress, n
 
 
 def _resolve_behind_cameras(problem, solver, opts, threads, res, notices) -> Result:
-    """Re-solve, without the offending views, the frames with a joint behind a camera that observes it."""
+    """Re-solve, without the offending views, the frames with a joint behind a camera that observes it.
+
+    Only frames the diagnostics demoted for that reason (``inaccurate``) are re-solved: a frame its solver
+    already reports failed (a diverged SCA with ``fallback="none"``, say) keeps its own status, and the
+    flag on its joints says where its answer lies."""
     from ..diagnostics import behind_cameras
     status = np.asarray(res.joint_status, dtype=str)
-    frames = np.flatnonzero((status == JointStatus.BEHIND_CAMERA.value).any(axis=1))
+    demoted = np.atleast_1d(np.asarray(res.status, dtype=object)) == Status.INACCURATE
+    frames = np.flatnonzero((status == JointStatus.BEHIND_CAMERA.value).any(axis=1) & demoted)
     dropped = np.zeros(problem.confidences.shape, dtype=bool)
     if frames.size == 0:
         res.extras["dropped_views"] = dropped
