@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ._linalg import median_rows
 from .formulations.constraints import BoneLengths
 from .formulations.objectives import Algebraic
 from .result import KKT
@@ -106,14 +107,14 @@ def length_scale(problem, joints: np.ndarray | None = None) -> np.ndarray:
     ``joints``; 1 where neither is finite and positive. Shape (F,), calibration units."""
     L = problem.bone_lengths
     if L is not None:                                   # validated: finite and positive
-        return np.median(L, axis=1)
+        return problem.length_scale
     if joints is None:
         return np.ones(problem.n_frames)
     with np.errstate(invalid="ignore"):
         L = problem.skeleton.bone_lengths(joints)
     finite = np.isfinite(L)
     if finite.all():
-        ell = np.median(L, axis=1)
+        ell = median_rows(L)
     else:                                                # frames with no finite bone get the scale 1
         ell = np.nanmedian(np.where(finite.any(axis=1, keepdims=True), L, 1.0), axis=1)
     return np.where(np.isfinite(ell) & (ell > 0), ell, 1.0)
@@ -173,11 +174,10 @@ def behind_cameras(problem, joints: np.ndarray) -> np.ndarray:
     The depth is :math:`\\mathrm{sign}(\\det M_k)\\,(P_k \\tilde X)_3` with :math:`M_k` the left 3x3 block of
     :math:`P_k`, which does not depend on the (arbitrary) sign of the projection matrix.
     """
-    from .formulations.objectives import _homogeneous_projections
     X, finite = _located(joints)
-    depth = _homogeneous_projections(problem.projections, X)[..., 2]            # (F, C, J)
-    orient = np.sign(np.linalg.det(problem.projections[..., :3]))              # (F, C)
-    return (problem.confidences > 0) & finite[:, None, :] & (depth * orient[..., None] < 0)
+    P = problem.projections
+    depth = np.einsum("fca,fja->fcj", P[:, :, 2, :3], X) + P[:, :, 2, 3][..., None]      # (F, C, J)
+    return problem.observed & finite[:, None, :] & (depth * problem.camera_orientation[..., None] < 0)
 
 
 def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shared=None) -> KKT:

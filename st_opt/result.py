@@ -62,14 +62,30 @@ class Status(str, Enum):
             out = np.empty(n, dtype=object)
             out[:] = Status(values)
             return out
-        names = np.atleast_1d(np.asarray(values, dtype=object)).astype(str)
-        kinds, where = np.unique(names, return_inverse=True)
+        flat = np.atleast_1d(np.asarray(values, dtype=object)).ravel()
+        if flat.size <= 1024:                   # a dictionary look-up per value beats np.unique on few values
+            try:
+                members = [_BY_VALUE[v] for v in flat.tolist()]
+            except KeyError as exc:
+                raise ValueError(f"{exc.args[0]!r} is not a valid Status") from None
+            out = np.empty(flat.size, dtype=object)
+            out[:] = members
+            return out
+        kinds, where = np.unique(flat.astype(str), return_inverse=True)
         members = np.empty(len(kinds), dtype=object)
         members[:] = [Status(k) for k in kinds]
         return members[where.ravel()]
 
+    @staticmethod
+    def usable(statuses) -> np.ndarray:
+        """Per entry of a status array, whether it holds a usable solution (:attr:`ok`), as a bool array."""
+        flat = np.atleast_1d(np.asarray(statuses, dtype=object))
+        return np.fromiter((s in _OK for s in flat.tolist()), dtype=bool, count=flat.size)
+
 
 _OK = {Status.SOLVED, Status.OPTIMAL, Status.UNCERTIFIED, Status.PARTIAL}
+#: Members by value (a member hashes and compares as its value, so members look themselves up too).
+_BY_VALUE = {m.value: m for m in Status}
 
 
 class JointStatus(str, Enum):
@@ -287,8 +303,7 @@ class Result:
     @property
     def frame_ok(self) -> np.ndarray:
         """Per frame: whether the status is a usable solution."""
-        st = np.atleast_1d(np.asarray(self.status, dtype=object))
-        return np.array([Status(s).ok for s in st], dtype=bool)
+        return Status.usable(Status.array(self.status))
 
     @property
     def success(self) -> bool:

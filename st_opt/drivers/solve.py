@@ -23,7 +23,7 @@ import numpy as np
 from .._warnings import Notice, emit
 from ..exceptions import ProblemError, UnsupportedError
 from ..result import JointStatus, Result, SolverOutput, Status
-from ..solvers.base import diagnose, get_solver, run
+from ..solvers.base import diagnose, get_solver, run_checked
 
 __all__ = ["solve", "DEFAULT_CHUNK_FRAMES"]
 
@@ -91,7 +91,7 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
     if chunked:
         res = _chunked(problem, solver, opts, threads, executor, chunk_frames, progress, notices)
     else:
-        res = run(problem, solver.name, threads, collect=notices, **opts)
+        res = run_checked(problem, solver, opts, threads, collect=notices)
     res = _resolve_behind_cameras(problem, solver, opts, threads, res, notices)
     emit(notices, problem.n_frames)
     return res if problem.batched else res.squeezed()
@@ -185,9 +185,9 @@ def _resolve_frames(previous, problem, frames, solver, opts, threads):
     of every frame) and its notices (frame numbers of ``problem``)."""
     retry_notices: list = []
     if _couples_frames(problem) is None:
-        again = run(problem.subset(frames), solver.name, threads, collect=retry_notices, **opts)
+        again = run_checked(problem.subset(frames), solver, opts, threads, collect=retry_notices)
         return previous.with_frames(frames, again), again, [n.remapped(frames) for n in retry_notices]
-    whole = run(problem, solver.name, threads, collect=retry_notices, **opts)
+    whole = run_checked(problem, solver, opts, threads, collect=retry_notices)
     whole.extras = {**{k: v for k, v in previous.extras.items() if k not in whole.extras}, **whole.extras}
     return whole, whole, retry_notices
 
@@ -216,7 +216,7 @@ def _chunked(problem, solver, opts, threads, executor, chunk_frames, progress, n
         done = 0
         for sl, part in zip(slices, parts):
             chunk_notices: list = []
-            res = run(part, solver.name, threads, collect=chunk_notices, **opts)
+            res = run_checked(part, solver, opts, threads, collect=chunk_notices)
             notices += [n.shifted(sl.start) for n in chunk_notices]
             elapsed += res.solve_time
             results.append(res)
@@ -264,9 +264,11 @@ def _resolve_behind_cameras(problem, solver, opts, threads, res, notices) -> Res
     already reports failed (a diverged SCA with ``fallback="none"``, say) keeps its own status, and the
     flag on its joints says where its answer lies."""
     from ..diagnostics import behind_cameras
-    status = np.asarray(res.joint_status, dtype=str)
-    demoted = np.atleast_1d(np.asarray(res.status, dtype=object)) == Status.INACCURATE
-    frames = np.flatnonzero((status == JointStatus.BEHIND_CAMERA.value).any(axis=1) & demoted)
+    demoted = np.asarray(res.status, dtype=object) == Status.INACCURATE
+    frames = np.zeros(0, dtype=np.intp)
+    if demoted.any():
+        status = np.asarray(res.joint_status, dtype=str)
+        frames = np.flatnonzero((status == JointStatus.BEHIND_CAMERA.value).any(axis=1) & demoted)
     dropped = np.zeros(problem.confidences.shape, dtype=bool)
     if frames.size == 0:
         res.extras["dropped_views"] = dropped

@@ -257,7 +257,40 @@ class Problem:
 
     def determined_joints(self) -> np.ndarray:
         """Joints that at least two views observe, shape (F, J) bool (Property 1)."""
-        return self.view_counts() >= 2
+        return self._determined
+
+    @cached_property
+    def observed(self) -> np.ndarray:
+        """Observations with a positive confidence, shape (F, C, J) bool."""
+        out = self.confidences > 0
+        out.setflags(write=False)
+        return out
+
+    @cached_property
+    def camera_orientation(self) -> np.ndarray:
+        """Per frame and camera, the sign of the determinant of the left 3x3 block of the projection matrix,
+        (F, C): the sign that makes :math:`(P \tilde X)_3` the depth in front of the camera."""
+        P = self.projections
+        if P.strides[0] == 0:                               # shared cameras: one determinant each
+            return np.broadcast_to(np.sign(np.linalg.det(P[0, :, :, :3])), P.shape[:2])
+        return np.sign(np.linalg.det(P[..., :3]))
+
+    @cached_property
+    def length_scale(self) -> np.ndarray:
+        """Per frame, the median given bone length (F,), calibration units; None without fixed lengths."""
+        from .._linalg import median_rows
+        return None if self.bone_lengths is None else median_rows(self.bone_lengths)
+
+    @cached_property
+    def all_determined(self) -> bool:
+        """Whether every joint of every frame is seen by at least two views."""
+        return bool(self.determined_joints().all())
+
+    @cached_property
+    def _determined(self) -> np.ndarray:
+        out = self.view_counts() >= 2
+        out.setflags(write=False)
+        return out
 
     # -- frame selection -------------------------------------------------------------
     def subset(self, frames) -> "Problem":

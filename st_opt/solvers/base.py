@@ -26,10 +26,11 @@ from ..exceptions import ProblemError, SolverError, SolverNotFound, StOptError, 
 from ..formulations.objectives import Algebraic
 from ..result import JointStatus, Result, SolverOutput, Status
 
-__all__ = ["Solver", "SolverOutput", "register", "unregister", "get_solver", "available_solvers", "run", "diagnose",
-           "solvers_supporting"]
+__all__ = ["Solver", "SolverOutput", "register", "unregister", "get_solver", "available_solvers", "run", "run_checked",
+           "diagnose", "solvers_supporting"]
 
 _REGISTRY: dict[str, type["Solver"]] = {}
+_DEFAULTS: dict = {}
 
 
 class _Defaults:
@@ -81,9 +82,13 @@ class Solver:
     @classmethod
     def option_defaults(cls) -> dict[str, Any]:
         """The options of :meth:`run` (keyword parameters after ``problem``) and their defaults."""
-        params = list(inspect.signature(cls.run).parameters.values())[2:]
-        return {p.name: p.default for p in params
-                if p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY) and p.default is not p.empty}
+        key = (cls, cls.run)
+        defaults = _DEFAULTS.get(key)
+        if defaults is None:                    # read once per class (and per redefinition of run)
+            params = list(inspect.signature(cls.run).parameters.values())[2:]
+            defaults = _DEFAULTS[key] = {p.name: p.default for p in params if p.default is not p.empty
+                                         and p.kind in (p.POSITIONAL_OR_KEYWORD, p.KEYWORD_ONLY)}
+        return dict(defaults)
 
     def check(self, problem) -> None:
         """Refuse a problem this solver cannot handle, naming the solvers that can."""
@@ -208,7 +213,11 @@ def run(problem, method: str, threads: int | None = None, collect: list | None =
         raise ProblemError(f"problem: expected a st_opt.Problem, got {type(problem).__name__}")
     solver = get_solver(method)
     solver.check(problem)
-    opts = solver.options(options)
+    return run_checked(problem, solver, solver.options(options), threads, collect)
+
+
+def run_checked(problem, solver: Solver, opts: dict, threads: int | None = None, collect: list | None = None) -> Result:
+    """:func:`run` for a problem ``solver`` has checked and options it has merged (``solver.options``)."""
     n_threads = check_threads(threads)
     blocks = frame_blocks(problem.n_frames, n_threads) if solver.parallel_frames else [slice(0, problem.n_frames)]
     parts = [problem] if len(blocks) == 1 else [problem.subset(b) for b in blocks]
@@ -267,28 +276,39 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
     if status.shape != (F,):
         raise SolverError(f"method {name!r}: returned {status.shape[0]} statuses for {F} frames")
     counts = problem.view_counts()
-    determined = counts >= 2
+    determined = problem.determined_joints()
     ill = determined & (problem.joint_conditioning() < problem.ILL_CONDITIONED)
-    joint_status = np.where(ill, JointStatus.ILL_CONDITIONED.value, np.where(
-        determined, JointStatus.OBSERVED.value,
-        np.where(counts == 1, JointStatus.ONE_VIEW.value, JointStatus.UNSEEN.value)))
-    ok = np.array([s.ok for s in status], dtype=bool)
-    degenerate = ~determined.any(axis=1)
-    bridged = degenerate & _bridged(problem, determined)
-    degenerate &= ~bridged
-    broken = ~np.all(np.isfinite(joints) | ~determined[..., None], axis=(1, 2)) & ~degenerate
-    broken |= bridged & ~np.all(np.isfinite(joints), axis=(1, 2))
-    status[degenerate] = Status.DEGENERATE
-    status[broken & ok] = Status.NUMERICAL_ERROR
-    joints[degenerate | broken] = np.nan
-    partial = ~determined.all(axis=1) & ~degenerate & ~broken & ok
-    status[partial] = Status.PARTIAL
-    ill_frames = ill.any(axis=1) & ~degenerate & ~broken & ok
-    status[ill_frames] = Status.ILL_CONDITIONED
+    ok = Status.usable(status)
+    none = np.zeros(F, dtype=bool)
+    if problem.all_determined and not ill.any():         # the common case: every joint observed, by good views
+        joint_status = np.full(determined.shape, JointStatus.OBSERVED.value, dtype="<U15")
+        degenerate = bridged = partial = ill_frames = none
+        broken = ~np.isfinite(joints).all(axis=(1, 2))
+        if broken.any():
+            status[broken & ok] = Status.NUMERICAL_ERROR
+            joints[broken] = np.nan
+    else:
+        joint_status = np.where(ill, JointStatus.ILL_CONDITIONED.value, np.where(
+            determined, JointStatus.OBSERVED.value,
+            np.where(counts == 1, JointStatus.ONE_VIEW.value, JointStatus.UNSEEN.value))).astype("<U15")
+        degenerate = ~determined.any(axis=1)
+        bridged = degenerate & _bridged(problem, determined)
+        degenerate &= ~bridged
+        broken = ~np.all(np.isfinite(joints) | ~determined[..., None], axis=(1, 2)) & ~degenerate
+        broken |= bridged & ~np.all(np.isfinite(joints), axis=(1, 2))
+        status[degenerate] = Status.DEGENERATE
+        status[broken & ok] = Status.NUMERICAL_ERROR
+        joints[degenerate | broken] = np.nan
+        partial = ~determined.all(axis=1) & ~degenerate & ~broken & ok
+        status[partial] = Status.PARTIAL
+        ill_frames = ill.any(axis=1) & ~degenerate & ~broken & ok
+        status[ill_frames] = Status.ILL_CONDITIONED
     behind = diagnostics.behind_cameras(problem, joints).any(axis=1)                # (F, J)
-    joint_status = np.where(behind, JointStatus.BEHIND_CAMERA.value, joint_status)
-    behind_frames = behind.any(axis=1) & np.array([s.ok or s is Status.ILL_CONDITIONED for s in status])
-    status[behind_frames] = Status.INACCURATE
+    behind_frames = none
+    if behind.any():
+        joint_status = np.where(behind, JointStatus.BEHIND_CAMERA.value, joint_status)
+        behind_frames = behind.any(axis=1) & (Status.usable(status) | (status == Status.ILL_CONDITIONED))
+        status[behind_frames] = Status.INACCURATE
 
     notices = []
     names = problem.skeleton.names
@@ -327,7 +347,7 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
                               f"'inaccurate'", np.flatnonzero(inaccurate)))
     lower = np.full(F, np.nan) if out.lower_bound is None else np.asarray(out.lower_bound, dtype=float)
     cert = np.zeros(F, dtype=bool) if out.certified is None else np.asarray(out.certified, dtype=bool).copy()
-    cert &= np.array([s.ok or s is Status.ILL_CONDITIONED for s in status])   # demoted frames lose it
+    cert &= Status.usable(status) | (status == Status.ILL_CONDITIONED)          # demoted frames lose it
     result = Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
                     iterations=np.broadcast_to(np.asarray(out.iterations, dtype=int), (F,)).copy(),
                     solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
@@ -356,7 +376,7 @@ def _beyond_tolerance(solver, kkt, status) -> np.ndarray:
     """Frames reported usable whose measured residuals exceed the solver's declared ``kkt_tolerance``."""
     F = len(status)
     tol = solver.kkt_tolerance
-    usable = np.array([s.ok for s in status], dtype=bool)
+    usable = Status.usable(status)
     if tol is None or not usable.any():
         return np.zeros(F, dtype=bool)
     with np.errstate(invalid="ignore"):
