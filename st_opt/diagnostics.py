@@ -39,7 +39,7 @@ from .result import KKT
 
 __all__ = ["objective_floor", "objective_value", "reprojection_error", "objective_and_reprojection", "kkt",
            "general_kkt", "least_squares_multipliers", "bone_length_multipliers", "behind_cameras",
-           "length_scale", "gradient_scale", "min_eigenvalue"]
+           "length_scale", "gradient_scale", "min_eigenvalue", "optimality_gap"]
 
 
 def _located(joints: np.ndarray):
@@ -59,6 +59,22 @@ def objective_floor(problem, joints: np.ndarray | None = None) -> np.ndarray:
         X = np.where(finite[:, None, None], joints, X)
     depth = _homogeneous_projections(problem.projections, X)[..., 2]
     return 1e-6 * np.einsum("fcj,fcj->f", problem.confidences, depth * depth)
+
+
+def optimality_gap(problem, objective: np.ndarray, lower_bound: np.ndarray, joints: np.ndarray | None = None):
+    r"""Per frame, the proven relative gap :math:`(f - f_{lb}) / \max(|f|, f_0)` between a feasible
+    point's objective f and a lower bound on the global optimum (f_0 from :func:`objective_floor`): the
+    global optimum lies in :math:`[f_{lb}, f]`, so no feasible point can improve f by more than this
+    fraction. NaN where there is no bound or no objective. It is not clipped: a value slightly below 0
+    means the bound met the objective to rounding."""
+    objective = np.asarray(objective, dtype=float)
+    lower_bound = np.asarray(lower_bound, dtype=float)
+    out = np.full(objective.shape, np.nan)
+    known = np.isfinite(objective) & np.isfinite(lower_bound)
+    if known.any():
+        scale = np.fmax(np.abs(objective), objective_floor(problem, joints))
+        out[known] = (objective[known] - lower_bound[known]) / scale[known]
+    return out
 
 
 def objective_value(problem, joints: np.ndarray) -> np.ndarray:

@@ -277,6 +277,12 @@ class Result:
         A proven lower bound on the global optimum of the problem (NaN where the method gives none).
     certified : ndarray (F,) of bool
         True where the solution is proven globally optimal.
+    optimality_gap : ndarray (F,)
+        The proven relative gap ``(objective - lower_bound) / max(|objective|, f0)`` (f0: the objective
+        of a 1e-3 px error in every observation, the floor for noise-free data): the global optimum lies
+        between ``lower_bound`` and ``objective``, so no feasible point improves the objective by more
+        than this fraction. At most the method's certificate tolerance where ``certified``; NaN where
+        the method gives no bound (see :func:`st_opt.diagnostics.optimality_gap`).
     joint_status : ndarray (F, J) of str
         Per joint, a :class:`JointStatus` value: ``"observed"``, ``"one_view"``, ``"unseen"`` or
         ``"ill_conditioned"``.
@@ -297,6 +303,7 @@ class Result:
     lower_bound: Any
     certified: Any
     joint_status: Any = None
+    optimality_gap: Any = None
     message: str = ""
     extras: dict[str, Any] = field(default_factory=dict)
 
@@ -343,6 +350,7 @@ class Result:
             solve_time=sum(p.solve_time for p in parts), multipliers=cat([p.multipliers for p in parts]),
             kkt=KKT.concatenate([p.kkt for p in parts]), lower_bound=cat([p.lower_bound for p in parts]),
             certified=cat([p.certified for p in parts]), joint_status=cat([p.joint_status for p in parts]),
+            optimality_gap=cat([p.optimality_gap for p in parts]),
             message="; ".join(messages), extras=extras)
 
     def with_frames(self, frames, other: "Result") -> "Result":
@@ -366,14 +374,14 @@ class Result:
                 extras[key] = put(mine, value)
         fields = {name: put(getattr(self, name), getattr(other, name)) for name in
                   ("joints", "objective", "reprojection_error", "status", "iterations", "multipliers",
-                   "lower_bound", "certified", "joint_status")}
+                   "lower_bound", "certified", "joint_status", "optimality_gap")}
         return replace(self, kkt=self.kkt.with_frames(frames, other.kkt), extras=extras, **fields)
 
     def squeezed(self) -> "Result":
         """The single-frame form of a one-frame result."""
         changes = {name: _one(getattr(self, name)) for name in
                    ("joints", "objective", "reprojection_error", "status", "iterations",
-                    "multipliers", "lower_bound", "certified", "joint_status")}
+                    "multipliers", "lower_bound", "certified", "joint_status", "optimality_gap")}
         changes["status"] = Status(changes["status"])
         return replace(self, kkt=self.kkt.squeezed(), **changes)
 

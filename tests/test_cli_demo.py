@@ -29,10 +29,12 @@ def test_demo_prints_the_methods_and_writes_the_figures(tmp_path, capsys):
     assert main(["demo", "--output-dir", str(tmp_path / "figs")]) == 0
     out = capsys.readouterr().out
     header = next(line for line in out.splitlines() if "MBLS" in line)
-    for column in ("MBLS", "PIB %", "reproj", "certified"):
+    for column in ("MBLS", "PIB %", "reproj", "certified", "max gap"):
         assert column in header
     rows = {line.split()[0]: line.split() for line in out.splitlines() if line.split()[:1] in ([m] for m in METHODS)}
     assert set(rows) == set(METHODS) == {"dlt", "st", "newton"}
+    # the largest proven gap: none for dlt (no bound); newton bounds every frame, a gap >= 0 up to rounding
+    assert rows["dlt"][5] == "-" and float(rows["newton"][5]) >= -1e-12 and float(rows["dlt"][4]) == 0.0
     assert float(rows["st"][1]) < 0.2 * float(rows["dlt"][1])            # MBLS: st holds the lengths, dlt does not
     assert 50.0 < float(rows["dlt"][2]) <= 100.0 and float(rows["newton"][2]) == 100.0   # PIB in percent
     # MBLS and PIB are defined in one line each, PIB in percent

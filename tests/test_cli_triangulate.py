@@ -69,6 +69,19 @@ def test_writes_each_format_and_prints_a_summary(small, tmp_path, capsys, suffix
         assert np.median(np.abs(SKEL.bone_lengths(joints) - L)) < 5.0          # st holds the written lengths
 
 
+def test_newton_prints_the_certified_share_and_the_largest_gap(small, tmp_path, capsys):
+    out = tmp_path / "r.npz"
+    assert main(list(map(str, _args(small, out, "--bone-lengths-from", small / "static", "--method", "newton")))) == 0
+    text = capsys.readouterr().out
+    line = next(l for l in text.splitlines() if l.startswith("certified globally optimal: "))
+    back = io.read_npz(out)
+    k = int(np.sum(back.status == "optimal"))                     # 'optimal' is newton's certified status
+    assert line.startswith(f"certified globally optimal: {k} of 8 frames ({100 * k / 8:.1f} %)")
+    assert "largest proven optimality gap" in line and "8 of 8 frames have a lower bound" in line
+    gap = float(line.split("largest proven optimality gap ")[1].split()[0])
+    assert gap >= -1e-12 and (k < 8 or gap <= 1e-9)               # certified frames: within newton's gap_tol
+
+
 def test_bone_lengths_file_and_subcommand(small, tmp_path, capsys):
     lengths = tmp_path / "L.json"
     assert main(["bone-lengths", "--calibration", str(QCA), "--keypoints", str(small / "static"),

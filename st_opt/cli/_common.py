@@ -266,7 +266,23 @@ def summary_lines(recording, result, skeleton, reference_lengths=None) -> list[s
         lines.append(f"PIB (bones within 0.8-1.2 of the given lengths): "
                      f"{metrics.pib(skeleton, result.joints, reference_lengths):.1f} %")
         lines.append(largest_length_error(skeleton, result, reference_lengths, frames))
+    lines.append(certificate_line(result, frames))
     return lines
+
+
+def certificate_line(result, frames) -> str:
+    """The summary line of the certificates: the share of frames proven globally optimal and the largest
+    proven relative gap left, (objective - lower bound) / objective, with its frame."""
+    certified = np.atleast_1d(np.asarray(result.certified, dtype=bool))
+    gap = np.atleast_1d(np.asarray(result.optimality_gap if result.optimality_gap is not None else np.nan,
+                                   dtype=float))
+    line = f"certified globally optimal: {certified.sum()} of {certified.size} frames ({100 * certified.mean():.1f} %)"
+    if not np.isfinite(gap).any():
+        return line + f"; no lower bounds ({result.solver!r} gives none: see `newton` or `sdp`)"
+    f = int(np.nanargmax(gap))
+    bounded = int(np.isfinite(gap).sum())
+    return (line + f"; largest proven optimality gap {gap[f]:.2e} (frame {int(np.asarray(frames)[f])}; "
+            f"{bounded} of {gap.size} frames have a lower bound)")
 
 
 def largest_length_error(skeleton, result, lengths, frames) -> str:

@@ -34,7 +34,9 @@ def run(args) -> int:
     print(format_rows(rows))
     for line in METRIC_DEFINITIONS + (
             "reproj: median over frames of the mean reprojection error, in pixels",
-            "certified: frames whose optimum is proven global; solved: frames with a usable solution"):
+            "certified: frames whose optimum is proven global; max gap: the largest proven relative gap "
+            "(objective - lower bound) / objective over the frames, how far any frame can be from its global "
+            "optimum ('-': the method gives no bound); solved: frames with a usable solution"):
         print("  " + line)
     print("figures: " + ", ".join(str(f) for f in figures))
     print("the sample's raw files, to try the other commands on: st-opt demo --export DIR")

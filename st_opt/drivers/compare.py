@@ -24,7 +24,7 @@ class Comparison(list):
 
     def table(self) -> str:
         cols = ["method", "status", "objective", "gap", "distance", "feasibility", "stationarity",
-                "lower_bound", "certified", "ms/frame"]
+                "lower_bound", "certified", "opt_gap", "ms/frame"]
         lines = []
         for row in self:
             F = np.size(row["objective"])
@@ -37,7 +37,7 @@ class Comparison(list):
                 row["method"], ",".join(f"{k}:{v}" for k, v in sorted(counts.items())),
                 f"{med(row['objective']):.6g}", f"{med(row['gap']):+.2e}", f"{mx(row['distance']):.3g}",
                 f"{mx(row['feasibility']):.2e}", f"{med(row['stationarity']):.1e}",
-                f"{med(row['lower_bound']):.6g}", f"{np.mean(row['certified']):.0%}",
+                f"{med(row['lower_bound']):.6g}", f"{np.mean(row['certified']):.0%}", f"{mx(row['optimality_gap']):.1e}",
                 f"{1e3 * row['time'] / max(F, 1):.3g}"])
         widths = [max(len(c), *(len(l[i]) for l in lines)) for i, c in enumerate(cols)]
         head = "  ".join(c.ljust(w) if i < 2 else c.rjust(w) for i, (c, w) in enumerate(zip(cols, widths)))
@@ -45,7 +45,7 @@ class Comparison(list):
                 for l in lines]
         note = (f"reference: {self.reference}; gap = (f - f_ref)/|f_ref| (median), distance = max joint distance "
                 f"to the reference (max over frames), feasibility = max | |b_j| - L_j | (max), stationarity "
-                f"relative (median)")
+                f"relative (median), opt_gap = proven relative gap (f - lower_bound)/|f| (max; nan: no bound)")
         return "\n".join([head] + body + [note])
 
     def __str__(self) -> str:
@@ -55,7 +55,7 @@ class Comparison(list):
         """Long format: one dict per (method, frame), for CSV files."""
         out = []
         keys = ("objective", "gap", "distance", "feasibility", "stationarity", "lower_bound", "certified",
-                "reprojection_error", "status")
+                "optimality_gap", "reprojection_error", "status")
         for row in self:
             F = np.size(row["objective"])
             for f in range(F):
@@ -86,7 +86,8 @@ def compare(problem, methods=("dlt", "ls", "st", "newton", "ipopt"), reference: 
     Comparison
         One row per method with ``method``, ``objective``, ``gap`` = (f - f_ref) / |f_ref|,
         ``distance`` (max joint distance to the reference, in length units), ``feasibility``,
-        ``stationarity``, ``lower_bound``, ``certified``, ``time`` (seconds, whole call),
+        ``stationarity``, ``lower_bound``, ``certified``, ``optimality_gap`` (the proven relative gap
+        between the objective and the method's own lower bound, NaN without one), ``time`` (seconds, whole call),
         ``status``, ``reprojection_error``, ``result`` (the full :class:`~st_opt.Result`).
     """
     specs = []
@@ -110,6 +111,7 @@ def compare(problem, methods=("dlt", "ls", "st", "newton", "ipopt"), reference: 
             dist = np.nanmax(np.linalg.norm(np.asarray(res.joints) - np.asarray(ref.joints), axis=-1), axis=-1)
         out.append({"method": label, "objective": res.objective, "gap": gap, "distance": dist,
                     "feasibility": res.kkt.feasibility, "stationarity": res.kkt.stationarity,
-                    "lower_bound": res.lower_bound, "certified": res.certified, "time": res.solve_time,
+                    "lower_bound": res.lower_bound, "certified": res.certified,
+                    "optimality_gap": res.optimality_gap, "time": res.solve_time,
                     "status": res.status, "reprojection_error": res.reprojection_error, "result": res})
     return out

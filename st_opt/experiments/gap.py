@@ -10,7 +10,9 @@ Run it without the CLI::
 
 It prints one row per (cameras, sigma, n_steps): the median and 95th percentile of the
 max joint distance to the exact optimum (mm), the median relative objective gap, the
-median bone-length violation (mm), and the share of frames the reference certifies.
+median bone-length violation (mm), the share of frames the reference certifies, the share whose
+relaxation is tight but that the reference left uncertified (must be 0), and the median proven gap of
+the frames left uncertified (see :mod:`st_opt.experiments.certificates`).
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import numpy as np
 from .. import skeletons
 from ..formulations.problem import Problem
 from ..drivers import solve
+from .certificates import certificate_measures, certificate_row
 from .virtual import setting_data
 
 __all__ = ["gap_study"]
@@ -37,7 +40,8 @@ def gap_study(cameras=(3, 4, 8), sigmas=(2.0, 10.0, 20.0), n_steps=(1, 3, 9), n_
     list of dict
         Keys ``cameras, sigma, n_steps, frames, distance_median, distance_p95`` (mm),
         ``gap_median`` ((f_st - f_exact) / |f_exact|), ``feasibility_median`` (mm),
-        ``certified_share`` (of the exact reference).
+        ``certified_share`` (of the exact reference), ``tight_uncertified_share`` and
+        ``remaining_gap_median`` (see :func:`~st_opt.experiments.certificates.certificate_row`).
     """
     rows = []
     for c in cameras:
@@ -48,6 +52,7 @@ def gap_study(cameras=(3, 4, 8), sigmas=(2.0, 10.0, 20.0), n_steps=(1, 3, 9), n_
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
                 exact = solve(problem, "newton")
+            certificates = certificate_row(certificate_measures(problem, exact))
             for n in n_steps:
                 st = solve(problem, "st", n_steps=int(n), fallback="none")   # ST/SCA itself, as the paper
                 dist = np.linalg.norm(st.joints - exact.joints, axis=-1).max(axis=-1)
@@ -57,7 +62,7 @@ def gap_study(cameras=(3, 4, 8), sigmas=(2.0, 10.0, 20.0), n_steps=(1, 3, 9), n_
                              "distance_p95": float(np.percentile(dist, 95)),
                              "gap_median": float(np.median(gap)),
                              "feasibility_median": float(np.median(st.kkt.feasibility)),
-                             "certified_share": float(np.mean(exact.certified))})
+                             **certificates})
     return rows
 
 
@@ -75,7 +80,8 @@ def main(argv=None):
                      args.frames, args.layout, args.seed)
     from .virtual import format_table
     print(format_table(rows, ("cameras", "sigma", "n_steps", "distance_median", "distance_p95", "gap_median",
-                              "feasibility_median", "certified_share")))
+                              "feasibility_median", "certified_share", "tight_uncertified_share",
+                              "remaining_gap_median")))
 
 
 if __name__ == "__main__":

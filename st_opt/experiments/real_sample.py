@@ -107,7 +107,9 @@ def run_sample(methods, output_dir=None, frame: int = 50, camera: int = 0, progr
     rows : list of dict
         Per method: ``method, mbls`` (mm), ``pib`` (percentage of bones within 0.8-1.2 x the
         static lengths), ``reprojection_error`` (median over frames of the mean pixel error),
-        ``certified`` (share of frames proven globally optimal), ``solved`` (share of usable frames),
+        ``certified`` (share of frames proven globally optimal), ``max_gap`` (the largest proven relative
+        optimality gap, :attr:`~st_opt.Result.optimality_gap`, over the frames; NaN for a method without
+        bounds), ``solved`` (share of usable frames),
         ``max_bone_error`` (the largest relative bone-length error, against the static lengths, left in a
         usable frame: 0.05 is 5%).
     figures : list of Path
@@ -135,7 +137,8 @@ def run_sample(methods, output_dir=None, frame: int = 50, camera: int = 0, progr
         rows.append({"method": method, "mbls": metrics.mbls(skel, res.joints),
                      "pib": metrics.pib(skel, res.joints, lengths),
                      "reprojection_error": float(np.nanmedian(res.reprojection_error)),
-                     "certified": float(np.mean(res.certified)), "solved": float(np.mean(res.frame_ok)),
+                     "certified": float(np.mean(res.certified)), "max_gap": largest_gap(res),
+                     "solved": float(np.mean(res.frame_ok)),
                      "max_bone_error": _max_bone_error(skel, res, lengths)})
     figures = []
     if output_dir is not None:
@@ -164,6 +167,12 @@ def run_sample(methods, output_dir=None, frame: int = 50, camera: int = 0, progr
     return rows, figures
 
 
+def largest_gap(result) -> float:
+    """The largest proven relative optimality gap of a result over its frames (NaN without bounds)."""
+    gap = np.atleast_1d(np.asarray(result.optimality_gap, dtype=float))
+    return float(np.nanmax(gap)) if np.isfinite(gap).any() else float("nan")
+
+
 def _max_bone_error(skeleton, result, lengths) -> float:
     usable = result.frame_ok & np.all(np.isfinite(result.joints), axis=(1, 2))
     if not usable.any():
@@ -183,12 +192,15 @@ def _stepper(progress, total):
 
 
 def format_rows(rows) -> str:
-    """The demo table: method, MBLS (mm), PIB (%), reprojection error (px), certified share (%), solved share
-    (%), and the largest relative bone-length error of a usable frame (%)."""
-    head = (f"{'method':>8}  {'MBLS mm':>8}  {'PIB %':>6}  {'reproj px':>9}  {'certified %':>11}  {'solved %':>8}  "
-            f"{'max bone error %':>16}")
+    """The demo table: method, MBLS (mm), PIB (%), reprojection error (px), certified share (%), the largest
+    proven optimality gap ('-' without bounds), solved share (%), and the largest relative bone-length error
+    of a usable frame (%)."""
+    head = (f"{'method':>8}  {'MBLS mm':>8}  {'PIB %':>6}  {'reproj px':>9}  {'certified %':>11}  {'max gap':>8}  "
+            f"{'solved %':>8}  {'max bone error %':>16}")
     lines = [head]
     for r in rows:
+        gap = "-" if np.isnan(r["max_gap"]) else f"{r['max_gap']:.1e}"
         lines.append(f"{r['method']:>8}  {r['mbls']:8.2f}  {r['pib']:6.1f}  {r['reprojection_error']:9.2f}  "
-                     f"{100 * r['certified']:11.1f}  {100 * r['solved']:8.1f}  {100 * r['max_bone_error']:16.2f}")
+                     f"{100 * r['certified']:11.1f}  {gap:>8}  {100 * r['solved']:8.1f}  "
+                     f"{100 * r['max_bone_error']:16.2f}")
     return "\n".join(lines)

@@ -38,6 +38,14 @@ of the largest joint distance to the reference; ``diverged_share``, the share of
 whose objective is more than twice the reference's (gap > 1) or that are unusable;
 ``certified_share``, the share of frames the reference certifies globally optimal.
 
+Certificates, per setting (with ``check_relaxation``, the default; see
+:mod:`st_opt.experiments.certificates`): every frame the reference does not certify is handed
+to ``sdp``. ``tight_uncertified_share`` is the share of frames whose relaxation is tight (a
+provable global optimum) that the reference left uncertified, which must be 0;
+``remaining_gap_median`` the median proven relative gap (best feasible objective against the
+best lower bound) of the frames left uncertified. These columns are the setting's, repeated on
+each constrained method's row, like ``certified_share``.
+
 The singular case
 -----------------
 Two cameras facing each other across the subject (c = 2 on the round layout) see depth
@@ -64,6 +72,7 @@ from ..exceptions import ProblemError
 from ..formulations.problem import Problem
 from ..drivers import solve
 from ..solvers import get_solver
+from .certificates import certificate_measures, certificate_row
 from .distributed import check_executor, frame_chunks, map_chunks
 from .virtual import _LAYOUT_IDS, setting_data, setting_seed
 
@@ -99,7 +108,10 @@ _LENGTH_MODES = ("gt", "estimated")
 #: Columns of results.csv, in order.
 COLUMNS = ("layout", "cameras", "sigma", "lengths", "method", "n_steps", "frames", "mpjpe_abs", "mpjpe_median",
            "mpjpe_rel", "mpble", "mbls", "pib", "outperform_rate", "solved", "gap_to_exact", "distance_to_exact",
-           "diverged_share", "certified_share", "singular", "triangulation_condition", "failed_frames", "error")
+           "diverged_share", "certified_share", "tight_uncertified_share", "remaining_gap_median", "singular",
+           "triangulation_condition", "failed_frames", "error")
+#: The certificate columns of a constrained method's row (the setting's).
+_CERTIFICATE_COLUMNS = ("certified_share", "tight_uncertified_share", "remaining_gap_median")
 
 
 @dataclass(frozen=True)
@@ -229,6 +241,7 @@ class ChunkTask:
     lengths: tuple = ("gt",)
     static_frames: int = 50
     threads: int | None = None
+    check_relaxation: bool = True
 
     @property
     def label(self) -> str:
@@ -254,8 +267,9 @@ def run_chunk(task: ChunkTask) -> dict:
     -------
     dict
         ``true_lengths`` (n, J-1), ``condition`` (n,), ``singular`` (bool), and per lengths mode
-        ``modes[mode] = {"lengths": (J-1,) or None, "certified": (n,) or None,
-        "runs": {label: per-frame dict}}`` with ``error``, ``error_rel``, ``lengths``, ``ok``,
+        ``modes[mode] = {"lengths": (J-1,) or None, "certificates": None or a dict of (n,) arrays
+        (``certified``, ``tight_uncertified``, ``remaining_gap``, see
+        :func:`~st_opt.experiments.certificates.certificate_measures`), "runs": {label: per-frame dict}}`` with ``error``, ``error_rel``, ``lengths``, ``ok``,
         ``objective`` and, for constrained methods, ``gap`` and ``distance`` (n,).
     """
     skel = _skeleton()
@@ -289,12 +303,19 @@ def run_chunk(task: ChunkTask) -> dict:
                     baseline_runs[spec.label] = runs[spec.label]
             if "dlt" not in baseline_runs:
                 baseline_runs["dlt"] = _per_frame(skel, solve(problem, "dlt", threads=task.threads), truth)
-            certified = None
+            certificates = None
             if any(s.constrained for s in task.specs):
                 exact = results.get(EXACT_REFERENCE)
                 if exact is None:
                     exact = solve(problem, EXACT_REFERENCE, threads=task.threads)
                 certified = np.asarray(exact.certified, dtype=bool)
+                if task.check_relaxation:
+                    measures = certificate_measures(problem, exact, threads=task.threads)
+                else:
+                    measures = {"tight_uncertified": np.zeros(certified.size, dtype=bool),
+                                "remaining_gap": np.full(certified.size, np.nan)}
+                certificates = {"certified": certified, "tight_uncertified": measures["tight_uncertified"],
+                                "remaining_gap": measures["remaining_gap"]}
                 f_star = np.asarray(exact.objective, dtype=float)
                 for spec in task.specs:
                     if spec.constrained:
@@ -303,7 +324,7 @@ def run_chunk(task: ChunkTask) -> dict:
                             runs[spec.label]["gap"] = (np.asarray(res.objective) - f_star) / np.abs(f_star)
                             runs[spec.label]["distance"] = np.max(
                                 np.linalg.norm(res.joints - exact.joints, axis=-1), axis=-1)
-            out["modes"][mode] = {"lengths": given, "certified": certified, "runs": runs,
+            out["modes"][mode] = {"lengths": given, "certificates": certificates, "runs": runs,
                                   "dlt_error": baseline_runs["dlt"]["error"]}
     return out
 
@@ -313,7 +334,8 @@ def _nan_stat(fn, values):
     return float(fn(values)) if values.size and np.any(np.isfinite(values)) else float("nan")
 
 
-def _row_measures(run: dict, true_lengths: np.ndarray, dlt_error: np.ndarray, certified, constrained: bool) -> dict:
+def _row_measures(run: dict, true_lengths: np.ndarray, dlt_error: np.ndarray, certificates,
+                  constrained: bool) -> dict:
     # Accuracy is measured over every frame with an answer (finite joints), flagged or not, so that a
     # flag (ill_conditioned, numerical_error...) never hides a bad frame from the averages; the share
     # of frames with a usable status is reported separately as "solved".
@@ -340,9 +362,9 @@ def _row_measures(run: dict, true_lengths: np.ndarray, dlt_error: np.ndarray, ce
         row["gap_to_exact"] = _nan_stat(np.median, gap[usable])
         row["distance_to_exact"] = _nan_stat(np.median, run["distance"][usable])
         row["diverged_share"] = float(np.mean(~usable | (np.where(usable, gap, 0.0) > DIVERGED_GAP)))
-        row["certified_share"] = float(np.mean(certified))
+        row.update(certificate_row(certificates))
     else:
-        row.update(gap_to_exact="", distance_to_exact="", diverged_share="", certified_share="")
+        row.update(gap_to_exact="", distance_to_exact="", diverged_share="", **dict.fromkeys(_CERTIFICATE_COLUMNS, ""))
     return row
 
 
@@ -358,8 +380,9 @@ def _setting_rows(setting, tasks, results, errors, lengths_modes, specs) -> list
         if done:
             true_lengths = np.concatenate([r["true_lengths"] for r in done])
             dlt_error = cat([r["modes"][mode]["dlt_error"] for r in done])
-            certified = (None if done[0]["modes"][mode]["certified"] is None
-                         else cat([r["modes"][mode]["certified"] for r in done]))
+            certificates = (None if done[0]["modes"][mode]["certificates"] is None
+                            else {k: cat([r["modes"][mode]["certificates"][k] for r in done])
+                                  for k in done[0]["modes"][mode]["certificates"]})
             condition = _nan_stat(np.median, cat([r["condition"] for r in done]))
             singular = bool(done[0]["singular"])
         for spec in specs:
@@ -369,16 +392,17 @@ def _setting_rows(setting, tasks, results, errors, lengths_modes, specs) -> list
                 run = {k: cat([r["modes"][mode]["runs"][spec.label][k] for r in done])
                        for k in done[0]["modes"][mode]["runs"][spec.label]}
                 row["frames"] = int(run["ok"].size)
-                row.update(_row_measures(run, true_lengths, dlt_error, certified, spec.constrained))
+                row.update(_row_measures(run, true_lengths, dlt_error, certificates, spec.constrained))
                 row["singular"] = singular
                 row["triangulation_condition"] = condition
             else:
                 row["frames"] = 0
                 row.update({c: float("nan") for c in COLUMNS[7:15]})
-                row.update(gap_to_exact="", distance_to_exact="", diverged_share="", certified_share="")
+                row.update(gap_to_exact="", distance_to_exact="", diverged_share="",
+                           **dict.fromkeys(_CERTIFICATE_COLUMNS, ""))
                 if spec.constrained:
-                    row.update({c: float("nan") for c in ("gap_to_exact", "distance_to_exact", "diverged_share",
-                                                          "certified_share")})
+                    row.update({c: float("nan") for c in ("gap_to_exact", "distance_to_exact", "diverged_share")
+                                + _CERTIFICATE_COLUMNS})
                 row["singular"] = ""
                 row["triangulation_condition"] = float("nan")
             row["failed_frames"] = failed_frames
@@ -437,7 +461,8 @@ def run_study(layouts=DEFAULTS["layouts"], cameras=DEFAULTS["cameras"], sigmas=D
               frames: int = DEFAULTS["frames"], seed: int = DEFAULTS["seed"],
               chunk_frames: int = DEFAULTS["chunk_frames"], static_frames: int = DEFAULTS["static_frames"],
               workers: int | None = None, scheduler: str | None = None, client=None,
-              progress: Callable | None = None, connect_timeout: float = 30.0) -> Study:
+              progress: Callable | None = None, connect_timeout: float = 30.0,
+              check_relaxation: bool = True) -> Study:
     """Run the virtual study on a grid of settings.
 
     Parameters
@@ -464,6 +489,10 @@ def run_study(layouts=DEFAULTS["layouts"], cameras=DEFAULTS["cameras"], sigmas=D
         ``progress(done, total, label, error)`` after each chunk.
     connect_timeout : float
         Seconds to wait for ``scheduler``.
+    check_relaxation : bool
+        Hand the frames the exact reference does not certify to ``sdp`` for the certificate columns
+        (``tight_uncertified_share``, ``remaining_gap_median``; empty without it). Costs one relaxation
+        per such frame.
 
     Returns
     -------
@@ -479,7 +508,7 @@ def run_study(layouts=DEFAULTS["layouts"], cameras=DEFAULTS["cameras"], sigmas=D
     for k, (layout, c, s) in enumerate(settings):
         for sl in frame_chunks(int(frames), int(chunk_frames)):
             tasks.append(ChunkTask(layout, c, s, int(frames), sl.start, sl.stop, int(seed), specs, tuple(lengths),
-                                   int(static_frames), threads))
+                                   int(static_frames), threads, bool(check_relaxation)))
             owner.append(k)
     run = map_chunks(run_chunk, tasks, workers=workers, scheduler=scheduler, client=client,
                      labels=[t.label for t in tasks], progress=progress, connect_timeout=connect_timeout)
@@ -491,7 +520,8 @@ def run_study(layouts=DEFAULTS["layouts"], cameras=DEFAULTS["cameras"], sigmas=D
                               [errors[i] for i in idx if i in errors], lengths, specs)
     config = {"layouts": layouts, "cameras": cameras, "sigmas": sigmas, "methods": list(methods),
               "n_steps": list(n_steps), "lengths": lengths, "frames": int(frames), "seed": int(seed),
-              "chunk_frames": int(chunk_frames), "static_frames": int(static_frames)}
+              "chunk_frames": int(chunk_frames), "static_frames": int(static_frames),
+              "check_relaxation": bool(check_relaxation)}
     return Study(rows, list(run.failures), run.executor, run.elapsed, config)
 
 
@@ -607,6 +637,26 @@ def bone_metrics_markdown(rows, cameras: int, sigma: float) -> str:
             f"static trial)\n\n" + _markdown(header, body))
 
 
+def _certificate_lines(rows) -> list:
+    """The certificate findings of one lengths mode: certified share, tight-but-uncertified share, gap left."""
+    per_setting = {}
+    for r in rows:
+        if isinstance(r.get("certified_share"), float):
+            per_setting.setdefault((r["layout"], r["cameras"], r["sigma"]), r)
+    if not per_setting:
+        return []
+    cert = [r["certified_share"] for r in per_setting.values()]
+    tight = [r["tight_uncertified_share"] for r in per_setting.values()
+             if isinstance(r.get("tight_uncertified_share"), float)]
+    gaps = [r["remaining_gap_median"] for r in per_setting.values() if isinstance(r.get("remaining_gap_median"), float)]
+    line = f"  the exact reference ({EXACT_REFERENCE}) certifies {min(cert):.1%}..{max(cert):.1%} of frames per setting"
+    if tight:
+        line += (f"; frames with a tight relaxation left uncertified: {max(tight):.1%} at most (must be 0)"
+                 + (f"; median proven gap of the rest {min(gaps):.1e}..{max(gaps):.1e} over the settings with "
+                    f"such frames" if gaps else "; no frame left uncertified"))
+    return [line]
+
+
 def summarize(rows, failures=()) -> str:
     """Plain-text findings: the paper's claims checked on these rows, singular settings, failures."""
     lines = []
@@ -650,6 +700,7 @@ def summarize(rows, failures=()) -> str:
                          f"elsewhere the largest rise is {small:.2%}")
             if rising:
                 lines.append("    " + ", ".join(f"{l} c={c} sigma={s:g}" for l, c, s in rising))
+        lines += _certificate_lines(sel)
     singular = sorted({(r["layout"], r["cameras"]) for r in rows if r.get("singular") is True})
     for layout, c in singular:
         rs = [r for r in rows if r["layout"] == layout and r["cameras"] == c and r["frames"]]

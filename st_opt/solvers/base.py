@@ -351,7 +351,8 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
     result = Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
                     iterations=np.broadcast_to(np.asarray(out.iterations, dtype=int), (F,)).copy(),
                     solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
-                    certified=cert, joint_status=joint_status, message=out.message, extras=dict(out.extras))
+                    certified=cert, joint_status=joint_status, message=out.message, extras=dict(out.extras),
+                    optimality_gap=diagnostics.optimality_gap(problem, objective, lower, joints))
     if with_notices:
         return result, notices
     emit(list(out.notices) + notices, F)

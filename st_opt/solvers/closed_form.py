@@ -147,6 +147,7 @@ class StructuralTriangulation(Solver):
                   "relative_violation": relative, "max_violation": float(max_violation), "single_view_rule": rule}
         message = ""
         notices = []
+        lower = certified = None             # st itself proves nothing; the frames newton re-solves keep its bound
         if rule.any():
             idx = np.flatnonzero(rule)
             status[idx], multipliers[idx], extras["fallback"][idx] = placed["status"], placed["multipliers"], \
@@ -181,12 +182,17 @@ class StructuralTriangulation(Solver):
                 out = out.run(problem.subset(idx), **out.defaults)
                 joints[idx], multipliers[idx] = out.joints, out.multipliers
                 status[idx] = Status.array(out.status)
+                # newton's bound and certificate of the frames it solved (status 'optimal' means certified)
+                lower = np.full(F, np.nan) if lower is None else lower
+                certified = np.zeros(F, dtype=bool) if certified is None else certified
+                lower[idx] = np.nan if out.lower_bound is None else out.lower_bound
+                certified[idx] = False if out.certified is None else out.certified
                 extras["fallback"][idx] = True
                 notices += [n.remapped(idx) for n in out.notices]
                 message += "; re-solved with newton (extras['fallback'])"
         return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
                             multipliers=multipliers, kkt_multipliers=False, message=message, extras=extras,
-                            notices=notices)
+                            notices=notices, lower_bound=lower, certified=certified)
 
 
     def _place(self, problem, rule, joints, relative, options):
