@@ -141,6 +141,10 @@ SOLVER_DEFAULTS = {
     "scs": {"eps_abs": 1e-9, "eps_rel": 1e-9, "max_iters": 100000},  # first order: tight enough to certify
 }
 
+#: The formulations (module notes): the clique blocks of the sparse joint-coordinate lifting, or the
+#: dense matrix in bone coordinates.
+FORMS = ("chordal", "dense")
+
 _OBJECTIVE_SCALE_FLOOR = 1e-6
 
 
@@ -150,13 +154,17 @@ class ShorRelaxation(Solver):
 
     Options
     -------
+    form : {"chordal", "dense"}, default "chordal"
+        ``"chordal"``: one 7x7 PSD block per bone in joint coordinates (the module notes; exactly the
+        dense relaxation by Grone's theorem, about 100x faster); ``"dense"``: the (3(J-1)+1)^2 PSD
+        variable in bone coordinates.
     solver : {"clarabel", "scs"}, default "clarabel"
     solver_options : dict, optional
         Passed to ``cvxpy.Problem.solve`` on top of the defaults (SCS: ``eps_abs = eps_rel = 1e-9``,
         ``max_iters = 100000``; Clarabel: its own defaults).
     rank_tol : float, default 1e-6
         Z is rank 1 (the relaxation tight) when its second eigenvalue is at most this
-        fraction of its first.
+        fraction of its first (chordal form: in every clique block).
     gap_tol : float, default 1e-6
         Relative gap between the recovered objective and the lower bound for a certificate.
 
@@ -165,7 +173,8 @@ class ShorRelaxation(Solver):
     tight : bool
         Whether Z is numerically rank 1 (``rank_ratio <= rank_tol``).
     rank_ratio : float
-        Second over first eigenvalue of Z (NaN where the solver returned no Z).
+        Second over first eigenvalue of Z (chordal form: the largest such ratio over the clique
+        blocks); NaN where the solver returned no Z.
     relaxation_value : float
         The solver's optimum mapped back to Eq. (8): accurate to its tolerances only, not a bound.
     dual_function, dual_objective : float
@@ -184,7 +193,11 @@ class ShorRelaxation(Solver):
     requires_bone_lengths = True
     parallel_frames = False          # one cached cvxpy problem, solved frame after frame
 
-    def run(self, problem, solver="clarabel", solver_options=None, rank_tol=1e-6, gap_tol=1e-6) -> SolverOutput:
+    def run(self, problem, form="chordal", solver="clarabel", solver_options=None, rank_tol=1e-6,
+            gap_tol=1e-6) -> SolverOutput:
+        if not isinstance(form, str) or form.lower() not in FORMS:
+            raise UnsupportedError(f"form: expected one of {list(FORMS)}, got {form!r}")
+        form = form.lower()
         key = str(solver).lower()
         if key not in SOLVERS:
             raise UnsupportedError(f"solver: expected one of {sorted(SOLVERS)}, got {solver!r}")
@@ -207,7 +220,7 @@ class ShorRelaxation(Solver):
         s = np.sqrt(np.mean(L**2, axis=1))
         ell2 = (L / s[:, None]) ** 2
         feasible = _rescale(red.b0, L, red.b0)                       # b0 with exact lengths
-        relaxation = _relaxation(nb)
+        relaxation = _relaxation(nb) if form == "dense" else _chordal_relaxation(problem.skeleton)
 
         bones = np.full((F, nb, 3), np.nan)
         lam = np.full((F, nb), np.nan)
@@ -226,18 +239,22 @@ class ShorRelaxation(Solver):
             c = max(float(z @ C @ z), _OBJECTIVE_SCALE_FLOOR)
             C /= c
             start = time.perf_counter()
-            sol = relaxation.solve(C, ell2[f], SOLVERS[key], opts)
+            if form == "dense":
+                sol = relaxation.solve(C, ell2[f], SOLVERS[key], opts)
+            else:                                                    # the same scaling, in joint coordinates
+                sol = relaxation.solve(red.H[f] / (mu[f] * c), red.b0[f] / s[f], ell2[f], SOLVERS[key], opts)
             seconds[f] = time.perf_counter() - start
             native[f] = sol["status"]
             statuses[f] = STATUS_MAP.get(sol["status"], Status.FAILED)
             iterations[f] = sol["iterations"]
             if sol["Z"] is None or (not statuses[f].ok and statuses[f] is not Status.MAX_ITERATIONS):
                 continue
-            Z = sol["Z"]
-            w, V = np.linalg.eigh(0.5 * (Z + Z.T))
-            rank_ratio[f] = max(w[-2], 0.0) / w[-1] if w[-1] > 0 else np.inf
-            v = V[:, -1] * (1.0 if V[-1, -1] >= 0 else -1.0)
-            bones[f] = _rescale(v[:n].reshape(1, nb, 3), L[f:f + 1], red.b0[f:f + 1])[0]
+            if form == "dense":
+                rank_ratio[f], v = _leading(sol["Z"])
+                bones[f] = _rescale(v[:n].reshape(1, nb, 3), L[f:f + 1], red.b0[f:f + 1])[0]
+            else:
+                rank_ratio[f], centred = _clique_bones(sol["Z"])
+                bones[f] = _rescale((centred + red.b0[f] / s[f])[None], L[f:f + 1], red.b0[f:f + 1])[0]
             scale = mu[f] * s[f] ** 2 * c                               # f - f_min = scale * tr(C Z)
             relax_value[f] = red.minimum[f] + scale * sol["value"]
             y, nu = sol["dual_traces"], sol["dual_corner"]
@@ -286,7 +303,32 @@ class ShorRelaxation(Solver):
             extras={"tight": tight, "rank_ratio": rank_ratio, "relaxation_value": relax_value,
                     "dual_function": np.where(np.isnan(lam).any(axis=1), np.nan, phi),
                     "dual_objective": np.where(np.isfinite(sdp_bound), sdp_bound, np.nan),
-                    "duality_gap": gap, "cvxpy_status": native, "solve_seconds": seconds, "solver": key})
+                    "duality_gap": gap, "cvxpy_status": native, "solve_seconds": seconds, "solver": key,
+                    "form": form})
+
+
+def _leading(Z: np.ndarray):
+    """Second over first eigenvalue of Z, and its leading eigenvector signed so its last entry is >= 0."""
+    w, V = np.linalg.eigh(0.5 * (Z + Z.T))
+    ratio = max(w[-2], 0.0) / w[-1] if w[-1] > 0 else np.inf
+    return ratio, V[:, -1] * (1.0 if V[-1, -1] >= 0 else -1.0)
+
+
+def _clique_bones(Y: np.ndarray):
+    """The largest rank ratio over the clique blocks Y (J-1, 7, 7), and each bone's centred vector (J-1, 3).
+
+    A block's rank-one part :math:`w v v^T` gives the point :math:`v / v_6` (its homogenising entry
+    made 1), and the bone is its child part minus its parent part; a block whose leading eigenvector
+    has no homogenising component falls back on its first moments (the last column).
+    """
+    w, V = np.linalg.eigh(0.5 * (Y + Y.transpose(0, 2, 1)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratios = np.where(w[:, -1] > 0, np.maximum(w[:, -2], 0.0) / w[:, -1], np.inf)
+    v = V[:, :, -1]
+    corner = v[:, 6:7]
+    usable = np.abs(corner) > 1e-6
+    point = np.where(usable, v / np.where(usable, corner, 1.0), Y[:, :, 6])
+    return float(ratios.max()), point[:, 0:3] - point[:, 3:6]
 
 
 def _rescale(b: np.ndarray, L: np.ndarray, fallback: np.ndarray) -> np.ndarray:
@@ -403,3 +445,113 @@ def _relaxation(n_bones: int) -> _Relaxation:
         if n_bones not in _CACHE:
             _CACHE[n_bones] = _Relaxation(n_bones)
         return _CACHE[n_bones]
+
+
+class _ChordalRelaxation:
+    r"""The relaxation over the clique blocks of one skeleton, built once with cvxpy parameters (DPP).
+
+    Variables: one symmetric 7x7 block :math:`Y_k` per bone k, in the centred scaled joint coordinates
+    :math:`v_i = (X_i - \hat X_i)/s` of the module notes, ordered (child joint, parent joint,
+    homogenising entry). A joint's second and first moments are stored in its *home* block (the bone
+    it ends, or for the root its first child bone) and every other block holding that joint is tied to
+    it entry by entry (upper triangles only, so no constraint is repeated).
+
+    Parameters are the scaled Hessian blocks :math:`\tilde H_i` (stacked, (3J, 3)), the scaled bone
+    vectors :math:`u_0 = b_0/s` of the joint minimisers and their squared norms, and the scaled squared
+    lengths. Bone k's constraint is the homogeneous form of
+    :math:`\|v_j - v_p + u_{0k}\|^2 = \ell_k^2` (the :math:`\|u_{0k}\|^2` term multiplies the
+    homogenising entry), so its multiplier and the sum of the homogenising entries' multipliers are the
+    dense form's :math:`(\tilde\lambda, \tilde\nu)`.
+    """
+
+    def __init__(self, parents: tuple):
+        import cvxpy as cp
+        parents = np.asarray(parents)
+        J = parents.size
+        root = int(np.flatnonzero(parents < 0)[0])
+        children = np.array([j for j in range(J) if j != root])
+        nb = children.size
+        self.n_joints, self.n_bones = J, nb
+        bone_of = {int(j): k for k, j in enumerate(children)}
+        pairs = [(int(j), int(parents[j])) for j in children]         # (child, parent) of each bone
+        home = {j: (bone_of[j], 0) for j in bone_of}
+        home[root] = (next(k for k, (_, p) in enumerate(pairs) if p == root), 3)
+        self.home = home
+        self.Y = [cp.Variable((7, 7), symmetric=True) for _ in range(nb)]
+        self.H = cp.Parameter((3 * J, 3))
+        self.u0 = cp.Parameter((nb, 3))
+        self.u0sq = cp.Parameter(nb, nonneg=True)
+        self.ell2 = cp.Parameter(nb, nonneg=True)
+        upper = [(a, b) for a in range(3) for b in range(a, 3)]
+        cost = 0
+        for j in range(J):
+            k, o = home[j]
+            cost = cost + cp.sum(cp.multiply(self.H[3 * j:3 * j + 3, :], self.Y[k][o:o + 3, o:o + 3]))
+        tied, anchor = [], []
+        for k, (j, p) in enumerate(pairs):
+            for joint, o in ((j, 0), (p, 3)):
+                hk, ho = home[joint]
+                if (hk, ho) == (k, o):
+                    continue
+                for a, b in upper:
+                    tied.append(self.Y[k][o + a, o + b])
+                    anchor.append(self.Y[hk][ho + a, ho + b])
+                for a in range(3):
+                    tied.append(self.Y[k][o + a, 6])
+                    anchor.append(self.Y[hk][ho + a, 6])
+        lengths = []
+        for k, Yk in enumerate(self.Y):                             # Eq. (9), lifted
+            lengths.append(cp.trace(Yk[0:3, 0:3]) + cp.trace(Yk[3:6, 3:6]) - 2 * cp.trace(Yk[0:3, 3:6])
+                           + 2 * self.u0[k] @ (Yk[0:3, 6] - Yk[3:6, 6]) + self.u0sq[k] * Yk[6, 6])
+        self.length_constraint = cp.hstack(lengths) == self.ell2
+        self.corner_constraint = cp.hstack([Yk[6, 6] for Yk in self.Y]) == 1
+        constraints = [self.length_constraint, self.corner_constraint]
+        if tied:
+            constraints.append(cp.hstack(tied) == cp.hstack(anchor))
+        constraints += [Yk >> 0 for Yk in self.Y]
+        self.problem = cp.Problem(cp.Minimize(cost), constraints)
+        self.lock = threading.Lock()
+
+    def solve(self, H: np.ndarray, u0: np.ndarray, ell2: np.ndarray, solver: str, options: dict) -> dict:
+        """Solve for one frame: H (J, 3, 3) scaled Hessian blocks, u0 (J-1, 3) and ell2 (J-1,) scaled."""
+        import cvxpy as cp
+        with self.lock:
+            self.H.value = (0.5 * (H + H.transpose(0, 2, 1))).reshape(3 * self.n_joints, 3)
+            self.u0.value = u0
+            self.u0sq.value = np.einsum("ka,ka->k", u0, u0)
+            self.ell2.value = ell2
+            try:
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore")       # inaccuracy is reported through the status
+                    self.problem.solve(solver=solver, warm_start=False, **options)   # no warm start: see _Relaxation
+                status = self.problem.status
+            except cp.error.SolverError:
+                status = "solver_error"
+            except (TypeError, ValueError) as exc:           # the backend refused an option
+                raise UnsupportedError(f"solver_options: {solver.lower()} refused {options!r}: {exc}") from exc
+            stats = self.problem.solver_stats if status != "solver_error" else None
+            iterations = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+            present = (status in ("optimal", "optimal_inaccurate", "user_limit")
+                       and all(Yk.value is not None for Yk in self.Y))
+            trace_dual = self.length_constraint.dual_value if present else None
+            corner_dual = self.corner_constraint.dual_value if present else None
+            return {
+                "status": status, "iterations": iterations,
+                "Z": np.stack([np.array(Yk.value) for Yk in self.Y]) if present else None,
+                "value": float(self.problem.value) if present else np.nan,
+                "dual_traces": None if trace_dual is None else np.array(trace_dual, dtype=float).ravel(),
+                # every block's homogenising entry is the lifted matrix's one corner: their multipliers add up
+                "dual_corner": None if corner_dual is None else float(np.sum(corner_dual)),
+            }
+
+
+_CHORDAL_CACHE: dict[tuple, _ChordalRelaxation] = {}
+
+
+def _chordal_relaxation(skeleton) -> _ChordalRelaxation:
+    """The cached clique relaxation for the skeleton's tree (built on first use; keyed by its parents)."""
+    key = tuple(int(p) for p in skeleton.parents)
+    with _CACHE_LOCK:
+        if key not in _CHORDAL_CACHE:
+            _CHORDAL_CACHE[key] = _ChordalRelaxation(key)
+        return _CHORDAL_CACHE[key]
