@@ -36,6 +36,10 @@ from conftest import official_cases
 
 BOUND_RTOL = 1e-11
 JOINT_TOL_MM = 1e-2
+#: The two forms' certified points: each is accurate to its solver's tolerance only, and where the
+#: objective is flat (chain, 150 px) the dense form's was measured 2.3e-2 mm from newton's certified
+#: optimum (the chordal form's 6.8e-3 mm), so their difference is allowed the sum, rounded up.
+FORMS_JOINT_TOL_MM = 5e-2
 
 PARENTS, NAMES, CASES = official_cases()
 #: A handful of official cases with noise and at least 3 cameras (the SDP costs seconds per frame).
@@ -281,11 +285,12 @@ def test_reduced_accuracy_is_flagged():
     assert res.lower_bound[0] <= feasible_objective(problem, X[None])[0]
 
 
-def test_backend_failure_gives_nan_and_failed():
-    """A real Clarabel failure (a negative regularisation makes its factorisation fail)."""
+@pytest.mark.parametrize("form", ["chordal", "dense"])
+def test_backend_failure_gives_nan_and_failed(form):
+    """A real Clarabel failure (a large negative regularisation makes its factorisation fail)."""
     problem, _ = chain_problem(1, 3, 5.0)
     with pytest.warns(RuntimeWarning) as record:
-        res = st_opt.solve(problem, "sdp", solver_options={"static_regularization_constant": -1.0})
+        res = st_opt.solve(problem, "sdp", form=form, solver_options={"static_regularization_constant": -10.0})
     assert any("1 of 1 frame(s) not solved by clarabel" in str(w.message) for w in record)
     assert res.extras["cvxpy_status"][0] == "solver_error"
     assert res.status[0] == Status.FAILED and not res.success
@@ -294,11 +299,24 @@ def test_backend_failure_gives_nan_and_failed():
 
 def test_problem_is_built_once_per_structure_and_is_dpp():
     problem, _ = chain_problem(2, 3, 5.0)
-    st_opt.solve(problem, "sdp")
+    st_opt.solve(problem, "sdp", form="dense")
     first = sdp_module._CACHE[4]
-    st_opt.solve(chain_problem(3, 2, 5.0)[0], "sdp")
+    st_opt.solve(chain_problem(3, 2, 5.0)[0], "sdp", form="dense")
     assert sdp_module._CACHE[4] is first
     assert first.problem.is_dcp(dpp=True)
+
+
+def test_chordal_problem_is_canonicalised_once_per_skeleton():
+    """One cvxpy problem per tree; a new frame (other cameras, noise, lengths) only loads parameter
+    values: cvxpy's cached parametrised program is the same object after the second solve."""
+    problem, _ = chain_problem(2, 3, 5.0)
+    st_opt.solve(problem, "sdp")
+    first = sdp_module._chordal_relaxation(CHAIN)
+    program = first.problem._cache.param_prog
+    assert program is not None and first.problem.is_dcp(dpp=True)
+    st_opt.solve(chain_problem(3, 2, 40.0)[0], "sdp")
+    assert sdp_module._chordal_relaxation(CHAIN) is first
+    assert first.problem._cache.param_prog is program
 
 
 def test_bad_options_raise():
@@ -307,6 +325,8 @@ def test_bad_options_raise():
         st_opt.solve(problem, "sdp", solver="mosek")
     with pytest.raises(st_opt.UnsupportedError, match="solver_options"):
         st_opt.solve(problem, "sdp", solver_options={"no_such_setting": 1})
+    with pytest.raises(st_opt.UnsupportedError, match="form: expected one of"):
+        st_opt.solve(problem, "sdp", form="sparse")
     with pytest.raises(st_opt.ProblemError, match="rank_tol"):
         st_opt.solve(problem, "sdp", rank_tol=2.0)
     with pytest.raises(st_opt.UnsupportedError, match="unknown option"):
@@ -336,3 +356,87 @@ def test_tight_bound_matches_newtons_certified_value(official_runs):
         assert abs(res.lower_bound[0] - nw.objective[0]) <= 1e-6 * abs(nw.objective[0])
         assert res.lower_bound[0] <= nw.objective[0] * (1 + 1e-12)
         assert np.abs(res.joints - nw.joints).max() < JOINT_TOL_MM
+
+
+# -- the chordal form against the dense one (the same relaxation: Grone's theorem) --------------------
+def both_forms(problem):
+    return st_opt.solve(problem, "sdp", form="chordal"), st_opt.solve(problem, "sdp", form="dense")
+
+
+def assert_same_relaxation(chordal, dense):
+    """Equal bounds within 1e-6 relative (both are float64 weak-duality bounds from each form's duals,
+    within Clarabel's 1e-8 of the common optimum; measured <= 4e-8, non-tight frames included), the
+    same tightness and certificates, and the same point where certified."""
+    assert chordal.extras["form"] == "chordal" and dense.extras["form"] == "dense"
+    assert np.all(np.isfinite(chordal.lower_bound)) and np.all(np.isfinite(dense.lower_bound))
+    rel = np.abs(chordal.lower_bound - dense.lower_bound) / np.abs(dense.lower_bound)
+    assert np.all(rel <= 1e-6), rel
+    np.testing.assert_array_equal(chordal.extras["tight"], dense.extras["tight"])
+    np.testing.assert_array_equal(chordal.certified, dense.certified)
+    both = chordal.certified & dense.certified
+    assert np.abs(chordal.joints[both] - dense.joints[both]).max(initial=0.0) < FORMS_JOINT_TOL_MM
+
+
+@pytest.mark.parametrize("seed,sigma", [(0, 5.0), (1, 40.0), (2, 150.0)])
+def test_chordal_equals_dense_on_chains(seed, sigma):
+    problem, X = chain_problem(seed, 3, sigma)
+    chordal, dense = both_forms(problem)
+    assert_same_relaxation(chordal, dense)
+    assert chordal.lower_bound[0] <= feasible_objective(problem, X[None])[0] * (1 + BOUND_RTOL)
+    nw = st_opt.solve(problem, "newton")
+    assert chordal.certified[0] and nw.certified[0]
+    assert np.abs(chordal.joints - nw.joints).max() < JOINT_TOL_MM           # measured <= 6.8e-3 mm
+
+
+@pytest.mark.parametrize("trial", [123, 184])
+def test_chordal_equals_dense_where_not_tight(trial):
+    chordal, dense = both_forms(hard_chain_problem(trial))
+    assert not chordal.extras["tight"][0] and not chordal.certified[0]
+    assert_same_relaxation(chordal, dense)
+
+
+def test_chordal_equals_dense_on_h36m_and_agrees_with_newton(one_noisy_frame):
+    """One tight h36m frame: both forms certify, with newton's certified optimum."""
+    scene, problem, chordal = one_noisy_frame
+    dense = st_opt.solve(problem, "sdp", form="dense")
+    assert_same_relaxation(chordal, dense)
+    nw = st_opt.solve(problem, "newton")
+    assert chordal.certified[0] and nw.certified[0]
+    assert abs(chordal.lower_bound[0] - nw.objective[0]) <= 1e-6 * abs(nw.objective[0])
+    assert chordal.lower_bound[0] <= nw.objective[0] * (1 + 1e-12)
+    assert np.abs(chordal.joints - nw.joints).max() < JOINT_TOL_MM       # measured <= 6e-4 mm
+
+
+@pytest.mark.filterwarnings("ignore:newton")         # newton's own report on this hard frame
+def test_h36m_frame_that_is_not_tight():
+    """4 cameras on a circle, sigma 20 px, seed 7, frame 20: the relaxation is not tight (rank ratio
+    1e-2 chordal, 3e-3 dense, relative gap ~9e-4). Neither form certifies it, and each bound is below
+    ipopt's and newton's objectives (made exactly feasible)."""
+    problem = st_opt.synthetic.scene(4, "round", 20.0, 100, seed=7).problem().subset([20])
+    chordal, dense = both_forms(problem)
+    assert_same_relaxation(chordal, dense)
+    assert not chordal.extras["tight"][0] and chordal.extras["rank_ratio"][0] > 1e-4
+    assert not chordal.certified[0] and chordal.status[0] == Status.SOLVED
+    best = min(feasible_objective(problem, st_opt.solve(problem, "ipopt").joints)[0],
+               feasible_objective(problem, st_opt.solve(problem, "newton").joints)[0])
+    for res in (chordal, dense):
+        assert res.lower_bound[0] <= best * (1 + BOUND_RTOL)
+        assert res.extras["duality_gap"][0] > 1e-6 * res.objective[0]        # a real gap, not rounding
+
+
+def test_frames_with_an_undetermined_joint_get_no_bound():
+    """A joint seen by one camera only: the problem's prior places it, but neither form gives a bound
+    or a certificate for that frame; the other frame is unaffected."""
+    problem, _ = chain_problem(4, 3, 5.0)
+    x = np.concatenate([problem.keypoints, problem.keypoints])
+    conf = np.ones(x.shape[:-1])
+    conf[1, 1:, 4] = 0.0                                   # frame 1: the chain's end seen by camera 0 only
+    two = st_opt.Problem(CHAIN, problem.projections[0], x, conf, np.concatenate([problem.bone_lengths] * 2))
+    assert not two.determined_joints()[1].all()
+    for form in ("chordal", "dense"):
+        with pytest.warns(RuntimeWarning, match="fewer than two views"):
+            res = st_opt.solve(two, "sdp", form=form)
+        assert np.isnan(res.lower_bound[1]) and not res.certified[1], form
+        assert np.all(np.isfinite(res.joints[1])), form
+        assert np.isfinite(res.lower_bound[0]) and res.certified[0], form
+

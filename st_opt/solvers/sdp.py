@@ -448,76 +448,89 @@ def _relaxation(n_bones: int) -> _Relaxation:
 
 
 class _ChordalRelaxation:
-    r"""The relaxation over the clique blocks of one skeleton, built once with cvxpy parameters (DPP).
+    r"""The relaxation in centred joint coordinates for one tree, as its dual LMI, built once (DPP).
 
-    Variables: one symmetric 7x7 block :math:`Y_k` per bone k, in the centred scaled joint coordinates
-    :math:`v_i = (X_i - \hat X_i)/s` of the module notes, ordered (child joint, parent joint,
-    homogenising entry). A joint's second and first moments are stored in its *home* block (the bone
-    it ends, or for the root its first child bone) and every other block holding that joint is tied to
-    it entry by entry (upper triangles only, so no constraint is repeated).
+    In the centred scaled joint coordinates :math:`v_i = (X_i - \hat X_i)/s` (homogenised with
+    :math:`\tau`) the scaled cost is :math:`\sum_i v_i^T \tilde H_i v_i` and bone k = (j, p) reads
+    :math:`\|v_j - v_p + \tau u_{0k}\|^2 = \ell_k^2 \tau^2` at :math:`\tau = 1`. The dual of the
+    relaxation is
 
-    Parameters are the scaled Hessian blocks :math:`\tilde H_i` (stacked, (3J, 3)), the scaled bone
-    vectors :math:`u_0 = b_0/s` of the joint minimisers and their squared norms, and the scaled squared
-    lengths. Bone k's constraint is the homogeneous form of
-    :math:`\|v_j - v_p + u_{0k}\|^2 = \ell_k^2` (the :math:`\|u_{0k}\|^2` term multiplies the
-    homogenising entry), so its multiplier and the sum of the homogenising entries' multipliers are the
-    dense form's :math:`(\tilde\lambda, \tilde\nu)`.
+    .. math::
+
+        \max_{\tilde\lambda, \tilde\nu} \; -\tilde\lambda^T \ell^2 - \tilde\nu \quad \text{s.t.} \quad
+        S = \mathrm{blkdiag}(\tilde H_i, 0) + \sum_k \tilde\lambda_k E_k + \tilde\nu\, e e^T \succeq 0,
+
+    with :math:`E_k` the homogeneous form of bone k's constraint: S (3J+1 square) is non-zero only on
+    the joints' 3x3 blocks, the bones' (j, p) blocks and the homogenising row, a chordal pattern
+    (the tree plus one node joined to all), which Clarabel decomposes into small clique cones
+    (chordal decomposition, on by default; 25 cones of 6x6 for h36m). The LMI's dual variable is the
+    lifted matrix W; Clarabel completes it to a PSD matrix, and only its entries on the pattern
+    (inside the per-bone blocks) are used.
+
+    Parameters are the stacked scaled Hessian blocks :math:`\tilde H_i` (9J), :math:`u_0 = b_0/s`
+    (3(J-1)), :math:`\|u_{0k}\|^2` and the scaled squared lengths.
     """
 
     def __init__(self, parents: tuple):
         import cvxpy as cp
+        import scipy.sparse as sp
         parents = np.asarray(parents)
         J = parents.size
         root = int(np.flatnonzero(parents < 0)[0])
-        children = np.array([j for j in range(J) if j != root])
+        children = np.array([j for j in range(J) if j != root])   # the skeleton's bone order
         nb = children.size
+        N = 3 * J + 1
         self.n_joints, self.n_bones = J, nb
-        bone_of = {int(j): k for k, j in enumerate(children)}
-        pairs = [(int(j), int(parents[j])) for j in children]         # (child, parent) of each bone
-        home = {j: (bone_of[j], 0) for j in bone_of}
-        home[root] = (next(k for k, (_, p) in enumerate(pairs) if p == root), 3)
-        self.home = home
-        self.Y = [cp.Variable((7, 7), symmetric=True) for _ in range(nb)]
-        self.H = cp.Parameter((3 * J, 3))
-        self.u0 = cp.Parameter((nb, 3))
+        self.pairs = np.stack([children, parents[children]], axis=1)   # (child, parent) of each bone
+        self.y = cp.Variable(nb)
+        self.nu = cp.Variable()
+        self.H = cp.Parameter(9 * J)
+        self.u0 = cp.Parameter(3 * nb)
         self.u0sq = cp.Parameter(nb, nonneg=True)
         self.ell2 = cp.Parameter(nb, nonneg=True)
-        upper = [(a, b) for a in range(3) for b in range(a, 3)]
-        cost = 0
-        for j in range(J):
-            k, o = home[j]
-            cost = cost + cp.sum(cp.multiply(self.H[3 * j:3 * j + 3, :], self.Y[k][o:o + 3, o:o + 3]))
-        tied, anchor = [], []
-        for k, (j, p) in enumerate(pairs):
-            for joint, o in ((j, 0), (p, 3)):
-                hk, ho = home[joint]
-                if (hk, ho) == (k, o):
-                    continue
-                for a, b in upper:
-                    tied.append(self.Y[k][o + a, o + b])
-                    anchor.append(self.Y[hk][ho + a, ho + b])
-                for a in range(3):
-                    tied.append(self.Y[k][o + a, 6])
-                    anchor.append(self.Y[hk][ho + a, 6])
-        lengths = []
-        for k, Yk in enumerate(self.Y):                             # Eq. (9), lifted
-            lengths.append(cp.trace(Yk[0:3, 0:3]) + cp.trace(Yk[3:6, 3:6]) - 2 * cp.trace(Yk[0:3, 3:6])
-                           + 2 * self.u0[k] @ (Yk[0:3, 6] - Yk[3:6, 6]) + self.u0sq[k] * Yk[6, 6])
-        self.length_constraint = cp.hstack(lengths) == self.ell2
-        self.corner_constraint = cp.hstack([Yk[6, 6] for Yk in self.Y]) == 1
-        constraints = [self.length_constraint, self.corner_constraint]
-        if tied:
-            constraints.append(cp.hstack(tied) == cp.hstack(anchor))
-        constraints += [Yk >> 0 for Yk in self.Y]
-        self.problem = cp.Problem(cp.Minimize(cost), constraints)
+
+        def entries(rows, cols, vals, width):
+            return sp.csr_matrix((vals, (np.asarray(rows) * N + np.asarray(cols), np.asarray(width[0]))),
+                                 shape=(N * N, width[1]))
+
+        i3 = np.arange(3)
+        r = np.repeat(3 * np.arange(J)[:, None] + i3, 3, axis=1).ravel()       # H_i's (a, b) entry
+        c = np.tile(3 * np.arange(J)[:, None] + i3, (1, 3)).ravel()
+        H_map = entries(r, c, np.ones(9 * J), (np.arange(9 * J), 9 * J))
+        rows, cols, vals, idx = [], [], [], []
+        lrows, lcols, lvals, lidx = [], [], [], []
+        for k, (j, p) in enumerate(self.pairs):
+            for a in range(3):
+                for (u, w, v) in ((j, j, 1.0), (p, p, 1.0), (j, p, -1.0), (p, j, -1.0)):  # ||v_j - v_p||^2
+                    rows.append(3 * u + a); cols.append(3 * w + a); vals.append(v); idx.append(k)
+                for (u, v) in ((j, 1.0), (p, -1.0)):                                     # 2 u0 . (v_j - v_p)
+                    lrows += [3 * u + a, N - 1]; lcols += [N - 1, 3 * u + a]; lvals += [v, v]
+                    lidx += [3 * k + a, 3 * k + a]
+        Y_map = entries(rows, cols, vals, (idx, nb))
+        L_map = entries(lrows, lcols, lvals, (lidx, 3 * nb))
+        C_map = entries(np.full(nb, N - 1), np.full(nb, N - 1), np.ones(nb), (np.arange(nb), nb))
+        repeat = sp.csr_matrix((np.ones(3 * nb), (np.arange(3 * nb), np.repeat(np.arange(nb), 3))),
+                               shape=(3 * nb, nb))
+        corner = np.zeros(N * N)
+        corner[-1] = 1.0
+        S = (H_map @ self.H + Y_map @ self.y + L_map @ cp.multiply(self.u0, repeat @ self.y)
+             + C_map @ cp.multiply(self.u0sq, self.y) + corner * self.nu)
+        self.lmi = cp.reshape(S, (N, N), order="C") >> 0
+        self.problem = cp.Problem(cp.Maximize(-self.ell2 @ self.y - self.nu), [self.lmi])
+        # per bone: the rows/columns (child joint, parent joint, homogenising) of its block of W
+        self.blocks = np.concatenate([3 * self.pairs[:, :1] + i3, 3 * self.pairs[:, 1:] + i3,
+                                      np.full((nb, 1), N - 1)], axis=1)
         self.lock = threading.Lock()
 
     def solve(self, H: np.ndarray, u0: np.ndarray, ell2: np.ndarray, solver: str, options: dict) -> dict:
-        """Solve for one frame: H (J, 3, 3) scaled Hessian blocks, u0 (J-1, 3) and ell2 (J-1,) scaled."""
+        """Solve for one frame: H (J, 3, 3) scaled Hessian blocks, u0 (J-1, 3) and ell2 (J-1,) scaled.
+
+        ``Z`` of the answer is the stack of the per-bone 7x7 blocks of W, shape (J-1, 7, 7).
+        """
         import cvxpy as cp
         with self.lock:
-            self.H.value = (0.5 * (H + H.transpose(0, 2, 1))).reshape(3 * self.n_joints, 3)
-            self.u0.value = u0
+            self.H.value = (0.5 * (H + H.transpose(0, 2, 1))).ravel()
+            self.u0.value = u0.ravel()
             self.u0sq.value = np.einsum("ka,ka->k", u0, u0)
             self.ell2.value = ell2
             try:
@@ -531,17 +544,19 @@ class _ChordalRelaxation:
                 raise UnsupportedError(f"solver_options: {solver.lower()} refused {options!r}: {exc}") from exc
             stats = self.problem.solver_stats if status != "solver_error" else None
             iterations = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
-            present = (status in ("optimal", "optimal_inaccurate", "user_limit")
-                       and all(Yk.value is not None for Yk in self.Y))
-            trace_dual = self.length_constraint.dual_value if present else None
-            corner_dual = self.corner_constraint.dual_value if present else None
+            present = (status in ("optimal", "optimal_inaccurate", "user_limit") and self.lmi.dual_value is not None
+                       and self.y.value is not None and self.nu.value is not None)
+            if not present:
+                return {"status": status, "iterations": iterations, "Z": None, "value": np.nan,
+                        "dual_traces": None, "dual_corner": None}
+            W = np.array(self.lmi.dual_value, dtype=float)
+            b = self.blocks
             return {
                 "status": status, "iterations": iterations,
-                "Z": np.stack([np.array(Yk.value) for Yk in self.Y]) if present else None,
-                "value": float(self.problem.value) if present else np.nan,
-                "dual_traces": None if trace_dual is None else np.array(trace_dual, dtype=float).ravel(),
-                # every block's homogenising entry is the lifted matrix's one corner: their multipliers add up
-                "dual_corner": None if corner_dual is None else float(np.sum(corner_dual)),
+                "Z": W[b[:, :, None], b[:, None, :]],
+                "value": float(self.problem.value),
+                "dual_traces": np.array(self.y.value, dtype=float).ravel(),
+                "dual_corner": float(np.asarray(self.nu.value).ravel()[0]),
             }
 
 
