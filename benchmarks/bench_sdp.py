@@ -104,11 +104,11 @@ def main(argv=None):
     cached = relax.problem._cache.param_prog
     frame = problems[0][1].subset(slice(0, 1))
     times = []
-    for _ in range(3):
+    for _ in range(7):
         st_opt.solve(frame, "sdp", solver=args.solver)
         times.append(relax.problem.compilation_time)
-    print(f"chordal h36m: cvxpy compilation time of re-solves {', '.join(f'{t * 1e3:.1f}' for t in times)} ms; "
-          f"cached parametrised program reused: {relax.problem._cache.param_prog is cached}")
+    print(f"chordal h36m: cvxpy compilation time of 7 re-solves: median {statistics.median(times) * 1e3:.1f} ms, "
+          f"max {max(times) * 1e3:.1f} ms; cached parametrised program reused: {relax.problem._cache.param_prog is cached}")
 
 
 if __name__ == "__main__":

@@ -20,6 +20,12 @@ Tolerances, and why they hold:
 - multipliers against lagrangian's: 1e-2 relative (measured <= 2e-4 with Clarabel).
 - units (mm vs m): lower bound 1e-8 relative, joints 1e-2 mm (solver accuracy as above; the
   objective itself is unit-invariant because the projections absorb the factor 1000).
+- chordal form (the default) against the dense form (``form="dense"``), the same relaxation by
+  Grone's theorem: lower bounds within 1e-6 relative (each is a float64 weak-duality bound within
+  its solve's ~1e-8 of the common optimum; measured <= 4e-8, non-tight frames included), the same
+  tightness and certificates, certified points within 5e-2 mm of each other (FORMS_JOINT_TOL_MM).
+  A wrong clique map, sign or scaling moves the bound by far more (the prototypes that stalled
+  were 2e-6 off), so the comparison can fail.
 """
 
 from __future__ import annotations
@@ -440,3 +446,15 @@ def test_frames_with_an_undetermined_joint_get_no_bound():
         assert np.all(np.isfinite(res.joints[1])), form
         assert np.isfinite(res.lower_bound[0]) and res.certified[0], form
 
+
+
+def test_chordal_tightness_reads_only_the_returned_blocks():
+    """Without Clarabel's completion of W, the blocks' entries off the problem's pattern come back
+    as zeros: the blocks are then not rank one, and the frame is reported not tight and not
+    certified (conservative), while its bound, from the multipliers alone, is unchanged."""
+    problem, _ = chain_problem(1, 3, 5.0)
+    completed = st_opt.solve(problem, "sdp")
+    blank = st_opt.solve(problem, "sdp", solver_options={"chordal_decomposition_complete_dual": False})
+    assert completed.extras["tight"][0] and completed.certified[0]
+    assert not blank.extras["tight"][0] and not blank.certified[0]
+    assert abs(blank.lower_bound[0] - completed.lower_bound[0]) <= 1e-9 * abs(completed.lower_bound[0])

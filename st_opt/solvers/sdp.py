@@ -14,6 +14,53 @@ of (8)-(9) gives a feasible rank-1 Z of the same cost, so the relaxation's value
 is a lower bound on the global optimum. Where the optimal Z has rank 1 the
 relaxation is *tight*: its b is the global optimum.
 
+Two forms of the same relaxation
+--------------------------------
+``form="dense"`` solves it as written: a dense (n+1)^2 PSD variable (49x49 for h36m).
+
+``form="chordal"`` (the default) solves the same relaxation in joint coordinates. There
+the objective is block diagonal, :math:`f = f_{\min} + \sum_i (X_i - \hat X_i)^T H_i
+(X_i - \hat X_i)` (:mod:`st_opt.formulations.reduced`), and bone k = (j, p) couples only
+its two joints, so the lifted matrix, (3J+1)^2, is needed only on the joints' 3x3 blocks,
+the bones' (j, p) blocks and the homogenising row: the tree plus one node joined to all, a
+chordal graph whose cliques are {joint, parent, 1}. By Grone's theorem, a matrix given on
+these blocks, each PSD, completes to a PSD matrix, and to a rank-one one when each block is
+rank one; so this relaxation over the blocks is *exactly* the dense one (the invertible map
+between joints and root + bones is a congruence of the lifted matrices, and the free root
+is eliminated by a Schur complement, which is how A is made). The solver is given its dual,
+
+.. math::
+
+    \max_{\tilde\lambda, \tilde\nu} -\tilde\lambda^T \ell^2 - \tilde\nu \quad \text{s.t.}\quad
+    \mathrm{blkdiag}(\tilde H_i, 0) + \sum_k \tilde\lambda_k E_k + \tilde\nu\, e e^T \succeq 0,
+
+(:math:`E_k` bone k's constraint as a homogeneous quadratic form), one LMI whose matrix has
+that chordal pattern; Clarabel's chordal decomposition splits it into small clique cones (25
+cones of 6x6 for h36m), and the LMI's dual variable is the lifted matrix W, which Clarabel
+completes. Its per-bone blocks (rows child joint, parent joint, 1: 7x7) carry every entry the
+problem uses. Coordinates are centred at the joint minimisers and scaled like the dense form's
+(:math:`v_i = (X_i - \hat X_i)/s`, :math:`\tilde H_i = H_i/(\mu c)`, :math:`u_0 = b_0/s`), so
+the objective has no constant to cancel and :math:`(\tilde\lambda, \tilde\nu)` are the very
+numbers the dense form's dual has (both forms' duals are the multipliers of the same
+homogeneous constraints on congruent matrices).
+
+Why this form (measured, h36m, 4 cameras, sigma 10-20 px, Clarabel, on the 2-core development
+machine under the load of another job):
+
+* the small dual (a) in bone coordinates, one 49x49 LMI in 17 variables: 2.4-3.4 s per frame,
+  no faster than the dense primal, since Clarabel's KKT system holds the cone's dense
+  1225x1225 scaling block either way;
+* explicit clique variables (b): with one 7x7 PSD variable per bone and its shared entries
+  tied by equalities, 15-25 ms per frame, but "optimal_inaccurate" on 2 of 50 frames (4
+  cameras, 10 px) and rank ratios of tight frames up to 8.8e-7 (2 cameras, 20 px), at the
+  edge of ``rank_tol``; with the shared entries as single variables, Clarabel stalled near a
+  1e-8 gap ("optimal_inaccurate") on 12 of 12 frames;
+* the dual LMI in centred joint coordinates (this form): 15-60 ms per frame, "optimal" on
+  510/510 frames (2 cameras on a half circle and 4 on a circle, 2-20 px, seeds 3, 7, 11),
+  bounds within 3e-9 relative of the dense form's, rank ratios of tight frames <= 3.2e-8,
+  joints within 8.4e-4 mm of newton's certified optima on 6 frames at 20 px (the dense
+  form's within 1.2e-2 mm).
+
 Scaling
 -------
 The raw data are badly scaled (A has entries of 1e5 and far up; lengths are in
@@ -34,7 +81,9 @@ scaled cost of a feasible point (:math:`b_0` with each bone rescaled to its
 length), floored at 1e-6, so the optimal value is of order one and the solver's
 absolute tolerances become relative ones. Values map back exactly:
 :math:`f = f_{\min} + \mu s^2 c \cdot \mathrm{tr}(\tilde C Z)` and
-:math:`\lambda_j = \mu c \tilde\lambda_j`.
+:math:`\lambda_j = \mu c \tilde\lambda_j`. The chordal form uses the same
+:math:`\mu`, s and c (its cost :math:`\sum_i v_i^T \tilde H_i v_i` equals
+:math:`\mathrm{tr}(\tilde C Z)` at corresponding points), so the same maps apply.
 
 The lower bound
 ---------------
@@ -65,41 +114,78 @@ The second bound matters where the relaxation is not tight (there
 :math:`A + 2\Lambda` is singular at the optimum and :math:`\varphi` is poor). The
 solver's own optimum is returned as ``extras["relaxation_value"]``.
 
+Both bounds hold for *any* multipliers, so the chordal form's
+:math:`(\tilde\lambda, \tilde\nu)` go through the same two functions, on the same dense
+bone-coordinate :math:`\tilde C` and A (one 49x49 eigenvalue problem and one Cholesky
+factorisation per frame, about a millisecond): nothing of the chordal solve has to be trusted.
+The clique cones' own dual pieces are not used: a correction like the one above needs a bound
+on the trace of each block, and in joint coordinates the free root leaves it unbounded, while
+in bone coordinates every feasible Z has the fixed trace used above.
+
 Recovery, tightness and certificate
 -----------------------------------
-The returned solution is the leading eigenvector of Z (signed so that its last
+Dense form: the returned solution is the leading eigenvector of Z (signed so that its last
 entry is positive), each bone rescaled to its exact length, mapped to joints with
 the optimal root. ``extras["rank_ratio"]`` is the ratio of Z's second to first
 eigenvalue and ``extras["tight"]`` is ``rank_ratio <= rank_tol`` (default 1e-6:
 tight frames measure 1e-11..1e-7 with both solvers, and Z's leading eigenvalue
-is :math:`1 + \sum_j \ell_j^2 \approx 17`). A frame is ``certified`` (status
-``OPTIMAL``) when it is tight and the recovered feasible point's objective
-exceeds ``lower_bound`` by at most ``gap_tol`` times
+is :math:`1 + \sum_j \ell_j^2 \approx 17`).
+
+Chordal form: each bone's 7x7 block of W gives, from its leading eigenvector divided by its
+homogenising entry, the centred points of the bone's two joints, hence the bone
+:math:`s (v_j - v_p + u_{0k})`, rescaled to its exact length and mapped to joints as above.
+``rank_ratio`` is the largest second-to-first eigenvalue ratio over the blocks, and the frame
+is tight when every block is rank one: the blocks cover every entry the problem uses and are
+the cliques of a chordal pattern, so they complete to a rank-one W, a feasible point of the
+same cost (Grone's theorem). Measured on the 510 frames above: at most 3.2e-8 on the 505
+tight frames, 6e-3..6e-2 on the 5 that are not; a block's leading eigenvalue is
+:math:`1 + \|v_j\|^2 + \|v_p\|^2 \approx 1`.
+
+A frame is ``certified`` (status ``OPTIMAL``) when it is tight and the recovered feasible
+point's objective exceeds ``lower_bound`` by at most ``gap_tol`` times
 :math:`\max(|f|, f_0)`, with :math:`f_0` the objective of a 1e-3 pixel error in
 every observation. Since both numbers are computed here, the certificate
-does not rest on the solver's accuracy claims.
+does not rest on the solver's accuracy claims. Frames with a joint seen by fewer than two
+views get no bound (NaN) and no certificate, in both forms.
 
 Cost
 ----
-This is the slow, general check: one conic solve per frame, frames in a loop.
-For the h36m skeleton (a 49x49 PSD variable; 14-21 Clarabel iterations, each
-factorising a dense block of 1225 variables; 1300-3800 SCS iterations), 4
-cameras, sigma 10 px, 8 frames after a warm-up call, measured on the 2-core
-development machine while another process kept it partly busy (load about 3):
-2.9 s per frame wall clock with Clarabel (3.8 s of CPU over its threads) and
-1.1 s with SCS; under heavier load (about 5) 4-5.6 s and 1.5-1.7 s. The first
-call for a number of bones also builds the cvxpy problem (measured 1.2-2.0 s, once). A
-5-joint chain (13x13) takes about 0.02 s per frame. Command::
+One conic solve per frame, frames in a loop, on a cvxpy problem built and canonicalised
+once per skeleton (chordal) or number of bones (dense): a new frame only loads parameter
+values (cvxpy's compilation time on a re-solve is about 1-2 ms, against 14-23 ms for the
+chordal form's first canonicalisation; its cached parametrised program stays the same object).
+Measured by ``benchmarks/bench_sdp.py`` (both forms on the same frames in one run, Clarabel,
+after a one-frame warm-up per form; the 2-core development machine shared with another job)::
 
-    python -c "import time, st_opt; p = st_opt.synthetic.scene(4, 'round', 10.0, 8, seed=1).problem(); \
-    st_opt.solve(p.subset(slice(0, 1)), 'sdp'); t = time.perf_counter(); \
-    st_opt.solve(p, 'sdp', solver='clarabel'); print((time.perf_counter() - t) / 8, 's/frame')"
+    python benchmarks/bench_sdp.py --frames 4 --real-frames 3
 
-How often it is tight, 4 cameras on a circle: every frame at sigma 2, 10 and
-20 px with Clarabel (20 frames each, seed 7); with SCS 50/50, 50/50 and 49/50
-(seed 11). The frame that is not tight (sigma 20, frame 3) has rank ratio
-1.3e-3, a relative gap of 5e-4, and there lagrangian's KKT point has an
-indefinite :math:`A + 2\Lambda`: both solvers agree on it.
+=========================================  ============  ==========  =======  ================
+frames                                     chordal s/fr  dense s/fr  ratio    bound difference
+=========================================  ============  ==========  =======  ================
+h36m, 4 cameras, sigma 10 px (4 frames)    0.057         3.83        67x      6.9e-10
+h36m, 4 cameras, sigma 20 px (4 frames)    0.027         2.82        106x     2.2e-9
+real recording, BODY_25B, 22 joints (3)    0.039         10.6        273x     7.1e-10
+=========================================  ============  ==========  =======  ================
+
+(bound difference: the largest relative difference of the two forms' lower bounds; both forms
+certify every frame). The dense form's cost is Clarabel's: 14-21 iterations, each factorising
+a dense block of 1225 variables (2080 for 22 joints). The chordal form takes 8-18 iterations
+(median 11 over the 510 frames below) on 25 clique cones of 6x6 (h36m); of its 18 ms per
+frame (30 frames, 4 cameras, 10 px, a quieter moment), Clarabel's own solve is 14 ms,
+cvxpy's parameter loading 1 ms, and the rest cvxpy's set-up and retrieval and the float64
+bounds and recovery here. The first call for a skeleton also builds the problem (chordal:
+0.5-1.2 s including its first solve; dense: 1.2-2.0 s). With ``solver="scs"``
+(``--solver scs``, 3 frames): 0.05 s per frame chordal (about 200 SCS iterations on one
+dense 52x52 cone, which SCS does not decompose) against 0.47-0.53 s dense (1300-3600
+iterations), a ratio of about 10, bounds equal to 4e-14.
+
+How often it is tight (chordal form, Clarabel; these are "the 510 frames"): every frame with 4 cameras on a circle at
+sigma 2, 10 and 20 px (20 frames each, seed 7); at 20 px, 99/100 with 4 cameras (seeds 7 and
+11) and 98/100, 99/100 with 2 cameras on a half circle (seeds 7, 11); 50/50 with 4 cameras at
+10 px (seed 3). The frames that are not
+tight (rank ratio 6e-3..6e-2; e.g. 4 cameras, 20 px, 100 frames, seed 7, frame 20: relative
+gap 9e-4) are not tight with the dense form either (dense rank ratio 3e-3 there), and neither
+form certifies them.
 """
 
 from __future__ import annotations
@@ -145,6 +231,13 @@ SOLVER_DEFAULTS = {
 #: dense matrix in bone coordinates.
 FORMS = ("chordal", "dense")
 
+#: Backend options a form relies on, under the user's solver_options. The chordal form's speed is
+#: Clarabel's chordal decomposition, and its rank test reads W's completed entries (both Clarabel's
+#: defaults today, stated so that a change of defaults cannot silently slow it down or blank them).
+FORM_DEFAULTS = {
+    ("chordal", "clarabel"): {"chordal_decomposition_enable": True, "chordal_decomposition_complete_dual": True},
+}
+
 _OBJECTIVE_SCALE_FLOOR = 1e-6
 
 
@@ -161,7 +254,8 @@ class ShorRelaxation(Solver):
     solver : {"clarabel", "scs"}, default "clarabel"
     solver_options : dict, optional
         Passed to ``cvxpy.Problem.solve`` on top of the defaults (SCS: ``eps_abs = eps_rel = 1e-9``,
-        ``max_iters = 100000``; Clarabel: its own defaults).
+        ``max_iters = 100000``; Clarabel: its own defaults, with its chordal decomposition and the
+        completion of its dual stated explicitly for the chordal form).
     rank_tol : float, default 1e-6
         Z is rank 1 (the relaxation tight) when its second eigenvalue is at most this
         fraction of its first (chordal form: in every clique block).
@@ -208,6 +302,7 @@ class ShorRelaxation(Solver):
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not 0 < value < 1:
                 raise ProblemError(f"{name}: expected a number in (0, 1), got {value!r}")
         opts = dict(SOLVER_DEFAULTS[key])
+        opts.update(FORM_DEFAULTS.get((form, key), {}))
         opts.update(solver_options or {})
 
         red = problem.reduced
