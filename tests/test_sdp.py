@@ -22,10 +22,10 @@ Tolerances, and why they hold:
   objective itself is unit-invariant because the projections absorb the factor 1000).
 - chordal form (the default) against the dense form (``form="dense"``), the same relaxation by
   Grone's theorem: lower bounds within 1e-6 relative (each is a float64 weak-duality bound within
-  its solve's ~1e-8 of the common optimum; measured <= 4e-8, non-tight frames included), the same
-  tightness and certificates, certified points within 5e-2 mm of each other (FORMS_JOINT_TOL_MM).
-  A wrong clique map, sign or scaling moves the bound by far more (the prototypes that stalled
-  were 2e-6 off), so the comparison can fail.
+  its solve's ~1e-8 of the common optimum; measured <= 6.7e-9 on these frames, non-tight ones
+  included), the same tightness and certificates, certified points within 5e-2 mm of each other
+  (FORMS_JOINT_TOL_MM). The comparison can fail: flipping the sign of the chordal LMI's linear
+  terms fails 4 of the 6 cross-checks, dropping its ||u0||^2 corner term all 6 (tried once).
 """
 
 from __future__ import annotations
@@ -371,8 +371,8 @@ def both_forms(problem):
 
 def assert_same_relaxation(chordal, dense):
     """Equal bounds within 1e-6 relative (both are float64 weak-duality bounds from each form's duals,
-    within Clarabel's 1e-8 of the common optimum; measured <= 4e-8, non-tight frames included), the
-    same tightness and certificates, and the same point where certified."""
+    within Clarabel's 1e-8 of the common optimum; measured <= 6.7e-9 on these frames, non-tight ones
+    included), the same tightness and certificates, and the same point where certified."""
     assert chordal.extras["form"] == "chordal" and dense.extras["form"] == "dense"
     assert np.all(np.isfinite(chordal.lower_bound)) and np.all(np.isfinite(dense.lower_bound))
     rel = np.abs(chordal.lower_bound - dense.lower_bound) / np.abs(dense.lower_bound)
