@@ -107,8 +107,9 @@ def main(argv=None):
     for _ in range(7):
         st_opt.solve(frame, "sdp", solver=args.solver)
         times.append(relax.problem.compilation_time)
+    reused = relax.problem._cache.param_prog is cached
     print(f"chordal h36m: cvxpy compilation time of 7 re-solves: median {statistics.median(times) * 1e3:.1f} ms, "
-          f"max {max(times) * 1e3:.1f} ms; cached parametrised program reused: {relax.problem._cache.param_prog is cached}")
+          f"max {max(times) * 1e3:.1f} ms; cached parametrised program reused: {reused}")
 
 
 if __name__ == "__main__":

@@ -35,14 +35,15 @@ is eliminated by a Schur complement, which is how A is made). The solver is give
     \mathrm{blkdiag}(\tilde H_i, 0) + \sum_k \tilde\lambda_k E_k + \tilde\nu\, e e^T \succeq 0,
 
 (:math:`E_k` bone k's constraint as a homogeneous quadratic form), one LMI whose matrix has
-that chordal pattern; Clarabel's chordal decomposition splits it into small clique cones (25
-cones of 6x6 for h36m), and the LMI's dual variable is the lifted matrix W, which Clarabel
-completes. Its per-bone blocks (rows child joint, parent joint, 1: 7x7) carry every entry the
-problem uses. Coordinates are centred at the joint minimisers and scaled like the dense form's
-(:math:`v_i = (X_i - \hat X_i)/s`, :math:`\tilde H_i = H_i/(\mu c)`, :math:`u_0 = b_0/s`), so
-the objective has no constant to cancel and :math:`(\tilde\lambda, \tilde\nu)` are the very
-numbers the dense form's dual has (both forms' duals are the multipliers of the same
-homogeneous constraints on congruent matrices).
+that chordal pattern; Clarabel's chordal decomposition splits it into small clique cones
+(for h36m it reports 48 cliques merged into 25 cones, those it lists 6x6), and the LMI's
+dual variable is the lifted matrix W, which Clarabel completes. Its per-bone blocks (rows:
+child joint, parent joint, 1; 7x7) carry every entry the problem uses. Coordinates are
+centred at the joint minimisers and scaled like the dense form's
+(:math:`v_i = (X_i - \hat X_i)/s`, :math:`\tilde H_i = H_i/(\mu c)`, :math:`u_0 = b_0/s`),
+so the objective has no constant to cancel and :math:`(\tilde\lambda, \tilde\nu)` are the very numbers the dense
+form's dual has (both forms' duals are the multipliers of the same homogeneous constraints
+on congruent matrices).
 
 Why this form (measured, h36m, 4 cameras, sigma 10-20 px, Clarabel, on the 2-core development
 machine under the load of another job):
@@ -152,40 +153,42 @@ Cost
 ----
 One conic solve per frame, frames in a loop, on a cvxpy problem built and canonicalised
 once per skeleton (chordal) or number of bones (dense): a new frame only loads parameter
-values (cvxpy's compilation time on a re-solve is about 1-2 ms, against 14-23 ms for the
+values (cvxpy's compilation time on a re-solve is about 1-2 ms, against 12-23 ms for the
 chordal form's first canonicalisation; its cached parametrised program stays the same object).
 Measured by ``benchmarks/bench_sdp.py`` (both forms on the same frames in one run, Clarabel,
-after a one-frame warm-up per form; the 2-core development machine shared with another job)::
+after a one-frame warm-up per form; the 2-core development machine, another job running)::
 
-    python benchmarks/bench_sdp.py --frames 4 --real-frames 3
+    python benchmarks/bench_sdp.py --frames 6 --real-frames 3
 
 =========================================  ============  ==========  =======  ================
 frames                                     chordal s/fr  dense s/fr  ratio    bound difference
 =========================================  ============  ==========  =======  ================
-h36m, 4 cameras, sigma 10 px (4 frames)    0.057         3.83        67x      6.9e-10
-h36m, 4 cameras, sigma 20 px (4 frames)    0.027         2.82        106x     2.2e-9
-real recording, BODY_25B, 22 joints (3)    0.039         10.6        273x     7.1e-10
+h36m, 4 cameras, sigma 10 px (6 frames)    0.018         1.42        80x      2.0e-9
+h36m, 4 cameras, sigma 20 px (6 frames)    0.016         2.04        128x     9.4e-10
+real recording, BODY_25B, 22 joints (3)    0.021         4.86        231x     7.1e-10
 =========================================  ============  ==========  =======  ================
 
-(bound difference: the largest relative difference of the two forms' lower bounds; both forms
-certify every frame). The dense form's cost is Clarabel's: 14-21 iterations, each factorising
-a dense block of 1225 variables (2080 for 22 joints). The chordal form takes 8-18 iterations
-(median 11 over the 510 frames below) on 25 clique cones of 6x6 (h36m); of its 18 ms per
-frame (30 frames, 4 cameras, 10 px, a quieter moment), Clarabel's own solve is 14 ms,
-cvxpy's parameter loading 1 ms, and the rest cvxpy's set-up and retrieval and the float64
-bounds and recovery here. The first call for a skeleton also builds the problem (chordal:
-0.5-1.2 s including its first solve; dense: 1.2-2.0 s). With ``solver="scs"``
-(``--solver scs``, 3 frames): 0.05 s per frame chordal (about 200 SCS iterations on one
-dense 52x52 cone, which SCS does not decompose) against 0.47-0.53 s dense (1300-3600
-iterations), a ratio of about 10, bounds equal to 4e-14.
+Bound difference: the largest relative difference of the two forms' lower bounds; both forms
+certify every frame. An earlier run under heavier load (``--frames 4``) measured 0.027-0.057
+s against 2.8-10.6 s per frame, ratios 67-273x, bound differences <= 2.2e-9. The dense
+form's cost is Clarabel's: 14-21 iterations, each factorising a dense block of 1225
+variables (2080 for 22 joints). The chordal form takes 8-18 iterations (median 11 over the
+510 frames below) on 25 clique cones (h36m); of its 18 ms per frame (30 frames, 4 cameras,
+10 px, a quieter moment), Clarabel's own solve is 14 ms, cvxpy's parameter loading 1 ms, and
+the rest cvxpy's set-up and retrieval and the float64 bounds and recovery here. The first
+call for a skeleton also builds the problem (chordal: 0.4-1.2 s including its first solve;
+dense: 1.2-2.0 s). With ``solver="scs"`` (``--solver scs``, 3 frames): 0.05 s per frame
+chordal (about 200 SCS iterations on one dense 52x52 cone, which SCS does not decompose)
+against 0.47-0.53 s dense (1300-3600 iterations), a ratio of about 10, bounds equal to
+4e-14.
 
-How often it is tight (chordal form, Clarabel; these are "the 510 frames"): every frame with 4 cameras on a circle at
-sigma 2, 10 and 20 px (20 frames each, seed 7); at 20 px, 99/100 with 4 cameras (seeds 7 and
-11) and 98/100, 99/100 with 2 cameras on a half circle (seeds 7, 11); 50/50 with 4 cameras at
-10 px (seed 3). The frames that are not
-tight (rank ratio 6e-3..6e-2; e.g. 4 cameras, 20 px, 100 frames, seed 7, frame 20: relative
-gap 9e-4) are not tight with the dense form either (dense rank ratio 3e-3 there), and neither
-form certifies them.
+How often it is tight (chordal form, Clarabel; these are "the 510 frames"): every frame with
+4 cameras on a circle at sigma 2, 10 and 20 px (20 frames each, seed 7); at 20 px, 99/100
+with 4 cameras (seeds 7 and 11) and 98/100, 99/100 with 2 cameras on a half circle (seeds 7,
+11); 50/50 with 4 cameras at 10 px (seed 3). The frames that are not tight (rank ratio
+6e-3..6e-2; e.g. 4 cameras, 20 px, 100 frames, seed 7, frame 20: relative gap 9e-4) are not
+tight with the dense form either (dense rank ratio 3e-3 there), and neither form certifies
+them.
 """
 
 from __future__ import annotations
@@ -558,7 +561,7 @@ class _ChordalRelaxation:
     with :math:`E_k` the homogeneous form of bone k's constraint: S (3J+1 square) is non-zero only on
     the joints' 3x3 blocks, the bones' (j, p) blocks and the homogenising row, a chordal pattern
     (the tree plus one node joined to all), which Clarabel decomposes into small clique cones
-    (chordal decomposition, on by default; 25 cones of 6x6 for h36m). The LMI's dual variable is the
+    (chordal decomposition, on by default; 25 cones for h36m). The LMI's dual variable is the
     lifted matrix W; Clarabel completes it to a PSD matrix, and only its entries on the pattern
     (inside the per-bone blocks) are used.
 
