@@ -41,16 +41,16 @@ dual variable is the lifted matrix W, which Clarabel completes. Its per-bone blo
 child joint, parent joint, 1; 7x7) carry every entry the problem uses. Coordinates are
 centred at the joint minimisers and scaled like the dense form's
 (:math:`v_i = (X_i - \hat X_i)/s`, :math:`\tilde H_i = H_i/(\mu c)`, :math:`u_0 = b_0/s`),
-so the objective has no constant to cancel and :math:`(\tilde\lambda, \tilde\nu)` are the very numbers the dense
-form's dual has (both forms' duals are the multipliers of the same homogeneous constraints
-on congruent matrices).
+so the objective has no constant to cancel and :math:`(\tilde\lambda, \tilde\nu)` are the
+very numbers the dense form's dual has (both forms' duals are the multipliers of the same
+homogeneous constraints on congruent matrices).
 
 Why this form (measured, h36m, 4 cameras, sigma 10-20 px, Clarabel, on the 2-core development
 machine under the load of another job):
 
 * the small dual (a) in bone coordinates, one 49x49 LMI in 17 variables: 2.4-3.4 s per frame,
-  no faster than the dense primal, since Clarabel's KKT system holds the cone's dense
-  1225x1225 scaling block either way;
+  no faster than the dense primal (in both, Clarabel's KKT system carries the PSD cone's
+  dense 1225x1225 scaling block);
 * explicit clique variables (b): with one 7x7 PSD variable per bone and its shared entries
   tied by equalities, 15-25 ms per frame, but "optimal_inaccurate" on 2 of 50 frames (4
   cameras, 10 px) and rank ratios of tight frames up to 8.8e-7 (2 cameras, 20 px), at the
@@ -237,9 +237,21 @@ FORMS = ("chordal", "dense")
 #: Backend options a form relies on, under the user's solver_options. The chordal form's speed is
 #: Clarabel's chordal decomposition, and its rank test reads W's completed entries (both Clarabel's
 #: defaults today, stated so that a change of defaults cannot silently slow it down or blank them).
+#: A Clarabel too old to have them (before 0.7) solves the undecomposed LMI, whose W is complete:
+#: slower, equally right (see :func:`_form_defaults`).
 FORM_DEFAULTS = {
     ("chordal", "clarabel"): {"chordal_decomposition_enable": True, "chordal_decomposition_complete_dual": True},
 }
+
+
+def _form_defaults(form: str, solver: str) -> dict:
+    """FORM_DEFAULTS[form, solver], less the settings the installed backend does not have."""
+    wanted = FORM_DEFAULTS.get((form, solver), {})
+    if not wanted or solver != "clarabel":
+        return dict(wanted)
+    import clarabel
+    settings = clarabel.DefaultSettings()
+    return {name: value for name, value in wanted.items() if hasattr(settings, name)}
 
 _OBJECTIVE_SCALE_FLOOR = 1e-6
 
@@ -305,7 +317,7 @@ class ShorRelaxation(Solver):
             if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) or not 0 < value < 1:
                 raise ProblemError(f"{name}: expected a number in (0, 1), got {value!r}")
         opts = dict(SOLVER_DEFAULTS[key])
-        opts.update(FORM_DEFAULTS.get((form, key), {}))
+        opts.update(_form_defaults(form, key))
         opts.update(solver_options or {})
 
         red = problem.reduced
