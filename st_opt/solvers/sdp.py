@@ -263,9 +263,9 @@ class ShorRelaxation(Solver):
     Options
     -------
     form : {"chordal", "dense"}, default "chordal"
-        ``"chordal"``: one 7x7 PSD block per bone in joint coordinates (the module notes; exactly the
-        dense relaxation by Grone's theorem, about 100x faster); ``"dense"``: the (3(J-1)+1)^2 PSD
-        variable in bone coordinates.
+        ``"chordal"``: the relaxation on one 7x7 block per bone in joint coordinates, solved as its
+        dual LMI (the module notes; exactly the dense relaxation by Grone's theorem, 80-230x faster
+        in benchmarks/bench_sdp.py); ``"dense"``: the (3(J-1)+1)^2 PSD variable in bone coordinates.
     solver : {"clarabel", "scs"}, default "clarabel"
     solver_options : dict, optional
         Passed to ``cvxpy.Problem.solve`` on top of the defaults (SCS: ``eps_abs = eps_rel = 1e-9``,
