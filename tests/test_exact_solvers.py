@@ -91,7 +91,7 @@ def test_newton_first_step_is_the_st_step(noisy_scene):
 
 def test_certificates_and_bounds_hold_against_multistart_ipopt():
     """newton never certifies a point that a feasible point beats; every bound is below the best."""
-    scene = st_opt.synthetic.scene(4, "round", 20.0, 40, seed=21)      # noisy: some hard cases
+    scene = st_opt.synthetic.scene(4, "round", 20.0, 40, seed=2)       # noisy: hard cases, resolved and not
     problem = scene.problem()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -102,12 +102,13 @@ def test_certificates_and_bounds_hold_against_multistart_ipopt():
     bounded = np.isfinite(nw.lower_bound)
     floor = objective_floor(problem)
     assert np.all(nw.lower_bound[bounded] <= (np.minimum(best, nw.objective) * (1 + 1e-12) + 1e-12 * floor)[bounded])
-    assert (~nw.certified).any(), "this seed is chosen to contain hard cases"
+    assert (~nw.certified).any(), "this seed is chosen to contain non-tight frames"
+    assert nw.extras["hard_case_resolved"].any(), "and hard cases the completion certifies"
     assert np.all(nw.status[~nw.certified] == Status.UNCERTIFIED)      # finished by the ipopt fallback
 
 
 def test_hard_case_without_fallback_is_flagged_not_ok():
-    scene = st_opt.synthetic.scene(4, "round", 20.0, 40, seed=21)
+    scene = st_opt.synthetic.scene(4, "round", 20.0, 40, seed=2)       # 2 frames no completion certifies
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         nw = st_opt.solve(scene.problem(), "newton", fallback="none")

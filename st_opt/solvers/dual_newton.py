@@ -24,13 +24,65 @@ tree factorisation of :class:`~st_opt.formulations.reduced.TreeFactorization`
 :math:`f(b(\lambda)) + \sum_j \lambda_j (\|b_j\|^2 - L_j)`, which avoids the
 cancellation of the closed form.
 
-If the dual optimum lies on the boundary of the positive-definite set (the
-"hard case", where the relaxation has a duality gap), Newton cannot reach a
-feasible :math:`b(\lambda)`: those frames are ``HARD_CASE`` (or
-``MAX_ITERATIONS``) and not usable, unless ``fallback="ipopt"`` (the default)
-finishes them with IPOPT from the ST solution, which makes them
-``UNCERTIFIED``: a KKT point without a global certificate. Their ``lower_bound``
-stays the valid bound :math:`\varphi(\lambda)` of the last iterate.
+The hard case
+-------------
+Newton's iterates can be pinned against the boundary of the positive-definite set,
+:math:`M(\lambda) = A + 2\Lambda` nearly singular, without reaching a feasible
+:math:`b(\lambda)`: either the dual optimum itself lies on the boundary (the relaxation
+may then have a gap), or the damped path ran into the boundary on its way to an interior
+optimum. Those frames (``stuck``: a backtracked step below :math:`2^{-10}`, or steps
+below 1e-3 along the boundary) are completed as in the trust-region subproblem's hard
+case (Moré and Sorensen 1983), with one multiplier per bone
+(:mod:`st_opt.solvers._hard_case`):
+
+1. the dense eigendecomposition :math:`M(\lambda) = V \mathrm{diag}(\mu) V^T` at the
+   last iterate; the near-null space N holds the eigenvectors with
+   :math:`\mu_i < 10^{-5} \mu_{\max}` (one, generically, at most three);
+2. the completion :math:`b = M^+ \beta + N z`, with z minimising
+   :math:`\sum_j ((\|b_j\|^2 - L_j)/L_j)^2` (for one direction the exact local minima
+   of a quartic, else Levenberg-Marquardt from five starts);
+3. polishing by Newton's method on the KKT system of Eq. (8)-(9),
+   :math:`(A + 2\Lambda) b = \beta`, :math:`\|b_j\|^2 = L_j`, from :math:`(b, \lambda)`;
+4. the certificate: the point scaled to the exact lengths (feasible), its least-squares
+   multipliers :math:`\hat\lambda` from stationarity, and the bound
+   :math:`\max_t \varphi(\hat\lambda + t\mathbf 1)` over the shifts t for which
+   :math:`M(\hat\lambda + t\mathbf 1)` is positive definite (t = 0 where it already
+   is; otherwise the shift that makes it semidefinite, from its eigenvalues, plus
+   1e-16..1e-7 of its largest diagonal entry). The frame is certified (``OPTIMAL``,
+   ``extras["hard_case_resolved"]``) when the point's objective exceeds that bound by
+   at most ``gap_tol`` :math:`\max(|f|, f_0)`.
+
+Frames the completion does not certify, and frames at the iteration limit, go on to
+IPOPT (``fallback="ipopt"``) from the ST solution; IPOPT's point, as it is and polished
+as in step 3, is certified the same way where it can be (``certified_by="ipopt"``), and
+is otherwise ``UNCERTIFIED``: a KKT point without a global certificate. With
+``certifier="sdp"`` the frames still uncertified are then given to ``sdp`` (through the
+registry, on those frames only): its point is considered like IPOPT's, with its
+multipliers as one more candidate, and its own float64 bound (see :mod:`st_opt.solvers.sdp`)
+is taken where larger. It costs seconds per frame (measured 9 s per frame on the real
+recording on a busy 2-core machine), hence the default ``"none"``.
+
+What is proven, and what is not
+-------------------------------
+* Weak duality: for every :math:`\lambda` with :math:`M(\lambda) \succ 0`,
+  :math:`\varphi(\lambda) \le f(b)` for every feasible b; so every ``lower_bound`` is
+  a bound on the global optimum. It is always a value of :math:`\varphi` at a strictly
+  positive-definite multiplier (the tree factorisation's pivots decide), or, with
+  ``certifier="sdp"``, sdp's own recomputed bound. Each value is evaluated as
+  :math:`l(\tilde X, \lambda) - \rho^T M^{-1} \rho` (exact for any :math:`\tilde X`,
+  :math:`\rho` the residual of the factorised solve) and lowered by a first-order bound
+  on its rounding (``_hard_case.rounding_margin``, about 1e-13 of the objective here).
+* A feasible b that minimises the Lagrangian at multipliers with
+  :math:`M(\lambda) \succeq 0` is a global minimiser (:math:`f(b) = l(b, \lambda) =
+  \varphi(\lambda)`); the certificate tests this numerically, within ``gap_tol``:
+  a certified point is within ``gap_tol`` :math:`\max(|f|, f_0)` of the global optimum.
+* Not proven: that the completion finds a certifiable point whenever one exists.
+  Step 2 is a local least-squares fit and step 3 a local method; a frame whose
+  relaxation is tight may stay uncertified (then only IPOPT's point, or sdp, can
+  certify it). Conversely an uncertified frame is not proven non-tight: its
+  ``lower_bound`` is only the best bound found.
+* Tolerances: ``gap_tol`` (1e-9 relative) against gaps of 1e-14 measured on the
+  certified frames of the real recording and 2e-4 and above on the uncertified ones.
 
 Frames with joints seen by fewer than two views are solved with the weak prior of
 :mod:`st_opt.formulations.reduced`; the bound then holds for the regularised
@@ -47,6 +99,7 @@ from ..formulations.constraints import BoneLengths
 from ..formulations.reduced import TreeFactorization
 from .._warnings import Notice
 from ..result import SolverOutput, Status
+from . import _hard_case
 from .base import Solver, get_solver, register
 
 __all__ = ["DualNewton"]
@@ -65,7 +118,15 @@ class DualNewton(Solver):
         :math:`f_0` the objective of a 1e-3 px error in every observation.
     max_iterations : int, default 50
     fallback : {"ipopt", "none"}, default "ipopt"
-        What finishes the frames Newton cannot certify.
+        What finishes the frames Newton and the hard-case completion cannot certify.
+    certifier : {"none", "sdp"}, default "none"
+        ``"sdp"``: run ``sdp`` on the frames still uncertified after that (seconds per frame), for a
+        tighter bound and a certificate where its relaxation is tight.
+
+    ``extras``: ``dual_value`` (the bound), ``duality_gap`` (objective of the point minus the bound),
+    ``fallback`` (frames ipopt finished), ``hard_case_resolved`` (frames certified by the completion)
+    and ``certified_by`` (where the certified point came from: ``"dual"``, ``"completion"``, ``"ipopt"``,
+    ``"sdp"``; ``""`` when not certified).
     """
 
     name = "newton"
@@ -74,9 +135,12 @@ class DualNewton(Solver):
     requires_bone_lengths = True
     parallel_frames = True
 
-    def run(self, problem, tol=1e-10, gap_tol=1e-9, max_iterations=50, fallback="ipopt") -> SolverOutput:
+    def run(self, problem, tol=1e-10, gap_tol=1e-9, max_iterations=50, fallback="ipopt",
+            certifier="none") -> SolverOutput:
         if fallback not in ("ipopt", "none"):
             raise ProblemError(f"fallback: expected 'ipopt' or 'none', got {fallback!r}")
+        if certifier not in ("sdp", "none"):
+            raise ProblemError(f"certifier: expected 'sdp' or 'none', got {certifier!r}")
         for name, value in (("tol", tol), ("gap_tol", gap_tol)):
             if not (isinstance(value, (int, float)) and 0 < value < 1):
                 raise ProblemError(f"{name}: expected a number in (0, 1), got {value!r}")
@@ -87,44 +151,97 @@ class DualNewton(Solver):
         F = problem.n_frames
         parts = [_maximise_dual(red, L2[sl], tol, int(max_iterations), sl.start)
                  for sl in (slice(a, min(F, a + _CHUNK)) for a in range(0, F, _CHUNK))]
-        lam, b, phi, converged, stuck, iterations = (np.concatenate(v) for v in zip(*parts))
-        F = problem.n_frames
+        lam, b, X, phi, converged, stuck, iterations = (np.concatenate(v) for v in zip(*parts))
 
         # A feasible point: each bone scaled to its exact length (the change is O(tol)).
         b_feasible = b * np.sqrt(L2 / np.einsum("fja,fja->fj", b, b))[..., None]
         f_feasible = red.value(b_feasible)
-        scale = np.maximum(np.abs(f_feasible), objective_floor(problem))
+        floor = objective_floor(problem)
         determined = problem.determined_joints().all(axis=1)
-        certified = converged & (f_feasible - phi <= gap_tol * scale) & determined
+        # The dual value of the last iterate, lowered by its rounding margin: a valid bound (weak duality).
+        bound = phi - _hard_case.rounding_margin(red, np.arange(F), lam, X, L2)
+        certified = converged & (f_feasible - bound <= gap_tol * np.maximum(np.abs(f_feasible), floor)) & determined
         joints = red.joints(b_feasible)
-        F = problem.n_frames
         status = Status.array(np.where(certified, "optimal", np.where(
             converged, "solved", np.where(stuck, "hard_case", "max_iterations"))))
-        lower = np.where(determined, phi, np.nan)
-        extras = {"dual_value": phi, "duality_gap": f_feasible - phi, "fallback": np.zeros(F, dtype=bool)}
-
+        certified_by = np.where(certified, "dual", "").astype("<U10")
+        resolved = np.zeros(F, dtype=bool)
+        fallback_used = np.zeros(F, dtype=bool)
         hard = ~converged
         notices = []
-        if hard.any():
+
+        # The hard case (see the module notes): complete the primal in the near-null space, polish, certify.
+        todo = np.flatnonzero(stuck & determined)
+        frames = None
+        if todo.size:
+            sub = problem.subset(todo)
+            frames = _hard_case.HardFrames(sub, bound[todo])
+            frames.offer(b_feasible[todo], "dual")
+            frames.complete(lam[todo])
+            done = frames.certified(gap_tol)
+            resolved[todo[done]] = True
+
+        def current():
+            """Certified frames of ``todo`` now."""
+            return frames.certified(gap_tol) if frames is not None else np.zeros(0, dtype=bool)
+
+        left = hard & ~resolved
+        if left.any():
             then = "finished with ipopt (status 'uncertified')" if fallback == "ipopt" else "no certificate"
             if stuck.any():
-                notices.append(Notice(f"newton: {{count}} frame(s) in the hard case (frames {{frames}}): {then}",
-                                      np.flatnonzero(stuck)))
-            if (hard & ~stuck).any():
+                notices.append(Notice(f"newton: {{count}} frame(s) in the hard case that the completion does not "
+                                      f"certify (frames {{frames}}): {then}", np.flatnonzero(stuck & left)))
+            if (left & ~stuck).any():
                 notices.append(Notice(f"newton: {{count}} frame(s) at the iteration limit (frames {{frames}}): {then}",
-                                      np.flatnonzero(hard & ~stuck)))
-            if fallback == "ipopt":
-                idx = np.flatnonzero(hard)
-                solver = get_solver("ipopt")
-                out = solver.run(problem.subset(idx), **solver.defaults)
-                notices += [n.remapped(idx) for n in out.notices]
-                joints[idx] = out.joints
-                lam[idx] = out.multipliers
-                iterations[idx] += out.iterations
-                fallback_status = Status.array(out.status)
-                status[idx] = Status.array([Status.UNCERTIFIED if s.ok else s for s in fallback_status])
-                extras["fallback"][idx] = True
-                extras["duality_gap"][idx] = np.nan           # the gap was Newton's point's, not ipopt's
+                                      np.flatnonzero(left & ~stuck)))
+            notices = [n for n in notices if len(n.frames)]
+        if fallback == "ipopt" and left.any():
+            idx = np.flatnonzero(left)
+            solver = get_solver("ipopt")
+            out = solver.run(problem.subset(idx), **solver.defaults)
+            notices += [n.remapped(idx) for n in out.notices]
+            joints[idx] = out.joints
+            lam[idx] = out.multipliers
+            iterations[idx] += out.iterations
+            fallback_status = Status.array(out.status)
+            status[idx] = Status.array([Status.UNCERTIFIED if s.ok else s for s in fallback_status])
+            fallback_used[idx] = True
+            if frames is not None:                       # certify ipopt's point where the multipliers allow
+                pos = np.searchsorted(todo, idx)
+                here = (pos < todo.size) & (todo[np.minimum(pos, todo.size - 1)] == idx)
+                b_ip = np.full(frames.b.shape, np.nan)
+                b_ip[pos[here]] = problem.skeleton.bone_vectors(out.joints[here])
+                frames.offer_points(b_ip, "ipopt")
+        if certifier == "sdp" and frames is not None and not current().all():
+            rows = np.flatnonzero(~current())
+            solver = get_solver("sdp")
+            out = solver.run(problem.subset(todo[rows]), **solver.defaults)
+            b_sdp = np.full(frames.b.shape, np.nan)
+            lam_sdp = np.full(frames.lam.shape, np.nan)
+            b_sdp[rows] = problem.skeleton.bone_vectors(out.joints)
+            if out.multipliers is not None:
+                lam_sdp[rows] = out.multipliers
+            frames.offer_points(b_sdp, "sdp", lam_sdp)
+            if out.lower_bound is not None:               # sdp's own bound, recomputed in float64 by sdp
+                sb = np.full(frames.n, -np.inf)
+                sb[rows] = np.where(np.isfinite(out.lower_bound), out.lower_bound, -np.inf)
+                up = sb > frames.bound
+                frames.bound[up] = sb[up]
+
+        if frames is not None:
+            have = np.isfinite(frames.f)
+            sel = todo[have]
+            joints[sel] = frames.red.joints(np.where(have[:, None, None], frames.b, frames.red.b0))[have]
+            lam[sel] = frames.lam[have]
+            f_feasible[todo] = np.where(have, frames.f, f_feasible[todo])
+            bound[todo] = frames.bound
+            done = frames.certified(gap_tol)
+            certified[todo] = done
+            status[todo[done]] = Status.OPTIMAL
+            certified_by[todo[done]] = frames.source[done]
+        lower = np.where(determined, bound, np.nan)
+        extras = {"dual_value": lower, "duality_gap": np.where(determined, f_feasible - bound, np.nan),
+                  "fallback": fallback_used, "hard_case_resolved": resolved, "certified_by": certified_by}
         message = "; ".join(n.text() for n in notices if n.message.startswith("newton"))
         return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=lam,
                             lower_bound=lower, certified=certified, extras=extras, message=message,
@@ -151,7 +268,7 @@ _CHUNK = 1024
 
 #: An accepted step this small (after halving) means the iterates are pinned against the boundary
 #: of the positive-definite set: the hard case.
-_MIN_STEP = 2.0 ** -30
+_MIN_STEP = 2.0 ** -10
 
 
 def _maximise_dual(red, L2, tol, max_iterations, first=0):
@@ -203,6 +320,6 @@ def _maximise_dual(red, L2, tol, max_iterations, first=0):
             pending = pending[~good]
             step[pending] *= 0.5
         stuck[active[pending]] = True
-        stuck[active[step < 1e-6]] = True                                  # crawling along the boundary
+        stuck[active[step < 1e-3]] = True                                  # crawling along the boundary
         iterations[active] += 1
-    return lam, b, phi, converged, stuck & ~converged, iterations
+    return lam, b, X, phi, converged, stuck & ~converged, iterations

@@ -1,0 +1,386 @@
+r"""The hard case of ``newton``: completing the primal on the boundary, and valid dual bounds.
+
+Used by :mod:`st_opt.solvers.dual_newton` for the few frames whose dual iterate is pinned
+against the boundary of :math:`\{\lambda : A + 2\Lambda \succ 0\}`; the mathematics (what is
+proven, what is not) is stated in that module's docstring. Everything here is per frame and
+dense (:math:`n = 3(J-1)`, 63 for body25b), except the dual bound itself, which is evaluated
+with the tree factorisation exactly as for the other frames.
+
+The symbols are those of Eq. (8)-(11): A, :math:`\beta`, :math:`b_0 = A^{-1}\beta`,
+:math:`\lambda` (one multiplier per bone, of :math:`\|b_j\|^2 - L_j^2`), and
+:math:`M(\lambda) = A + 2\Lambda` with :math:`\Lambda = \mathrm{diag}(\lambda) \otimes I_3`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..formulations.reduced import TreeFactorization
+
+__all__ = ["HardFrames", "dense_hessians", "dual_bound", "rounding_margin", "complete_frames", "kkt_multipliers"]
+
+#: Relative size (to the largest eigenvalue of M) below which an eigenvalue of M at the stuck dual
+#: iterate spans the near-null space N. On the real recording the smallest eigenvalue is 1e-13..2e-9
+#: of the largest and the next one 2e-6..6e-3 (measured at the stuck iterates), so 1e-5 separates them.
+NULL_SPACE_TOL = 1e-5
+#: At most this many near-null directions are completed (the hard case generically has one).
+MAX_NULL_DIM = 3
+#: Newton-KKT polishing steps, and the relative feasibility at which they stop.
+POLISH_STEPS = 12
+POLISH_TOL = 1e-15
+#: Shifts tried, lambda_hat + (base + t * mu_max) * 1, with base the smallest shift that makes M positive
+#: semidefinite (from its dense eigenvalues) and mu_max the largest eigenvalue of M: the bound is the best
+#: value of the dual function at those shifts where M is positive definite (the tree factorisation decides).
+SHIFTS = np.array([0.0, 1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7])
+
+
+def dense_hessians(red, frames) -> np.ndarray:
+    r"""The dense A of Eq. (8) for some frames, shape (n, 3(J-1), 3(J-1)), from the joint blocks.
+
+    With the root eliminated (Eq. 7), :math:`A = 2 R^T (H - H_c \, H_r^{-1} H_c^T) R`, where H is
+    blockdiag(:math:`H_i`), :math:`H_c` stacks the :math:`H_i`, :math:`H_r = \sum_i H_i` and R maps
+    bone vectors to joints relative to the root (``Skeleton.paths``).
+    """
+    frames = np.asarray(frames, dtype=np.intp)
+    H = red.H[frames]                                            # (n, J, 3, 3)
+    n, J = H.shape[:2]
+    R = np.kron(red.skeleton.paths(), np.eye(3))                 # (3J, 3nb)
+    Hd = np.zeros((n, J, 3, J, 3))
+    Hd[:, np.arange(J), :, np.arange(J), :] = H.transpose(1, 0, 2, 3)
+    Hd = Hd.reshape(n, 3 * J, 3 * J)
+    Hc = H.reshape(n, 3 * J, 3)
+    Hd -= Hc @ red.root_hessian_inv[frames] @ Hc.transpose(0, 2, 1)
+    A = 2.0 * R.T @ Hd @ R
+    return 0.5 * (A + A.transpose(0, 2, 1))
+
+
+def _joint_residual(red, frames, lam, X):
+    r""":math:`\rho = M_J X - H \hat X` in joint coordinates (M_J of ``TreeFactorization``), shape (n, J, 3)."""
+    skel = red.skeleton
+    rho = np.matmul(red.H[frames], (X - red.joint_minimisers[frames])[..., None])[..., 0]
+    lb = lam[..., None] * skel.bone_vectors(X)                   # lambda_j b_j
+    rho[:, skel.bones] += lb
+    np.add.at(rho, (slice(None), skel.bone_parents), -lb)
+    return rho
+
+
+def dual_bound(red, frames, lam, L2):
+    r"""Valid values of the dual function :math:`\varphi(\lambda)` of Eq. (10), per candidate.
+
+    Parameters
+    ----------
+    red : ReducedQuadratic
+    frames : ndarray of int, shape (n,)
+        Frames of ``red`` (repeats allowed).
+    lam : ndarray, shape (n, J-1)
+        Candidate multipliers.
+    L2 : ndarray, shape (n, J-1)
+        Squared bone lengths.
+
+    Returns
+    -------
+    ndarray, shape (n,)
+        :math:`\varphi(\lambda)` where :math:`A + 2\Lambda` is positive definite (the tree
+        factorisation's pivots decide), -inf elsewhere. With :math:`\tilde X` the solution of the
+        factorised system and :math:`\rho` its residual (``_joint_residual``), the Lagrangian in joint
+        coordinates has Hessian 2M and gradient :math:`2\rho`, so
+        :math:`\varphi(\lambda) = l(\tilde X, \lambda) - \rho^T M^{-1} \rho` exactly; both terms are
+        evaluated without cancellation. The correction is subtracted twice (it is itself computed with
+        the factorisation; it is of order 1e-20 relative where it matters) and so is
+        :func:`rounding_margin`, so that rounding cannot lift the value above the true
+        :math:`\varphi(\lambda)`.
+    """
+    from .dual_newton import _dual_value, _primal
+    frames = np.asarray(frames, dtype=np.intp)
+    fac = TreeFactorization(red, lam, frames)
+    pd = fac.positive_definite()
+    with np.errstate(all="ignore"):
+        b, X = _primal(red, fac, frames)
+        value = _dual_value(red, frames, lam, b, X, L2)
+        rho = _joint_residual(red, frames, lam, X)
+        correction = fac.quadratic_form(rho[..., None])[:, 0, 0]
+        out = value - 2.0 * np.maximum(correction, 0.0) - rounding_margin(red, frames, lam, X, L2)
+    return np.where(pd & np.isfinite(out), out, -np.inf)
+
+
+def rounding_margin(red, frames, lam, X, L2):
+    r"""A first-order bound on the rounding error of ``_dual_value`` at joints X, shape (n,).
+
+    With :math:`e_i = X_i - \hat X_i` (each entry off by at most :math:`u(|X_i| + |\hat X_i|)`, u the unit
+    roundoff), :math:`q_i = e_i^T H_i e_i` and :math:`r_j = \|b_j\|^2 - L_j`:
+
+    .. math::
+
+        \sum_i 2u\,|e_i|^T|H_i|(|X_i| + |\hat X_i|) + \sum_j |\lambda_j|\,(2u\,|b_j|(|X_j| + |X_{p(j)}|)
+        + 4u(\|b_j\|^2 + L_j)) + 64u\,(|f_{\min}| + \sum_i (|e_i|^T|H_i||e_i|) + \sum_j |\lambda_j r_j|),
+
+    the perturbation of each difference, then of each dot product and of the final sum (at most 64 terms,
+    :math:`\gamma_{64}`). On the real recording it is about 1e-13 of the objective.
+    """
+    u = np.finfo(float).eps / 2
+    skel = red.skeleton
+    Xh = red.joint_minimisers[frames]
+    e = X - Xh
+    absH = np.abs(red.H[frames])
+    ae = np.abs(e)
+    quad = np.einsum("fja,fjab,fjb->f", ae, absH, ae)
+    diff = 2 * u * np.einsum("fja,fjab,fjb->f", ae, absH, np.abs(X) + np.abs(Xh))
+    b = skel.bone_vectors(X)
+    bb = np.einsum("fja,fja->fj", b, b)
+    absX = np.abs(X)
+    reach = np.sqrt(bb) * (np.linalg.norm(absX[:, skel.bones], axis=-1) + np.linalg.norm(absX[:, skel.bone_parents], axis=-1))
+    alam = np.abs(lam)
+    bones = np.sum(alam * (2 * u * reach + 4 * u * (bb + L2)), axis=1)
+    total = 64 * u * (np.abs(red.minimum[frames]) + quad + np.sum(alam * np.abs(bb - L2), axis=1))
+    return diff + bones + total
+
+
+def kkt_multipliers(A, b0, b):
+    r"""Least-squares multipliers of stationarity, :math:`A(b - b_0) + 2\Lambda b = 0` (Eq. 10), per bone:
+    :math:`\lambda_j = -b_j^T g_j / (2\|b_j\|^2)`, g = A (b - b0). Shapes (n, J-1, 3) -> (n, J-1)."""
+    n, nb, _ = b.shape
+    g = np.einsum("fij,fj->fi", A, (b - b0).reshape(n, -1)).reshape(n, nb, 3)
+    return -np.einsum("fja,fja->fj", b, g) / (2.0 * np.einsum("fja,fja->fj", b, b))
+
+
+def shifted_candidates(red, frames, A, lam):
+    r"""Candidate multipliers :math:`\lambda + (s_0 + t\,m)\mathbf 1` for t in ``SHIFTS``, shape (n, K, J-1).
+
+    m is the largest diagonal entry of M = A + 2 Lambda (Eq. 10; within a factor 3(J-1) of its largest
+    eigenvalue: only a scale). :math:`s_0` is 0 where M is positive definite (the tree factorisation
+    decides) and :math:`\max(0, -\mu_{\min}(M)/2)` from M's dense eigenvalues elsewhere.
+    """
+    frames = np.asarray(frames, dtype=np.intp)
+    n = A.shape[-1]
+    M = A + 2.0 * np.repeat(lam, 3, axis=1)[:, None, :] * np.eye(n)
+    m = np.max(np.einsum("fii->fi", M), axis=1)
+    base = np.zeros(len(frames))
+    notpd = ~TreeFactorization(red, lam, frames).positive_definite()
+    if notpd.any():
+        base[notpd] = np.maximum(0.0, -np.linalg.eigvalsh(M[notpd])[:, 0] / 2.0)
+    t = base[:, None] + SHIFTS[None, :] * np.abs(m)[:, None]
+    return lam[:, None, :] + t[..., None]
+
+
+def best_bound(red, frames, A, lam_sets, L2):
+    """The largest valid dual value over the multiplier sets in ``lam_sets`` (a list of (n, J-1) arrays; rows
+    with non-finite entries are skipped), each taken as it is where A + 2 Lambda is positive definite and
+    shifted (``shifted_candidates``) where it is not; and the multipliers achieving it (-inf and NaN where
+    no candidate is positive definite)."""
+    frames = np.asarray(frames, dtype=np.intp)
+    n, nb = L2.shape
+    best = np.full(n, -np.inf)
+    best_lam = np.full((n, nb), np.nan)
+    for lam in lam_sets:
+        ok = np.flatnonzero(np.all(np.isfinite(lam), axis=1))
+        if not ok.size:
+            continue
+        phi = dual_bound(red, frames[ok], lam[ok], L2[ok])
+        up = phi > best[ok]
+        best[ok[up]], best_lam[ok[up]] = phi[up], lam[ok[up]]
+        shift = ok[~np.isfinite(phi)]                 # not positive definite: shift along 1
+        if shift.size:
+            cands = shifted_candidates(red, frames[shift], A[shift], lam[shift])       # (m, K, nb)
+            K = cands.shape[1]
+            phi = dual_bound(red, np.repeat(frames[shift], K), cands.reshape(-1, nb),
+                             np.repeat(L2[shift], K, axis=0)).reshape(-1, K)
+            k = np.argmax(phi, axis=1)
+            top = phi[np.arange(shift.size), k]
+            up = top > best[shift]
+            best[shift[up]], best_lam[shift[up]] = top[up], cands[np.arange(shift.size), k][up]
+    return best, best_lam
+
+
+def _quartic_minimisers(p, v, L2):
+    r"""Real local minimisers z of :math:`\sum_j ((\|p_j + z v_j\|^2 - L_j)/L_j)^2` (one near-null direction)."""
+    a = (np.einsum("ja,ja->j", p, p) - L2) / L2
+    c = 2.0 * np.einsum("ja,ja->j", p, v) / L2
+    s = np.einsum("ja,ja->j", v, v) / L2
+    # sum (a + c z + s z^2)^2: coefficients of z^4 .. z^0
+    quartic = np.array([np.sum(s * s), 2 * np.sum(c * s), np.sum(c * c + 2 * a * s), 2 * np.sum(a * c), np.sum(a * a)])
+    roots = np.roots(np.polyder(quartic))
+    real = roots[np.abs(roots.imag) <= 1e-8 * np.maximum(1.0, np.abs(roots))].real
+    second = np.polyval(np.polyder(quartic, 2), real)
+    return real[second >= 0]
+
+
+def _least_squares_z(p, V, L2, rng, steps=50):
+    r"""Local minimisers over z of the lengths' residual :math:`(\|p_j + (Vz)_j\|^2 - L_j)/L_j` for several
+    near-null directions: Levenberg-Marquardt from z = 0 and four random starts."""
+    nb, k = L2.size, V.shape[-1]
+    Vb = V.reshape(nb, 3, k)
+    scale = np.sqrt(np.sum(L2))
+    out = []
+    for z in [np.zeros(k)] + [scale * rng.standard_normal(k) for _ in range(4)]:
+        mu = 1e-3
+        for _ in range(steps):
+            b = p + np.einsum("jak,k->ja", Vb, z)
+            r = (np.einsum("ja,ja->j", b, b) - L2) / L2
+            Jz = 2.0 * np.einsum("ja,jak->jk", b, Vb) / L2[:, None]
+            JtJ = Jz.T @ Jz
+            step = np.linalg.solve(JtJ + mu * np.diag(np.diag(JtJ) + 1e-300), -Jz.T @ r)
+            bt = p + np.einsum("jak,k->ja", Vb, z + step)
+            rt = (np.einsum("ja,ja->j", bt, bt) - L2) / L2
+            if rt @ rt < r @ r:
+                z, mu = z + step, mu / 3
+                if np.max(np.abs(step)) <= 1e-12 * scale:
+                    break
+            else:
+                mu *= 4
+        out.append(z)
+    return out
+
+
+def _polish(A, b0, L2, b, lam):
+    r"""Newton's method on the KKT system of Eq. (8)-(9), :math:`A(b-b_0) + 2\Lambda b = 0`,
+    :math:`\|b_j\|^2 = L_j`, from (b, lam): a few dense steps (n + J - 1 unknowns)."""
+    nb = L2.size
+    n = 3 * nb
+    eye_blocks = np.arange(n) // 3
+    for _ in range(POLISH_STEPS):
+        bf = b.reshape(-1)
+        g = A @ (bf - b0.reshape(-1)) + 2.0 * np.repeat(lam, 3) * bf
+        h = np.einsum("ja,ja->j", b, b) - L2
+        B = np.zeros((n, nb))
+        B[np.arange(n), eye_blocks] = bf
+        K = np.zeros((n + nb, n + nb))
+        K[:n, :n] = A + np.diag(2.0 * np.repeat(lam, 3))
+        K[:n, n:] = 2.0 * B
+        K[n:, :n] = 2.0 * B.T
+        # column scaling: b in units of the bone lengths, lambda in units of A's diagonal
+        sb = np.sqrt(np.mean(L2))
+        sl = np.mean(np.abs(np.diag(A))) + np.max(np.abs(lam))
+        D = np.concatenate([np.full(n, sb), np.full(nb, sl)])
+        try:
+            step = D * np.linalg.solve(K * D, -np.concatenate([g, h]))
+        except np.linalg.LinAlgError:
+            return b, lam, False
+        if not np.all(np.isfinite(step)):
+            return b, lam, False
+        b = b + step[:n].reshape(nb, 3)
+        lam = lam + step[n:]
+        if np.max(np.abs(np.einsum("ja,ja->j", b, b) - L2) / L2) <= POLISH_TOL and \
+                np.max(np.abs(step[:n])) <= 1e-12 * sb:
+            break
+    return b, lam, True
+
+
+def complete_frames(red, frames, lam, L2, A_all=None):
+    r"""Hard-case completions for frames whose dual iterate ``lam`` is near the boundary.
+
+    Per frame: the eigendecomposition :math:`M(\lambda) = V \mathrm{diag}(\mu) V^T`; the near-null space N
+    (eigenvalues below ``NULL_SPACE_TOL`` of the largest); :math:`p = M^+\beta` on the rest; the z making
+    :math:`b = p + N z` closest to every bone length (the exact minimisers of a quartic for one direction,
+    Levenberg-Marquardt from several starts otherwise); then Newton-KKT polishing from (b, lambda).
+
+    Returns
+    -------
+    list (per frame) of lists of (b (J-1, 3), lam (J-1,)) candidate KKT points, the polished ones only.
+    """
+    frames = np.asarray(frames, dtype=np.intp)
+    A_all = dense_hessians(red, frames) if A_all is None else A_all
+    rng = np.random.default_rng(0)
+    out = []
+    nb = L2.shape[1]
+    for i, f in enumerate(frames):
+        A = A_all[i]
+        b0 = red.b0[f]
+        beta = (A @ b0.reshape(-1))
+        M = A + np.diag(2.0 * np.repeat(lam[i], 3))
+        mu, V = np.linalg.eigh(M)
+        k = int(np.clip(np.sum(mu < NULL_SPACE_TOL * mu[-1]), 1, MAX_NULL_DIM))
+        Vr, mur, N = V[:, k:], mu[k:], V[:, :k]
+        p = (Vr @ ((Vr.T @ beta) / mur)).reshape(nb, 3)
+        if k == 1:
+            zs = [np.array([z]) for z in _quartic_minimisers(p, N[:, 0].reshape(nb, 3), L2[i])]
+        else:
+            zs = _least_squares_z(p, N, L2[i], rng)
+        cands = []
+        for z in zs:
+            b = p + (N @ z).reshape(nb, 3)
+            b, lam_p, ok = _polish(A, b0, L2[i], b, lam[i].copy())
+            if ok and np.all(np.isfinite(b)):
+                cands.append((b, lam_p))
+        out.append(cands)
+    return out, A_all
+
+
+class HardFrames:
+    """The best feasible point and the best valid bound found so far for the hard frames of a problem.
+
+    Parameters
+    ----------
+    sub : Problem
+        The hard frames only (``problem.subset``); all of its joints determined.
+    bound : ndarray, shape (n,)
+        Valid bounds already known (the dual iterates' values), -inf where none.
+    """
+
+    def __init__(self, sub, bound):
+        from ..diagnostics import objective_floor
+        self.red = sub.reduced
+        self.L2 = sub.bone_lengths ** 2
+        n, nb = self.L2.shape
+        self.n = n
+        self.index = np.arange(n)
+        self.A = dense_hessians(self.red, self.index)
+        self.b = np.full((n, nb, 3), np.nan)
+        self.f = np.full(n, np.inf)
+        self.lam = np.full((n, nb), np.nan)
+        self.bound = np.asarray(bound, dtype=float).copy()
+        self.source = np.full(n, "", dtype="<U10")
+        self.floor = objective_floor(sub)
+
+    def gap(self) -> np.ndarray:
+        """f - bound over max(|f|, f_0), shape (n,) (inf where no point)."""
+        with np.errstate(invalid="ignore"):
+            return np.where(np.isfinite(self.f), (self.f - self.bound) / np.maximum(np.abs(self.f), self.floor), np.inf)
+
+    def certified(self, gap_tol) -> np.ndarray:
+        return self.gap() <= gap_tol
+
+    def offer(self, b, source, lam_sets=(), rows=None):
+        """Consider candidate bone vectors b (n, J-1, 3) (NaN rows: none) and extra multiplier sets: each
+        candidate, scaled to the exact lengths, replaces the point where its objective is lower; its
+        least-squares multipliers and ``lam_sets`` (shifted, ``best_bound``) raise the bound where they can."""
+        with np.errstate(all="ignore"):
+            b = np.asarray(b, dtype=float)
+            if rows is not None:
+                b = np.where(rows[:, None, None], b, np.nan)
+            bf = b * np.sqrt(self.L2 / np.einsum("fja,fja->fj", b, b))[..., None]
+            finite = np.all(np.isfinite(bf), axis=(1, 2))
+            f = self.red.value(np.where(finite[:, None, None], bf, self.red.b0))
+            f = np.where(finite, f, np.nan)
+            lam_hat = kkt_multipliers(self.A, self.red.b0, np.where(finite[:, None, None], bf, self.red.b0))
+            lam_hat[~finite] = np.nan
+            bound, _ = best_bound(self.red, self.index, self.A, [lam_hat] + list(lam_sets), self.L2)
+        better = finite & (f < self.f)
+        self.b[better], self.f[better], self.lam[better], self.source[better] = bf[better], f[better], \
+            lam_hat[better], source
+        up = bound > self.bound
+        self.bound[up] = bound[up]
+        return better
+
+    def complete(self, lam):
+        """Offer the polished hard-case completions at the dual iterates ``lam`` (n, J-1)."""
+        cands, _ = complete_frames(self.red, self.index, lam, self.L2, self.A)
+        for c in range(max((len(x) for x in cands), default=0)):
+            rows = np.array([len(x) > c for x in cands])
+            b = np.stack([x[c][0] if len(x) > c else self.red.b0[i] for i, x in enumerate(cands)])
+            lp = np.stack([x[c][1] if len(x) > c else np.full(self.L2.shape[1], np.nan) for i, x in enumerate(cands)])
+            self.offer(b, "completion", [lp], rows)
+
+    def offer_points(self, b, source, lam=None, rows=None):
+        """Offer points from elsewhere (ipopt, sdp) as they are, and after Newton-KKT polishing."""
+        rows = np.all(np.isfinite(b), axis=(1, 2)) if rows is None else rows & np.all(np.isfinite(b), axis=(1, 2))
+        self.offer(b, source, [] if lam is None else [lam], rows)
+        polished = np.full_like(b, np.nan)
+        lam_p = np.full(self.L2.shape, np.nan)
+        with np.errstate(all="ignore"):
+            bf = b * np.sqrt(self.L2 / np.einsum("fja,fja->fj", b, b))[..., None]
+            lam0 = kkt_multipliers(self.A, self.red.b0, np.nan_to_num(bf))
+        for i in np.flatnonzero(rows):
+            pb, pl, ok = _polish(self.A[i], self.red.b0[i], self.L2[i], bf[i], lam0[i])
+            if ok and np.all(np.isfinite(pb)):
+                polished[i], lam_p[i] = pb, pl
+        self.offer(polished, source, [lam_p], rows)
