@@ -8,6 +8,14 @@
 Virtual data, 17 joints, 4 cameras. Medians of --repeats runs; each method is timed on a fresh
 Problem, so nothing is cached between methods except IPOPT's compiled solver (built once, as
 in use: the first, compiling call is reported separately).
+
+    python benchmarks/bench_exact.py --real [--repeats 11]
+
+- the bundled real recording (100 frames, 4 cameras, body25b, lengths from the static trial, through the
+  public API): ``newton`` (defaults, and ``certifier="sdp"`` once with --sdp) against ``st`` (defaults: it
+  re-solves the frames that miss a length by more than 5% with newton), timed alternately in one run;
+  the share certified before the hard-case completion (``newton`` with ``fallback="none"`` on the dual
+  alone is not that: the share the dual certifies is ``certified_by == "dual"``) and after. Target: <= 4x.
 """
 
 from __future__ import annotations
@@ -33,7 +41,11 @@ def main(argv=None):
     ap.add_argument("--ipopt-frames", type=int, default=100)
     ap.add_argument("--sigma", type=float, default=4.0)
     ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--real", action="store_true", help="time newton against st on the bundled real recording")
+    ap.add_argument("--sdp", action="store_true", help="with --real: also time newton with certifier='sdp' once")
     args = ap.parse_args(argv)
+    if args.real:
+        return real(args.repeats, args.sdp)
     scene = st_opt.synthetic.scene(4, "round", args.sigma, args.frames, seed=0)
     skel, P, x, L = scene.skeleton, scene.projections, scene.keypoints, scene.bone_lengths
     F, n = args.frames, args.ipopt_frames
@@ -65,6 +77,44 @@ def main(argv=None):
     print(f"dense per-frame st         {med(times['dense']) * 1e6:9.1f} us/frame")
     print(f"ipopt, per frame           {med(times['ipopt']) * 1e6:9.1f} us/frame   ratio to dense st: "
           f"{ratio('ipopt', 'dense'):5.2f}x (target <= 3); first call with compilation {first * 1e3:.0f} ms")
+
+
+def real(repeats, with_sdp=False):
+    from st_opt import bone_lengths
+    from st_opt.experiments.real_sample import sample_files
+    files = sample_files()
+    static = st_opt.io.load_recording(files["calibration"], files["static"], "body25b")
+    named = bone_lengths.from_static(static.skeleton, static.cameras.projections, static.keypoints,
+                                     static.confidences, units=static.units)
+    rec = st_opt.io.load_recording(static.cameras, files["balancing"], "body25b")
+    lengths = named.to_array(rec.skeleton)
+    warnings.simplefilter("ignore")
+    st_opt.solve(rec.problem(lengths), "st")
+    st_opt.solve(rec.problem(lengths), "newton")                                 # warm-up (ipopt compiled)
+    times = {"st": [], "newton": []}
+    for _ in range(repeats):                                                     # alternately, fresh Problems
+        times["st"].append(timed(lambda: st_opt.solve(rec.problem(lengths), "st")))
+        times["newton"].append(timed(lambda: st_opt.solve(rec.problem(lengths), "newton")))
+    med = statistics.median
+    ratio = med([p / q for p, q in zip(times["newton"], times["st"])])
+    res = st_opt.solve(rec.problem(lengths), "newton")
+    by = res.extras["certified_by"]
+    gap = (res.objective - res.lower_bound) / np.abs(res.objective)
+    print(f"real recording: {rec.n_frames} frames, {rec.skeleton.n_joints} joints, 4 cameras; medians of {repeats} "
+          f"alternating repeats (whole solve() calls)")
+    print(f"st (defaults)              {med(times['st']) * 1e3:9.1f} ms")
+    print(f"newton (defaults)          {med(times['newton']) * 1e3:9.1f} ms   ratio to st: {ratio:5.2f}x (target <= 4)")
+    print(f"newton certified {res.certified.mean():.0%} (dual alone {np.mean(by == 'dual'):.0%}, hard-case completion "
+          f"{np.mean(by == 'completion'):.0%}, ipopt's point {np.mean(by == 'ipopt'):.0%}); largest relative gap "
+          f"certified {np.max(gap[res.certified]):.1e}, uncertified {np.nanmin(gap[~res.certified]):.1e}.."
+          f"{np.nanmax(gap[~res.certified]):.1e}")
+    if with_sdp:
+        t = timed(lambda: st_opt.solve(rec.problem(lengths), "newton", certifier="sdp"))
+        r2 = st_opt.solve(rec.problem(lengths), "newton", certifier="sdp")
+        g2 = (r2.objective - r2.lower_bound) / np.abs(r2.objective)
+        print(f"newton, certifier='sdp'    {t * 1e3:9.1f} ms (once)   ratio to st: {t / med(times['st']):7.1f}x; certified "
+              f"{r2.certified.mean():.0%}, uncertified gaps {np.nanmin(g2[~r2.certified]):.1e}.."
+              f"{np.nanmax(g2[~r2.certified]):.1e}")
 
 
 if __name__ == "__main__":

@@ -19,8 +19,8 @@ from ..formulations.reduced import TreeFactorization
 
 __all__ = ["HardFrames", "dense_hessians", "dual_bound", "rounding_margin", "complete_frames", "kkt_multipliers"]
 
-#: Relative size (to the largest eigenvalue of M) below which an eigenvalue of M at the stuck dual
-#: iterate spans the near-null space N. On the real recording the smallest eigenvalue is 1e-13..2e-9
+#: Relative size (to the largest diagonal entry of M, within a factor 3(J-1) of its largest eigenvalue)
+#: below which an eigenvalue of M at the stuck dual iterate spans the near-null space N. On the real recording the smallest eigenvalue is 1e-13..2e-9
 #: of the largest and the next one 2e-6..6e-3 (measured at the stuck iterates), so 1e-5 separates them.
 NULL_SPACE_TOL = 1e-5
 #: At most this many near-null directions are completed (the hard case generically has one).
@@ -32,6 +32,17 @@ POLISH_TOL = 1e-15
 #: semidefinite (from its dense eigenvalues) and mu_max the largest eigenvalue of M: the bound is the best
 #: value of the dual function at those shifts where M is positive definite (the tree factorisation decides).
 SHIFTS = np.array([0.0, 1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7])
+
+
+def _smallest_eigenpairs(M, k):
+    """The k smallest eigenvalues (m, k) and eigenvectors (m, n, k) of symmetric matrices M (m, n, n)
+    (LAPACK's dsyevr on that index range only)."""
+    from scipy.linalg import eigh
+    w = np.empty((len(M), k))
+    V = np.empty((len(M), M.shape[-1], k))
+    for i, Mi in enumerate(M):
+        w[i], V[i] = eigh(Mi, subset_by_index=[0, k - 1], driver="evr", check_finite=False)
+    return w, V
 
 
 def dense_hessians(red, frames) -> np.ndarray:
@@ -157,38 +168,31 @@ def shifted_candidates(red, frames, A, lam):
     base = np.zeros(len(frames))
     notpd = ~TreeFactorization(red, lam, frames).positive_definite()
     if notpd.any():
-        base[notpd] = np.maximum(0.0, -np.linalg.eigvalsh(M[notpd])[:, 0] / 2.0)
+        base[notpd] = np.maximum(0.0, -_smallest_eigenpairs(M[notpd], 1)[0][:, 0] / 2.0)
     t = base[:, None] + SHIFTS[None, :] * np.abs(m)[:, None]
     return lam[:, None, :] + t[..., None]
 
 
-def best_bound(red, frames, A, lam_sets, L2):
-    """The largest valid dual value over the multiplier sets in ``lam_sets`` (a list of (n, J-1) arrays; rows
-    with non-finite entries are skipped), each taken as it is where A + 2 Lambda is positive definite and
-    shifted (``shifted_candidates``) where it is not; and the multipliers achieving it (-inf and NaN where
-    no candidate is positive definite)."""
+def best_bound(red, frames, A, lam, L2):
+    """Valid dual values at candidate multipliers ``lam`` (m, J-1) of ``frames`` (m,) (repeats allowed; rows
+    with non-finite entries give -inf): each taken as it is where A + 2 Lambda is positive definite, and
+    shifted (``shifted_candidates``, the best shift) where it is not. Shape (m,); -inf where no candidate is
+    positive definite."""
     frames = np.asarray(frames, dtype=np.intp)
-    n, nb = L2.shape
-    best = np.full(n, -np.inf)
-    best_lam = np.full((n, nb), np.nan)
-    for lam in lam_sets:
-        ok = np.flatnonzero(np.all(np.isfinite(lam), axis=1))
-        if not ok.size:
-            continue
-        phi = dual_bound(red, frames[ok], lam[ok], L2[ok])
-        up = phi > best[ok]
-        best[ok[up]], best_lam[ok[up]] = phi[up], lam[ok[up]]
-        shift = ok[~np.isfinite(phi)]                 # not positive definite: shift along 1
-        if shift.size:
-            cands = shifted_candidates(red, frames[shift], A[shift], lam[shift])       # (m, K, nb)
-            K = cands.shape[1]
-            phi = dual_bound(red, np.repeat(frames[shift], K), cands.reshape(-1, nb),
-                             np.repeat(L2[shift], K, axis=0)).reshape(-1, K)
-            k = np.argmax(phi, axis=1)
-            top = phi[np.arange(shift.size), k]
-            up = top > best[shift]
-            best[shift[up]], best_lam[shift[up]] = top[up], cands[np.arange(shift.size), k][up]
-    return best, best_lam
+    m, nb = lam.shape
+    best = np.full(m, -np.inf)
+    ok = np.flatnonzero(np.all(np.isfinite(lam), axis=1))
+    if not ok.size:
+        return best
+    best[ok] = dual_bound(red, frames[ok], lam[ok], L2[ok])
+    shift = ok[~np.isfinite(best[ok])]                 # not positive definite: shift along 1
+    if shift.size:
+        cands = shifted_candidates(red, frames[shift], A[shift], lam[shift])       # (s, K, nb)
+        K = cands.shape[1]
+        phi = dual_bound(red, np.repeat(frames[shift], K), cands.reshape(-1, nb),
+                         np.repeat(L2[shift], K, axis=0)).reshape(-1, K)
+        best[shift] = phi.max(axis=1)
+    return best
 
 
 def _quartic_minimisers(p, v, L2):
@@ -231,38 +235,55 @@ def _least_squares_z(p, V, L2, rng, steps=50):
     return out
 
 
-def _polish(A, b0, L2, b, lam):
+def polish(A, b0, L2, b, lam):
     r"""Newton's method on the KKT system of Eq. (8)-(9), :math:`A(b-b_0) + 2\Lambda b = 0`,
-    :math:`\|b_j\|^2 = L_j`, from (b, lam): a few dense steps (n + J - 1 unknowns)."""
-    nb = L2.size
+    :math:`\|b_j\|^2 = L_j`, from (b, lam), batched: A (m, n, n), b0 and b (m, J-1, 3), L2 and lam (m, J-1).
+
+    Returns the polished (b, lam) and, per row, whether every step was finite (rows that failed keep NaN).
+    The unknowns are scaled (b by the RMS bone length, lambda by A's mean diagonal) so that the KKT
+    matrix is well balanced.
+    """
+    m, nb = L2.shape
     n = 3 * nb
-    eye_blocks = np.arange(n) // 3
-    for _ in range(POLISH_STEPS):
-        bf = b.reshape(-1)
-        g = A @ (bf - b0.reshape(-1)) + 2.0 * np.repeat(lam, 3) * bf
-        h = np.einsum("ja,ja->j", b, b) - L2
-        B = np.zeros((n, nb))
-        B[np.arange(n), eye_blocks] = bf
-        K = np.zeros((n + nb, n + nb))
-        K[:n, :n] = A + np.diag(2.0 * np.repeat(lam, 3))
-        K[:n, n:] = 2.0 * B
-        K[n:, :n] = 2.0 * B.T
-        # column scaling: b in units of the bone lengths, lambda in units of A's diagonal
-        sb = np.sqrt(np.mean(L2))
-        sl = np.mean(np.abs(np.diag(A))) + np.max(np.abs(lam))
-        D = np.concatenate([np.full(n, sb), np.full(nb, sl)])
-        try:
-            step = D * np.linalg.solve(K * D, -np.concatenate([g, h]))
-        except np.linalg.LinAlgError:
-            return b, lam, False
-        if not np.all(np.isfinite(step)):
-            return b, lam, False
-        b = b + step[:n].reshape(nb, 3)
-        lam = lam + step[n:]
-        if np.max(np.abs(np.einsum("ja,ja->j", b, b) - L2) / L2) <= POLISH_TOL and \
-                np.max(np.abs(step[:n])) <= 1e-12 * sb:
+    b, lam = b.copy(), lam.copy()
+    sb = np.sqrt(np.mean(L2, axis=1))                                    # (m,)
+    sl = np.mean(np.abs(np.einsum("fii->fi", A)), axis=1) + np.max(np.abs(lam), axis=1)
+    D = np.concatenate([np.repeat(sb[:, None], n, axis=1), np.repeat(sl[:, None], nb, axis=1)], axis=1)
+    rows, cols = np.arange(n), np.arange(n) // 3
+    ok = np.all(np.isfinite(b), axis=(1, 2)) & np.all(np.isfinite(lam), axis=1)
+    active = ok.copy()
+    for it in range(POLISH_STEPS):
+        a = np.flatnonzero(active)
+        if not a.size:
             break
-    return b, lam, True
+        bf = b[a].reshape(a.size, n)
+        g = np.einsum("fij,fj->fi", A[a], bf - b0[a].reshape(a.size, n)) + 2.0 * np.repeat(lam[a], 3, axis=1) * bf
+        h = np.einsum("fja,fja->fj", b[a], b[a]) - L2[a]
+        K = np.zeros((a.size, n + nb, n + nb))
+        K[:, :n, :n] = A[a]
+        K[:, rows, rows] += 2.0 * np.repeat(lam[a], 3, axis=1)
+        K[:, rows, n + cols] = 2.0 * bf
+        K[:, n + cols, rows] = 2.0 * bf
+        Da = D[a]
+        with np.errstate(all="ignore"):
+            try:
+                step = Da * np.linalg.solve(K * Da[:, None, :], -np.concatenate([g, h], axis=1)[..., None])[..., 0]
+            except np.linalg.LinAlgError:
+                step = np.stack([Da[i] * np.linalg.lstsq(K[i] * Da[i], -np.concatenate([g[i], h[i]]), rcond=None)[0]
+                                 for i in range(a.size)])
+        bad = ~np.all(np.isfinite(step), axis=1)
+        ok[a[bad]] = active[a[bad]] = False
+        good = a[~bad]
+        step = step[~bad]
+        b[good] += step[:, :n].reshape(-1, nb, 3)
+        lam[good] += step[:, n:]
+        feas = np.max(np.abs(np.einsum("fja,fja->fj", b[good], b[good]) - L2[good]) / L2[good], axis=1)
+        done = (feas <= POLISH_TOL) & (np.max(np.abs(step[:, :n]), axis=1) <= 1e-12 * sb[good])
+        active[good[done]] = False
+        lost = ~(feas <= 1.0) & (it >= 5)                 # a bone still off by 100% after 6 steps: diverging
+        ok[good[lost]] = active[good[lost]] = False
+    b[~ok], lam[~ok] = np.nan, np.nan
+    return b, lam, ok
 
 
 def complete_frames(red, frames, lam, L2, A_all=None):
@@ -280,28 +301,35 @@ def complete_frames(red, frames, lam, L2, A_all=None):
     frames = np.asarray(frames, dtype=np.intp)
     A_all = dense_hessians(red, frames) if A_all is None else A_all
     rng = np.random.default_rng(0)
-    out = []
+    out = [[] for _ in frames]
+    starts = []
     nb = L2.shape[1]
-    for i, f in enumerate(frames):
-        A = A_all[i]
-        b0 = red.b0[f]
-        beta = (A @ b0.reshape(-1))
-        M = A + np.diag(2.0 * np.repeat(lam[i], 3))
-        mu, V = np.linalg.eigh(M)
-        k = int(np.clip(np.sum(mu < NULL_SPACE_TOL * mu[-1]), 1, MAX_NULL_DIM))
-        Vr, mur, N = V[:, k:], mu[k:], V[:, :k]
-        p = (Vr @ ((Vr.T @ beta) / mur)).reshape(nb, 3)
+    n = 3 * nb
+    M_all = A_all.copy()
+    M_all[:, np.arange(n), np.arange(n)] += 2.0 * np.repeat(lam, 3, axis=1)
+    mu_all, V_all = _smallest_eigenpairs(M_all, MAX_NULL_DIM + 1)
+    scale = np.max(np.einsum("fii->fi", M_all), axis=1)          # within a factor n of the largest eigenvalue
+    beta_all = np.einsum("fij,fj->fi", A_all, red.b0[frames].reshape(-1, n))       # beta = A b0
+    dims = np.clip(np.sum(mu_all[:, :MAX_NULL_DIM] < NULL_SPACE_TOL * scale[:, None], axis=1), 1, MAX_NULL_DIM)
+    # p = M^+ beta on the complement of N: (M + s N N^T)^-1 (beta - N N^T beta), well conditioned
+    N_all = V_all * (np.arange(MAX_NULL_DIM + 1) < dims[:, None])[:, None, :]      # (m, n, k), unused columns 0
+    coef = np.einsum("fnk,fn->fk", N_all, beta_all)
+    shifted = M_all + scale[:, None, None] * np.einsum("fik,fjk->fij", N_all, N_all)
+    P_all = np.linalg.solve(shifted, (beta_all - np.einsum("fnk,fk->fn", N_all, coef))[..., None])[..., 0]
+    for i in range(len(frames)):
+        k = int(dims[i])
+        N = V_all[i][:, :k]
+        p = P_all[i].reshape(nb, 3)
         if k == 1:
             zs = [np.array([z]) for z in _quartic_minimisers(p, N[:, 0].reshape(nb, 3), L2[i])]
         else:
             zs = _least_squares_z(p, N, L2[i], rng)
-        cands = []
-        for z in zs:
-            b = p + (N @ z).reshape(nb, 3)
-            b, lam_p, ok = _polish(A, b0, L2[i], b, lam[i].copy())
-            if ok and np.all(np.isfinite(b)):
-                cands.append((b, lam_p))
-        out.append(cands)
+        starts.extend((i, p + (N @ z).reshape(nb, 3)) for z in zs)
+    if starts:
+        who = np.array([i for i, _ in starts])
+        pb, pl, ok = polish(A_all[who], red.b0[frames[who]], L2[who], np.stack([b for _, b in starts]), lam[who])
+        for k in np.flatnonzero(ok):
+            out[who[k]].append((pb[k], pl[k]))
     return out, A_all
 
 
@@ -322,8 +350,7 @@ class HardFrames:
         self.L2 = sub.bone_lengths ** 2
         n, nb = self.L2.shape
         self.n = n
-        self.index = np.arange(n)
-        self.A = dense_hessians(self.red, self.index)
+        self.A = dense_hessians(self.red, np.arange(n))
         self.b = np.full((n, nb, 3), np.nan)
         self.f = np.full(n, np.inf)
         self.lam = np.full((n, nb), np.nan)
@@ -339,48 +366,65 @@ class HardFrames:
     def certified(self, gap_tol) -> np.ndarray:
         return self.gap() <= gap_tol
 
-    def offer(self, b, source, lam_sets=(), rows=None):
-        """Consider candidate bone vectors b (n, J-1, 3) (NaN rows: none) and extra multiplier sets: each
-        candidate, scaled to the exact lengths, replaces the point where its objective is lower; its
-        least-squares multipliers and ``lam_sets`` (shifted, ``best_bound``) raise the bound where they can."""
+    def _value(self, rows, b):
+        """f(b) of Eq. (8) for bone vectors b (m, J-1, 3) of frames ``rows`` (repeats allowed), in joint
+        coordinates with the optimal root, as ``ReducedQuadratic.value``."""
+        from .. import _kernels
+        red, t = self.red, self.red._tree
+        X = _kernels.joints_from_bones(red.joint_minimisers[rows], red.H[rows], red.root_hessian_inv[rows],
+                                       np.ascontiguousarray(b, dtype=float), t.order, t.up, t.joint_bone)
+        e = X - red.joint_minimisers[rows]
+        return red.minimum[rows] + np.einsum("fja,fjab,fjb->f", e, red.H[rows], e)
+
+    def offer(self, rows, b, source, lam=None):
+        """Consider candidate bone vectors b (m, J-1, 3) for frames ``rows`` (m,), repeats allowed, with
+        optional multipliers ``lam`` (m, J-1) of each: each candidate, scaled to the exact lengths, replaces
+        its frame's point where its objective is lower; its least-squares multipliers and ``lam`` (shifted
+        where needed, ``best_bound``) raise the frame's bound where they can."""
+        rows = np.asarray(rows, dtype=np.intp)
+        if not rows.size:
+            return
+        L2 = self.L2[rows]
         with np.errstate(all="ignore"):
-            b = np.asarray(b, dtype=float)
-            if rows is not None:
-                b = np.where(rows[:, None, None], b, np.nan)
-            bf = b * np.sqrt(self.L2 / np.einsum("fja,fja->fj", b, b))[..., None]
+            bf = b * np.sqrt(L2 / np.einsum("fja,fja->fj", b, b))[..., None]
             finite = np.all(np.isfinite(bf), axis=(1, 2))
-            f = self.red.value(np.where(finite[:, None, None], bf, self.red.b0))
-            f = np.where(finite, f, np.nan)
-            lam_hat = kkt_multipliers(self.A, self.red.b0, np.where(finite[:, None, None], bf, self.red.b0))
-            lam_hat[~finite] = np.nan
-            bound, _ = best_bound(self.red, self.index, self.A, [lam_hat] + list(lam_sets), self.L2)
-        better = finite & (f < self.f)
-        self.b[better], self.f[better], self.lam[better], self.source[better] = bf[better], f[better], \
-            lam_hat[better], source
-        up = bound > self.bound
-        self.bound[up] = bound[up]
-        return better
+            rows, bf, L2 = rows[finite], bf[finite], L2[finite]
+            lam = None if lam is None else lam[finite]
+            if not rows.size:
+                return
+            f = self._value(rows, bf)
+            lam_hat = kkt_multipliers(self.A[rows], self.red.b0[rows], bf)
+            sets = [lam_hat] if lam is None else [lam_hat, lam]
+            bound = best_bound(self.red, np.tile(rows, len(sets)), self.A[np.tile(rows, len(sets))],
+                               np.concatenate(sets), np.tile(L2, (len(sets), 1)))
+        np.maximum.at(self.bound, np.tile(rows, len(sets)), bound)
+        for k in np.argsort(f):                              # lowest objective first
+            r = rows[k]
+            if np.isfinite(f[k]) and f[k] < self.f[r]:
+                self.b[r], self.f[r], self.lam[r], self.source[r] = bf[k], f[k], lam_hat[k], source
 
     def complete(self, lam):
         """Offer the polished hard-case completions at the dual iterates ``lam`` (n, J-1)."""
-        cands, _ = complete_frames(self.red, self.index, lam, self.L2, self.A)
-        for c in range(max((len(x) for x in cands), default=0)):
-            rows = np.array([len(x) > c for x in cands])
-            b = np.stack([x[c][0] if len(x) > c else self.red.b0[i] for i, x in enumerate(cands)])
-            lp = np.stack([x[c][1] if len(x) > c else np.full(self.L2.shape[1], np.nan) for i, x in enumerate(cands)])
-            self.offer(b, "completion", [lp], rows)
+        cands, _ = complete_frames(self.red, np.arange(self.n), lam, self.L2, self.A)
+        rows = np.array([i for i, x in enumerate(cands) for _ in x], dtype=np.intp)
+        if rows.size:
+            self.offer(rows, np.stack([b for x in cands for b, _ in x]), "completion")
 
-    def offer_points(self, b, source, lam=None, rows=None):
-        """Offer points from elsewhere (ipopt, sdp) as they are, and after Newton-KKT polishing."""
-        rows = np.all(np.isfinite(b), axis=(1, 2)) if rows is None else rows & np.all(np.isfinite(b), axis=(1, 2))
-        self.offer(b, source, [] if lam is None else [lam], rows)
-        polished = np.full_like(b, np.nan)
-        lam_p = np.full(self.L2.shape, np.nan)
+    def offer_points(self, rows, b, source, lam=None):
+        """Offer points from elsewhere (ipopt, sdp) for frames ``rows``: Newton-KKT polished from their
+        least-squares multipliers where that succeeds, as they are elsewhere."""
+        rows = np.asarray(rows, dtype=np.intp)
         with np.errstate(all="ignore"):
-            bf = b * np.sqrt(self.L2 / np.einsum("fja,fja->fj", b, b))[..., None]
-            lam0 = kkt_multipliers(self.A, self.red.b0, np.nan_to_num(bf))
-        for i in np.flatnonzero(rows):
-            pb, pl, ok = _polish(self.A[i], self.red.b0[i], self.L2[i], bf[i], lam0[i])
-            if ok and np.all(np.isfinite(pb)):
-                polished[i], lam_p[i] = pb, pl
-        self.offer(polished, source, [lam_p], rows)
+            bf = b * np.sqrt(self.L2[rows] / np.einsum("fja,fja->fj", b, b))[..., None]
+        keep = np.all(np.isfinite(bf), axis=(1, 2))
+        rows, bf = rows[keep], bf[keep]
+        lam = None if lam is None else lam[keep]
+        if not rows.size:
+            return
+        lam0 = kkt_multipliers(self.A[rows], self.red.b0[rows], bf)
+        pb, pl, ok = polish(self.A[rows], self.red.b0[rows], self.L2[rows], bf, lam0)
+        self.offer(rows, np.where(ok[:, None, None], pb, bf), source, np.where(ok[:, None], pl, lam0))
+        if lam is not None:
+            with np.errstate(all="ignore"):
+                bound = best_bound(self.red, rows, self.A[rows], lam, self.L2[rows])
+            np.maximum.at(self.bound, rows, bound)

@@ -176,7 +176,6 @@ class DualNewton(Solver):
         if todo.size:
             sub = problem.subset(todo)
             frames = _hard_case.HardFrames(sub, bound[todo])
-            frames.offer(b_feasible[todo], "dual")
             frames.complete(lam[todo])
             done = frames.certified(gap_tol)
             resolved[todo[done]] = True
@@ -209,19 +208,13 @@ class DualNewton(Solver):
             if frames is not None:                       # certify ipopt's point where the multipliers allow
                 pos = np.searchsorted(todo, idx)
                 here = (pos < todo.size) & (todo[np.minimum(pos, todo.size - 1)] == idx)
-                b_ip = np.full(frames.b.shape, np.nan)
-                b_ip[pos[here]] = problem.skeleton.bone_vectors(out.joints[here])
-                frames.offer_points(b_ip, "ipopt")
+                frames.offer_points(pos[here], problem.skeleton.bone_vectors(out.joints[here]), "ipopt")
         if certifier == "sdp" and frames is not None and not current().all():
             rows = np.flatnonzero(~current())
             solver = get_solver("sdp")
             out = solver.run(problem.subset(todo[rows]), **solver.defaults)
-            b_sdp = np.full(frames.b.shape, np.nan)
-            lam_sdp = np.full(frames.lam.shape, np.nan)
-            b_sdp[rows] = problem.skeleton.bone_vectors(out.joints)
-            if out.multipliers is not None:
-                lam_sdp[rows] = out.multipliers
-            frames.offer_points(b_sdp, "sdp", lam_sdp)
+            frames.offer_points(rows, problem.skeleton.bone_vectors(out.joints), "sdp",
+                                None if out.multipliers is None else np.asarray(out.multipliers, dtype=float))
             if out.lower_bound is not None:               # sdp's own bound, recomputed in float64 by sdp
                 sb = np.full(frames.n, -np.inf)
                 sb[rows] = np.where(np.isfinite(out.lower_bound), out.lower_bound, -np.inf)
@@ -266,9 +259,12 @@ def _dual_value(red, frames, lam, b, X, L2):
 #: Frames per block: small enough that the per-iteration arrays stay in cache.
 _CHUNK = 1024
 
-#: An accepted step this small (after halving) means the iterates are pinned against the boundary
-#: of the positive-definite set: the hard case.
-_MIN_STEP = 2.0 ** -10
+#: No acceptable step of at least this (after halving) means the iterates are pinned against the
+#: boundary of the positive-definite set: the frame goes to the hard-case completion. (It was 2^-30,
+#: with 1e-3 for crawling; the completion resolves such frames, so they need not be followed further.)
+_MIN_STEP = 2.0 ** -6
+_FULL_STEP = np.ones(1)
+_HALVINGS = 2.0 ** -np.arange(1.0, 1.0 - np.log2(_MIN_STEP))
 
 
 def _maximise_dual(red, L2, tol, max_iterations, first=0):
@@ -302,24 +298,30 @@ def _maximise_dual(red, L2, tol, max_iterations, first=0):
                 delta = np.linalg.solve(N, grad[active][..., None])[..., 0]
             except np.linalg.LinAlgError:
                 delta = np.stack([np.linalg.lstsq(n, g, rcond=None)[0] for n, g in zip(N, grad[active])])
-        # Backtracking: keep A + 2 Lambda positive definite and phi from decreasing.
-        step = np.ones(active.size)
+        # Backtracking: keep A + 2 Lambda positive definite and phi from decreasing. The full step first;
+        # where it fails, every halving down to _MIN_STEP at once (one factorisation of the stacked
+        # trials), taking the largest that succeeds: the same choice as halving one at a time.
         pending = np.arange(active.size)
-        while pending.size and step[pending[0]] >= _MIN_STEP:
+        for steps in (_FULL_STEP, _HALVINGS):
+            if not pending.size:
+                break
             frames = active[pending]
-            trial = lam[frames] + step[pending, None] * delta[pending]
-            fac_t = TreeFactorization(red, trial, first + frames)
-            bt, Xt = _primal(red, fac_t, first + frames)
-            phit = _dual_value(red, first + frames, trial, bt, Xt, L2[frames])
-            slack = 1e-13 * np.abs(phi[frames])
-            good = fac_t.positive_definite() & np.isfinite(phit) & (phit >= phi[frames] - slack)
-            if good.any():
-                ok = frames[good]
-                lam[ok], b[ok], X[ok], phi[ok] = trial[good], bt[good], Xt[good], phit[good]
-                fac.assign(ok, fac_t.subset(good))
-            pending = pending[~good]
-            step[pending] *= 0.5
-        stuck[active[pending]] = True
-        stuck[active[step < 1e-3]] = True                                  # crawling along the boundary
+            K = steps.size
+            trial = (lam[frames][:, None, :] + steps[None, :, None] * delta[pending][:, None, :]).reshape(-1, nb)
+            rows = np.repeat(frames, K)
+            fac_t = TreeFactorization(red, trial, first + rows)
+            bt, Xt = _primal(red, fac_t, first + rows)
+            phit = _dual_value(red, first + rows, trial, bt, Xt, L2[rows])
+            slack = 1e-13 * np.abs(phi[rows])
+            good = (fac_t.positive_definite() & np.isfinite(phit) & (phit >= phi[rows] - slack)).reshape(-1, K)
+            first_good = np.argmax(good, axis=1)                         # the largest step that succeeds
+            hit = good[np.arange(frames.size), first_good]
+            if hit.any():
+                ok = frames[hit]
+                pick = np.flatnonzero(hit) * K + first_good[hit]
+                lam[ok], b[ok], X[ok], phi[ok] = trial[pick], bt[pick], Xt[pick], phit[pick]
+                fac.assign(ok, fac_t.subset(pick))
+            pending = pending[~hit]
+        stuck[active[pending]] = True                                      # no step of 2^-6 or more: the boundary
         iterations[active] += 1
     return lam, b, X, phi, converged, stuck & ~converged, iterations
