@@ -97,9 +97,10 @@ def dual_bound(red, frames, lam, L2):
         coordinates has Hessian 2M and gradient :math:`2\rho`, so
         :math:`\varphi(\lambda) = l(\tilde X, \lambda) - \rho^T M^{-1} \rho` exactly; both terms are
         evaluated without cancellation. The correction is subtracted twice (it is itself computed with
-        the factorisation; it is of order 1e-20 relative where it matters) and so is
-        :func:`rounding_margin`, so that rounding cannot lift the value above the true
-        :math:`\varphi(\lambda)`.
+        the factorisation, from a residual that carries rounding; both effects are second order, about
+        1e-20 of the objective where it matters), and so is :func:`rounding_margin`, the rounding of
+        the first term, so that rounding cannot lift the value above the true :math:`\varphi(\lambda)`
+        (up to those second-order terms).
     """
     from .dual_newton import _dual_value, _primal
     frames = np.asarray(frames, dtype=np.intp)
@@ -115,35 +116,34 @@ def dual_bound(red, frames, lam, L2):
 
 
 def rounding_margin(red, frames, lam, X, L2):
-    r"""A first-order bound on the rounding error of ``_dual_value`` at joints X, shape (n,).
+    r"""A bound on the rounding error of ``_dual_value`` at joints X, shape (n,).
 
-    With :math:`e_i = X_i - \hat X_i` (each entry off by at most :math:`u(|X_i| + |\hat X_i|)`, u the unit
-    roundoff), :math:`q_i = e_i^T H_i e_i` and :math:`r_j = \|b_j\|^2 - L_j`:
+    The value is :math:`f_{\min} + \sum_i q_i + \sum_j \lambda_j r_j` with :math:`q_i = e_i^T H_i e_i`,
+    :math:`e_i = X_i - \hat X_i`, :math:`r_j = \|b_j\|^2 - L_j` and :math:`b_j = X_j - X_{p(j)}`. The
+    differences of stored numbers are correctly rounded (relative error at most the unit roundoff u *of
+    the difference*); each :math:`q_i` is two dot products of three terms (:math:`\gamma_6`, relative to
+    :math:`|e_i|^T |H_i| |e_i|`, which is far above :math:`q_i` when :math:`e_i` lies along a weak
+    direction of an ill-conditioned :math:`H_i`); each :math:`r_j` errs by at most
+    :math:`4u(\|b_j\|^2 + L_j)`; the final sum has at most 64 terms (:math:`\gamma_{64}`). Hence
 
     .. math::
 
-        \sum_i 2u\,|e_i|^T|H_i|(|X_i| + |\hat X_i|) + \sum_j |\lambda_j|\,(2u\,|b_j|(|X_j| + |X_{p(j)}|)
-        + 4u(\|b_j\|^2 + L_j)) + 64u\,(|f_{\min}| + \sum_i (|e_i|^T|H_i||e_i|) + \sum_j |\lambda_j r_j|),
+        8u \sum_i |e_i|^T |H_i| |e_i| + 4u \sum_j |\lambda_j| (\|b_j\|^2 + L_j)
+        + 64u \,\bigl(|f_{\min}| + \sum_i q_i + \sum_j |\lambda_j r_j|\bigr)
 
-    the perturbation of each difference, then of each dot product and of the final sum (at most 64 terms,
-    :math:`\gamma_{64}`). On the real recording it is about 1e-13 of the objective.
+    (first order in u). On the real recording it is about 1e-14 of the objective.
     """
     u = np.finfo(float).eps / 2
-    skel = red.skeleton
-    Xh = red.joint_minimisers[frames]
-    e = X - Xh
-    absH = np.abs(red.H[frames])
+    e = X - red.joint_minimisers[frames]
+    H = red.H[frames]
     ae = np.abs(e)
-    quad = np.einsum("fja,fjab,fjb->f", ae, absH, ae)
-    diff = 2 * u * np.einsum("fja,fjab,fjb->f", ae, absH, np.abs(X) + np.abs(Xh))
-    b = skel.bone_vectors(X)
+    quad_abs = np.einsum("fja,fjab,fjb->f", ae, np.abs(H), ae)
+    quad = np.abs(np.einsum("fja,fjab,fjb->f", e, H, e))
+    b = red.skeleton.bone_vectors(X)
     bb = np.einsum("fja,fja->fj", b, b)
-    absX = np.abs(X)
-    reach = np.sqrt(bb) * (np.linalg.norm(absX[:, skel.bones], axis=-1) + np.linalg.norm(absX[:, skel.bone_parents], axis=-1))
     alam = np.abs(lam)
-    bones = np.sum(alam * (2 * u * reach + 4 * u * (bb + L2)), axis=1)
-    total = 64 * u * (np.abs(red.minimum[frames]) + quad + np.sum(alam * np.abs(bb - L2), axis=1))
-    return diff + bones + total
+    return (8 * u * quad_abs + 4 * u * np.sum(alam * (bb + L2), axis=1)
+            + 64 * u * (np.abs(red.minimum[frames]) + quad + np.sum(alam * np.abs(bb - L2), axis=1)))
 
 
 def kkt_multipliers(A, b0, b):
@@ -307,12 +307,13 @@ def complete_frames(red, frames, lam, L2, A_all=None):
     n = 3 * nb
     M_all = A_all.copy()
     M_all[:, np.arange(n), np.arange(n)] += 2.0 * np.repeat(lam, 3, axis=1)
-    mu_all, V_all = _smallest_eigenpairs(M_all, MAX_NULL_DIM + 1)
+    kmax = min(MAX_NULL_DIM, n - 1)
+    mu_all, V_all = _smallest_eigenpairs(M_all, kmax + 1)
     scale = np.max(np.einsum("fii->fi", M_all), axis=1)          # within a factor n of the largest eigenvalue
     beta_all = np.einsum("fij,fj->fi", A_all, red.b0[frames].reshape(-1, n))       # beta = A b0
-    dims = np.clip(np.sum(mu_all[:, :MAX_NULL_DIM] < NULL_SPACE_TOL * scale[:, None], axis=1), 1, MAX_NULL_DIM)
+    dims = np.clip(np.sum(mu_all[:, :kmax] < NULL_SPACE_TOL * scale[:, None], axis=1), 1, kmax)
     # p = M^+ beta on the complement of N: (M + s N N^T)^-1 (beta - N N^T beta), well conditioned
-    N_all = V_all * (np.arange(MAX_NULL_DIM + 1) < dims[:, None])[:, None, :]      # (m, n, k), unused columns 0
+    N_all = V_all * (np.arange(kmax + 1) < dims[:, None])[:, None, :]              # (m, n, k), unused columns 0
     coef = np.einsum("fnk,fn->fk", N_all, beta_all)
     shifted = M_all + scale[:, None, None] * np.einsum("fik,fjk->fij", N_all, N_all)
     P_all = np.linalg.solve(shifted, (beta_all - np.einsum("fnk,fk->fn", N_all, coef))[..., None])[..., 0]
@@ -403,10 +404,11 @@ class HardFrames:
             if np.isfinite(f[k]) and f[k] < self.f[r]:
                 self.b[r], self.f[r], self.lam[r], self.source[r] = bf[k], f[k], lam_hat[k], source
 
-    def complete(self, lam):
-        """Offer the polished hard-case completions at the dual iterates ``lam`` (n, J-1)."""
-        cands, _ = complete_frames(self.red, np.arange(self.n), lam, self.L2, self.A)
-        rows = np.array([i for i, x in enumerate(cands) for _ in x], dtype=np.intp)
+    def complete(self, lam, rows):
+        """Offer the polished hard-case completions of frames ``rows`` at their dual iterates ``lam[rows]``."""
+        rows = np.asarray(rows, dtype=np.intp)
+        cands, _ = complete_frames(self.red, rows, lam[rows], self.L2[rows], self.A[rows])
+        rows = np.array([r for r, x in zip(rows, cands) for _ in x], dtype=np.intp)
         if rows.size:
             self.offer(rows, np.stack([b for x in cands for b, _ in x]), "completion")
 

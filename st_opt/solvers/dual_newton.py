@@ -171,14 +171,21 @@ class DualNewton(Solver):
         notices = []
 
         # The hard case (see the module notes): complete the primal in the near-null space, polish, certify.
-        todo = np.flatnonzero(stuck & determined)
+        # Converged frames that miss the certificate (ill-conditioned joints make the point scaled onto the
+        # lengths lose accuracy) are polished from their point and certified the same way.
+        todo = np.flatnonzero((stuck | (converged & ~certified)) & determined)
         frames = None
         if todo.size:
             sub = problem.subset(todo)
             frames = _hard_case.HardFrames(sub, bound[todo])
-            frames.complete(lam[todo])
+            near = stuck[todo]
+            if near.any():
+                frames.complete(lam[todo], np.flatnonzero(near))
+            if (~near).any():
+                rows = np.flatnonzero(~near)
+                frames.offer_points(rows, b_feasible[todo[rows]], "dual")
             done = frames.certified(gap_tol)
-            resolved[todo[done]] = True
+            resolved[todo[done & near]] = True
 
         def current():
             """Certified frames of ``todo`` now."""
