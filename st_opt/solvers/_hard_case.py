@@ -173,11 +173,12 @@ def shifted_candidates(red, frames, A, lam):
     return lam[:, None, :] + t[..., None]
 
 
-def best_bound(red, frames, A, lam, L2):
+def best_bound(red, frames, A, lam, L2, target=None):
     """Valid dual values at candidate multipliers ``lam`` (m, J-1) of ``frames`` (m,) (repeats allowed; rows
-    with non-finite entries give -inf): each taken as it is where A + 2 Lambda is positive definite, and
-    shifted (``shifted_candidates``, the best shift) where it is not. Shape (m,); -inf where no candidate is
-    positive definite."""
+    with non-finite entries give -inf): each taken as it is, and the best of its shifts
+    (``shifted_candidates``) where A + 2 Lambda is not positive definite or the value is below ``target``
+    (m,) (near a singular A + 2 Lambda the unshifted value is poor: the correction of ``dual_bound`` grows
+    like the inverse of the smallest eigenvalue). Shape (m,); -inf where no candidate is positive definite."""
     frames = np.asarray(frames, dtype=np.intp)
     m, nb = lam.shape
     best = np.full(m, -np.inf)
@@ -185,13 +186,14 @@ def best_bound(red, frames, A, lam, L2):
     if not ok.size:
         return best
     best[ok] = dual_bound(red, frames[ok], lam[ok], L2[ok])
-    shift = ok[~np.isfinite(best[ok])]                 # not positive definite: shift along 1
+    poor = ~np.isfinite(best[ok]) if target is None else ~(best[ok] >= target[ok])
+    shift = ok[poor]                                  # not positive definite, or a poor value: shift along 1
     if shift.size:
         cands = shifted_candidates(red, frames[shift], A[shift], lam[shift])       # (s, K, nb)
         K = cands.shape[1]
         phi = dual_bound(red, np.repeat(frames[shift], K), cands.reshape(-1, nb),
                          np.repeat(L2[shift], K, axis=0)).reshape(-1, K)
-        best[shift] = phi.max(axis=1)
+        best[shift] = np.maximum(best[shift], phi.max(axis=1))
     return best
 
 
@@ -343,9 +345,11 @@ class HardFrames:
         The hard frames only (``problem.subset``); all of its joints determined.
     bound : ndarray, shape (n,)
         Valid bounds already known (the dual iterates' values), -inf where none.
+    gap_tol : float
+        The certificate's tolerance (``newton``'s option): candidates whose bound misses it try the shifts.
     """
 
-    def __init__(self, sub, bound):
+    def __init__(self, sub, bound, gap_tol):
         from ..diagnostics import objective_floor
         self.red = sub.reduced
         self.L2 = sub.bone_lengths ** 2
@@ -358,6 +362,7 @@ class HardFrames:
         self.bound = np.asarray(bound, dtype=float).copy()
         self.source = np.full(n, "", dtype="<U10")
         self.floor = objective_floor(sub)
+        self.gap_tol = gap_tol
 
     def gap(self) -> np.ndarray:
         """f - bound over max(|f|, f_0), shape (n,) (inf where no point)."""
@@ -396,8 +401,9 @@ class HardFrames:
             f = self._value(rows, bf)
             lam_hat = kkt_multipliers(self.A[rows], self.red.b0[rows], bf)
             sets = [lam_hat] if lam is None else [lam_hat, lam]
+            target = f - self.gap_tol * np.maximum(np.abs(f), self.floor[rows])
             bound = best_bound(self.red, np.tile(rows, len(sets)), self.A[np.tile(rows, len(sets))],
-                               np.concatenate(sets), np.tile(L2, (len(sets), 1)))
+                               np.concatenate(sets), np.tile(L2, (len(sets), 1)), np.tile(target, len(sets)))
         np.maximum.at(self.bound, np.tile(rows, len(sets)), bound)
         for k in np.argsort(f):                              # lowest objective first
             r = rows[k]

@@ -177,7 +177,7 @@ class DualNewton(Solver):
         frames = None
         if todo.size:
             sub = problem.subset(todo)
-            frames = _hard_case.HardFrames(sub, bound[todo])
+            frames = _hard_case.HardFrames(sub, bound[todo], gap_tol)
             near = stuck[todo]
             if near.any():
                 frames.complete(lam[todo], np.flatnonzero(near))
