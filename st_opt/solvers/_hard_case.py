@@ -27,22 +27,35 @@ NULL_SPACE_TOL = 1e-5
 MAX_NULL_DIM = 3
 #: Newton-KKT polishing steps, and the relative feasibility at which they stop.
 POLISH_STEPS = 12
-POLISH_TOL = 1e-15
-#: Shifts tried, lambda_hat + (base + t * mu_max) * 1, with base the smallest shift that makes M positive
-#: semidefinite (from its dense eigenvalues) and mu_max the largest eigenvalue of M: the bound is the best
-#: value of the dual function at those shifts where M is positive definite (the tree factorisation decides).
-SHIFTS = np.array([0.0, 1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7])
+POLISH_TOL = 1e-13
+#: Shifts tried, lambda_hat + t m 1 with m the largest diagonal entry of M (``shifted_candidates``): the
+#: bound is the best value of the dual function at those where M is positive definite (the tree
+#: factorisation decides). Certifiable frames need 1e-16..1e-12 (M is singular to rounding in the exact
+#: hard case); the larger ones only give looser bounds.
+SHIFTS = np.array([1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5])
 
 
-def _smallest_eigenpairs(M, k):
-    """The k smallest eigenvalues (m, k) and eigenvectors (m, n, k) of symmetric matrices M (m, n, n)
-    (LAPACK's dsyevr on that index range only)."""
-    from scipy.linalg import eigh
-    w = np.empty((len(M), k))
-    V = np.empty((len(M), M.shape[-1], k))
-    for i, Mi in enumerate(M):
-        w[i], V[i] = eigh(Mi, subset_by_index=[0, k - 1], driver="evr", check_finite=False)
-    return w, V
+def near_null_space(red, frames, lam, M, k, iterations=3):
+    r"""The k smallest eigenpairs of :math:`M = A + 2\Lambda` (m, n, n), positive definite at ``lam``
+    (the accepted dual iterates are), by subspace iteration with :math:`M^{-1}` through the tree
+    factorisation, :math:`(A + 2\Lambda)^{-1} = \tfrac12 S M_J^{-1} S^T`, then Rayleigh-Ritz. The
+    near-null directions converge at the rate :math:`\mu_i / \mu_{k+1}` per iteration, about 1e-6
+    in the hard case (measured gaps of 1e-9 against 1e-3 relative), so three iterations leave them
+    exact to rounding; the larger Ritz values are only upper bounds, which is all the threshold needs.
+    Returns eigenvalues (m, k) ascending and orthonormal eigenvectors (m, n, k)."""
+    frames = np.asarray(frames, dtype=np.intp)
+    m, n = M.shape[:2]
+    nb = n // 3
+    S = red.skeleton.incidence()                              # (nb, J)
+    fac = TreeFactorization(red, lam, frames)
+    V = np.linalg.qr(np.broadcast_to(np.random.default_rng(0).standard_normal((n, k)), (m, n, k)))[0]
+    for _ in range(iterations):
+        Z = np.einsum("bj,mbak->mjak", S, V.reshape(m, nb, 3, k))          # S^T V, joint coordinates
+        X = fac.solve(Z)
+        V = np.linalg.qr(0.5 * np.einsum("bj,mjak->mbak", S, X).reshape(m, n, k))[0]
+    T = np.matmul(V.transpose(0, 2, 1), np.matmul(M, V))
+    w, Y = np.linalg.eigh(0.5 * (T + T.transpose(0, 2, 1)))
+    return w, np.matmul(V, Y)
 
 
 def dense_hessians(red, frames) -> np.ndarray:
@@ -137,8 +150,8 @@ def rounding_margin(red, frames, lam, X, L2):
     e = X - red.joint_minimisers[frames]
     H = red.H[frames]
     ae = np.abs(e)
-    quad_abs = np.einsum("fja,fjab,fjb->f", ae, np.abs(H), ae)
-    quad = np.abs(np.einsum("fja,fjab,fjb->f", e, H, e))
+    quad_abs = np.einsum("fja,fja->f", ae, np.matmul(np.abs(H), ae[..., None])[..., 0])
+    quad = np.abs(np.einsum("fja,fja->f", e, np.matmul(H, e[..., None])[..., 0]))
     b = red.skeleton.bone_vectors(X)
     bb = np.einsum("fja,fja->fj", b, b)
     alam = np.abs(lam)
@@ -150,27 +163,18 @@ def kkt_multipliers(A, b0, b):
     r"""Least-squares multipliers of stationarity, :math:`A(b - b_0) + 2\Lambda b = 0` (Eq. 10), per bone:
     :math:`\lambda_j = -b_j^T g_j / (2\|b_j\|^2)`, g = A (b - b0). Shapes (n, J-1, 3) -> (n, J-1)."""
     n, nb, _ = b.shape
-    g = np.einsum("fij,fj->fi", A, (b - b0).reshape(n, -1)).reshape(n, nb, 3)
+    g = np.matmul(A, (b - b0).reshape(n, -1, 1)).reshape(n, nb, 3)
     return -np.einsum("fja,fja->fj", b, g) / (2.0 * np.einsum("fja,fja->fj", b, b))
 
 
-def shifted_candidates(red, frames, A, lam):
-    r"""Candidate multipliers :math:`\lambda + (s_0 + t\,m)\mathbf 1` for t in ``SHIFTS``, shape (n, K, J-1).
-
-    m is the largest diagonal entry of M = A + 2 Lambda (Eq. 10; within a factor 3(J-1) of its largest
-    eigenvalue: only a scale). :math:`s_0` is 0 where M is positive definite (the tree factorisation
-    decides) and :math:`\max(0, -\mu_{\min}(M)/2)` from M's dense eigenvalues elsewhere.
-    """
-    frames = np.asarray(frames, dtype=np.intp)
-    n = A.shape[-1]
-    M = A + 2.0 * np.repeat(lam, 3, axis=1)[:, None, :] * np.eye(n)
-    m = np.max(np.einsum("fii->fi", M), axis=1)
-    base = np.zeros(len(frames))
-    notpd = ~TreeFactorization(red, lam, frames).positive_definite()
-    if notpd.any():
-        base[notpd] = np.maximum(0.0, -_smallest_eigenpairs(M[notpd], 1)[0][:, 0] / 2.0)
-    t = base[:, None] + SHIFTS[None, :] * np.abs(m)[:, None]
-    return lam[:, None, :] + t[..., None]
+def shifted_candidates(A, lam):
+    r"""Candidate multipliers :math:`\lambda + t\,m\,\mathbf 1` for t in ``SHIFTS``, shape (n, K, J-1), with m the
+    largest diagonal entry of M = A + 2 Lambda (Eq. 10; within a factor 3(J-1) of its largest eigenvalue:
+    a scale). A shift of t m raises every eigenvalue of M by 2 t m: where M is indefinite by more than the
+    largest shift, no candidate is positive definite (and no such bound could be close: it misses the
+    objective by about t m times a squared bone length)."""
+    m = np.max(np.einsum("fii->fi", A) + 2.0 * np.repeat(lam, 3, axis=1), axis=1)
+    return lam[:, None, :] + (SHIFTS[None, :] * np.abs(m)[:, None])[..., None]
 
 
 def best_bound(red, frames, A, lam, L2, target=None):
@@ -189,7 +193,7 @@ def best_bound(red, frames, A, lam, L2, target=None):
     poor = ~np.isfinite(best[ok]) if target is None else ~(best[ok] >= target[ok])
     shift = ok[poor]                                  # not positive definite, or a poor value: shift along 1
     if shift.size:
-        cands = shifted_candidates(red, frames[shift], A[shift], lam[shift])       # (s, K, nb)
+        cands = shifted_candidates(A[shift], lam[shift])                            # (s, K, nb)
         K = cands.shape[1]
         phi = dual_bound(red, np.repeat(frames[shift], K), cands.reshape(-1, nb),
                          np.repeat(L2[shift], K, axis=0)).reshape(-1, K)
@@ -259,7 +263,7 @@ def polish(A, b0, L2, b, lam):
         if not a.size:
             break
         bf = b[a].reshape(a.size, n)
-        g = np.einsum("fij,fj->fi", A[a], bf - b0[a].reshape(a.size, n)) + 2.0 * np.repeat(lam[a], 3, axis=1) * bf
+        g = np.matmul(A[a], (bf - b0[a].reshape(a.size, n))[..., None])[..., 0] + 2.0 * np.repeat(lam[a], 3, axis=1) * bf
         h = np.einsum("fja,fja->fj", b[a], b[a]) - L2[a]
         K = np.zeros((a.size, n + nb, n + nb))
         K[:, :n, :n] = A[a]
@@ -280,7 +284,8 @@ def polish(A, b0, L2, b, lam):
         b[good] += step[:, :n].reshape(-1, nb, 3)
         lam[good] += step[:, n:]
         feas = np.max(np.abs(np.einsum("fja,fja->fj", b[good], b[good]) - L2[good]) / L2[good], axis=1)
-        done = (feas <= POLISH_TOL) & (np.max(np.abs(step[:, :n]), axis=1) <= 1e-12 * sb[good])
+        # quadratic convergence: after a step of 1e-8 (relative) the point is exact to rounding
+        done = (feas <= POLISH_TOL) & (np.max(np.abs(step[:, :n]), axis=1) <= 1e-8 * sb[good])
         active[good[done]] = False
         lost = ~(feas <= 1.0) & (it >= 5)                 # a bone still off by 100% after 6 steps: diverging
         ok[good[lost]] = active[good[lost]] = False
@@ -310,15 +315,15 @@ def complete_frames(red, frames, lam, L2, A_all=None):
     M_all = A_all.copy()
     M_all[:, np.arange(n), np.arange(n)] += 2.0 * np.repeat(lam, 3, axis=1)
     kmax = min(MAX_NULL_DIM, n - 1)
-    mu_all, V_all = _smallest_eigenpairs(M_all, kmax + 1)
+    mu_all, V_all = near_null_space(red, frames, lam, M_all, kmax + 1)
     scale = np.max(np.einsum("fii->fi", M_all), axis=1)          # within a factor n of the largest eigenvalue
-    beta_all = np.einsum("fij,fj->fi", A_all, red.b0[frames].reshape(-1, n))       # beta = A b0
+    beta_all = np.matmul(A_all, red.b0[frames].reshape(-1, n, 1))[..., 0]             # beta = A b0
     dims = np.clip(np.sum(mu_all[:, :kmax] < NULL_SPACE_TOL * scale[:, None], axis=1), 1, kmax)
     # p = M^+ beta on the complement of N: (M + s N N^T)^-1 (beta - N N^T beta), well conditioned
     N_all = V_all * (np.arange(kmax + 1) < dims[:, None])[:, None, :]              # (m, n, k), unused columns 0
-    coef = np.einsum("fnk,fn->fk", N_all, beta_all)
-    shifted = M_all + scale[:, None, None] * np.einsum("fik,fjk->fij", N_all, N_all)
-    P_all = np.linalg.solve(shifted, (beta_all - np.einsum("fnk,fk->fn", N_all, coef))[..., None])[..., 0]
+    coef = np.matmul(N_all.transpose(0, 2, 1), beta_all[..., None])                  # (m, k, 1)
+    shifted = M_all + scale[:, None, None] * np.matmul(N_all, N_all.transpose(0, 2, 1))
+    P_all = np.linalg.solve(shifted, beta_all[..., None] - np.matmul(N_all, coef))[..., 0]
     for i in range(len(frames)):
         k = int(dims[i])
         N = V_all[i][:, :k]
@@ -380,7 +385,7 @@ class HardFrames:
         X = _kernels.joints_from_bones(red.joint_minimisers[rows], red.H[rows], red.root_hessian_inv[rows],
                                        np.ascontiguousarray(b, dtype=float), t.order, t.up, t.joint_bone)
         e = X - red.joint_minimisers[rows]
-        return red.minimum[rows] + np.einsum("fja,fjab,fjb->f", e, red.H[rows], e)
+        return red.minimum[rows] + np.einsum("fja,fja->f", e, np.matmul(red.H[rows], e[..., None])[..., 0])
 
     def offer(self, rows, b, source, lam=None):
         """Consider candidate bone vectors b (m, J-1, 3) for frames ``rows`` (m,), repeats allowed, with
