@@ -32,7 +32,7 @@ POLISH_TOL = 1e-13
 #: bound is the best value of the dual function at those where M is positive definite (the tree
 #: factorisation decides). Certifiable frames need 1e-16..1e-12 (M is singular to rounding in the exact
 #: hard case); the larger ones only give looser bounds.
-SHIFTS = np.array([1e-16, 1e-15, 1e-14, 1e-13, 1e-12, 1e-11, 1e-10, 1e-9, 1e-8, 1e-7, 1e-6, 1e-5])
+SHIFTS = np.array([1e-16, 1e-15, 1e-14, 1e-12, 1e-10, 1e-8, 1e-6])
 
 
 def near_null_space(red, frames, lam, M, k, iterations=3):

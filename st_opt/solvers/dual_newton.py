@@ -149,9 +149,9 @@ class DualNewton(Solver):
         red = problem.reduced
         L2 = problem.bone_lengths ** 2
         F = problem.n_frames
-        parts = [_maximise_dual(red, L2[sl], tol, int(max_iterations), sl.start)
+        parts = [_maximise_dual(red, L2[sl], tol, int(max_iterations), sl.start, _HANDOFF)
                  for sl in (slice(a, min(F, a + _CHUNK)) for a in range(0, F, _CHUNK))]
-        lam, b, X, phi, converged, stuck, iterations = (np.concatenate(v) for v in zip(*parts))
+        lam, b, X, phi, converged, stuck, iterations, handed = (np.concatenate(v) for v in zip(*parts))
 
         # A feasible point: each bone scaled to its exact length (the change is O(tol)).
         b_feasible = b * np.sqrt(L2 / np.einsum("fja,fja->fj", b, b))[..., None]
@@ -173,8 +173,9 @@ class DualNewton(Solver):
         # The hard case (see the module notes): complete the primal in the near-null space, polish, certify.
         # Converged frames that miss the certificate (ill-conditioned joints make the point scaled onto the
         # lengths lose accuracy) are polished from their point and certified the same way.
-        todo = np.flatnonzero((stuck | (converged & ~certified)) & determined)
+        todo = np.flatnonzero((stuck | handed | (converged & ~certified)) & determined)
         frames = None
+        settled = np.zeros(F, dtype=bool)
         if todo.size:
             sub = problem.subset(todo)
             frames = _hard_case.HardFrames(sub, bound[todo], gap_tol)
@@ -186,19 +187,21 @@ class DualNewton(Solver):
                 frames.offer_points(rows, b_feasible[todo[rows]], "dual")
             done = frames.certified(gap_tol)
             resolved[todo[done & near]] = True
+            settled[todo[done]] = True
 
         def current():
             """Certified frames of ``todo`` now."""
             return frames.certified(gap_tol) if frames is not None else np.zeros(0, dtype=bool)
 
-        left = hard & ~resolved
+        left = hard & ~settled
         if left.any():
             then = "finished with ipopt (status 'uncertified')" if fallback == "ipopt" else "no certificate"
             if stuck.any():
                 notices.append(Notice(f"newton: {{count}} frame(s) in the hard case that the completion does not "
                                       f"certify (frames {{frames}}): {then}", np.flatnonzero(stuck & left)))
             if (left & ~stuck).any():
-                notices.append(Notice(f"newton: {{count}} frame(s) at the iteration limit (frames {{frames}}): {then}",
+                notices.append(Notice(f"newton: {{count}} frame(s) not converged and not certified (frames {{frames}}): "
+                                      f"{then}",
                                       np.flatnonzero(left & ~stuck)))
             notices = [n for n in notices if len(n.frames)]
         if fallback == "ipopt" and left.any():
@@ -263,6 +266,11 @@ def _dual_value(red, frames, lam, b, X, L2):
     return f + np.einsum("fj,fj->f", lam, np.einsum("fja,fja->fj", b, b) - L2)
 
 
+#: Frames still unconverged after this many dual iterations (a tail of a few frames, near the boundary:
+#: 5 of 100 on the real recording) are finished by Newton-KKT polishing from their iterate and certified
+#: like the hard ones, rather than keeping the whole batch iterating.
+_HANDOFF = 10
+
 #: Frames per block: small enough that the per-iteration arrays stay in cache.
 _CHUNK = 1024
 
@@ -274,8 +282,9 @@ _FULL_STEP = np.ones(1)
 _HALVINGS = 2.0 ** -np.arange(1.0, 1.0 - np.log2(_MIN_STEP))
 
 
-def _maximise_dual(red, L2, tol, max_iterations, first=0):
-    """Damped Newton on the dual for frames ``first .. first + len(L2)`` of ``red``."""
+def _maximise_dual(red, L2, tol, max_iterations, first=0, handoff=None):
+    """Damped Newton on the dual for frames ``first .. first + len(L2)`` of ``red``; frames still running after
+    ``handoff`` iterations (if given and below ``max_iterations``) stop there, flagged ``handed``."""
     skel = red.skeleton
     F, nb = L2.shape
     lam = np.zeros((F, nb))
@@ -286,11 +295,14 @@ def _maximise_dual(red, L2, tol, max_iterations, first=0):
     converged = np.zeros(F, dtype=bool)
     stuck = np.zeros(F, dtype=bool)
     iterations = np.zeros(F, dtype=int)
+    handed = np.zeros(F, dtype=bool)
+    limit = max_iterations if handoff is None else min(handoff, max_iterations)
     k = np.arange(nb)
     for _ in range(max_iterations + 1):
         grad = np.einsum("fja,fja->fj", b, b) - L2                          # Eq. (11)
         converged |= np.max(np.abs(grad) / L2, axis=1) <= tol
-        active = np.flatnonzero(~converged & ~stuck & (iterations < max_iterations))
+        handed |= ~converged & ~stuck & (iterations >= limit) & (limit < max_iterations)
+        active = np.flatnonzero(~converged & ~stuck & ~handed & (iterations < max_iterations))
         if active.size == 0:
             break
         # Newton direction: 4 D_b^T (A + 2 Lambda)^-1 D_b delta = grad, with
@@ -331,4 +343,4 @@ def _maximise_dual(red, L2, tol, max_iterations, first=0):
             pending = pending[~hit]
         stuck[active[pending]] = True                                      # no step of 2^-6 or more: the boundary
         iterations[active] += 1
-    return lam, b, X, phi, converged, stuck & ~converged, iterations
+    return lam, b, X, phi, converged, stuck & ~converged, iterations, handed & ~converged
