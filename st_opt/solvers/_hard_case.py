@@ -202,16 +202,25 @@ def best_bound(red, frames, A, lam, L2, target=None):
 
 
 def _quartic_minimisers(p, v, L2):
-    r"""Real local minimisers z of :math:`\sum_j ((\|p_j + z v_j\|^2 - L_j)/L_j)^2` (one near-null direction)."""
-    a = (np.einsum("ja,ja->j", p, p) - L2) / L2
-    c = 2.0 * np.einsum("ja,ja->j", p, v) / L2
-    s = np.einsum("ja,ja->j", v, v) / L2
-    # sum (a + c z + s z^2)^2: coefficients of z^4 .. z^0
-    quartic = np.array([np.sum(s * s), 2 * np.sum(c * s), np.sum(c * c + 2 * a * s), 2 * np.sum(a * c), np.sum(a * a)])
-    roots = np.roots(np.polyder(quartic))
-    real = roots[np.abs(roots.imag) <= 1e-8 * np.maximum(1.0, np.abs(roots))].real
-    second = np.polyval(np.polyder(quartic, 2), real)
-    return real[second >= 0]
+    r"""Real local minimisers z of :math:`\sum_j ((\|p_j + z v_j\|^2 - L_j)/L_j)^2` (one near-null direction v),
+    for m frames at once: p, v (m, J-1, 3), L2 (m, J-1). The derivative is a cubic; its roots are the
+    eigenvalues of its companion matrix. Returns a list of m arrays."""
+    a = (np.einsum("mja,mja->mj", p, p) - L2) / L2
+    c = 2.0 * np.einsum("mja,mja->mj", p, v) / L2
+    s = np.einsum("mja,mja->mj", v, v) / L2
+    # sum (a + c z + s z^2)^2 = q4 z^4 + q3 z^3 + q2 z^2 + q1 z + q0
+    q4, q3 = np.sum(s * s, axis=1), 2 * np.sum(c * s, axis=1)
+    q2, q1 = np.sum(c * c + 2 * a * s, axis=1), 2 * np.sum(a * c, axis=1)
+    d = np.stack([3 * q3, 2 * q2, q1], axis=1) / (4 * q4)[:, None]       # monic cubic z^3 + d0 z^2 + d1 z + d2
+    comp = np.zeros((len(q4), 3, 3))
+    comp[:, 0, :] = -d
+    comp[:, 1, 0] = comp[:, 2, 1] = 1.0
+    roots = np.linalg.eigvals(comp)
+    out = []
+    for r, k4, k3, k2 in zip(roots, q4, q3, q2):
+        real = r[np.abs(r.imag) <= 1e-8 * np.maximum(1.0, np.abs(r))].real
+        out.append(real[12 * k4 * real ** 2 + 6 * k3 * real + 2 * k2 >= 0])       # second derivative >= 0
+    return out
 
 
 def _least_squares_z(p, V, L2, rng, steps=50):
@@ -324,12 +333,15 @@ def complete_frames(red, frames, lam, L2, A_all=None):
     coef = np.matmul(N_all.transpose(0, 2, 1), beta_all[..., None])                  # (m, k, 1)
     shifted = M_all + scale[:, None, None] * np.matmul(N_all, N_all.transpose(0, 2, 1))
     P_all = np.linalg.solve(shifted, beta_all[..., None] - np.matmul(N_all, coef))[..., 0]
+    one = np.flatnonzero(dims == 1)
+    quartic = dict(zip(one, _quartic_minimisers(P_all[one].reshape(-1, nb, 3), V_all[one][:, :, 0].reshape(-1, nb, 3),
+                                                L2[one]))) if one.size else {}
     for i in range(len(frames)):
         k = int(dims[i])
         N = V_all[i][:, :k]
         p = P_all[i].reshape(nb, 3)
         if k == 1:
-            zs = [np.array([z]) for z in _quartic_minimisers(p, N[:, 0].reshape(nb, 3), L2[i])]
+            zs = [np.array([z]) for z in quartic[i]]
         else:
             zs = _least_squares_z(p, N, L2[i], rng)
         starts.extend((i, p + (N @ z).reshape(nb, 3)) for z in zs)

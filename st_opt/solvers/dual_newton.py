@@ -278,8 +278,10 @@ _CHUNK = 1024
 #: boundary of the positive-definite set: the frame goes to the hard-case completion. (It was 2^-30,
 #: with 1e-3 for crawling; the completion resolves such frames, so they need not be followed further.)
 _MIN_STEP = 2.0 ** -6
-_FULL_STEP = np.ones(1)
+#: The steps tried, in groups factorised together: the full step, then 1/2 and 1/4 (most damped steps),
+#: then the rest down to _MIN_STEP.
 _HALVINGS = 2.0 ** -np.arange(1.0, 1.0 - np.log2(_MIN_STEP))
+_STEP_GROUPS = (np.ones(1), _HALVINGS[:2], _HALVINGS[2:])
 
 
 def _maximise_dual(red, L2, tol, max_iterations, first=0, handoff=None):
@@ -318,10 +320,10 @@ def _maximise_dual(red, L2, tol, max_iterations, first=0, handoff=None):
             except np.linalg.LinAlgError:
                 delta = np.stack([np.linalg.lstsq(n, g, rcond=None)[0] for n, g in zip(N, grad[active])])
         # Backtracking: keep A + 2 Lambda positive definite and phi from decreasing. The full step first;
-        # where it fails, every halving down to _MIN_STEP at once (one factorisation of the stacked
+        # where it fails, the halvings down to _MIN_STEP in two groups (each one factorisation of the stacked
         # trials), taking the largest that succeeds: the same choice as halving one at a time.
         pending = np.arange(active.size)
-        for steps in (_FULL_STEP, _HALVINGS):
+        for steps in _STEP_GROUPS:
             if not pending.size:
                 break
             frames = active[pending]
