@@ -30,37 +30,46 @@ Newton's iterates can be pinned against the boundary of the positive-definite se
 :math:`M(\lambda) = A + 2\Lambda` nearly singular, without reaching a feasible
 :math:`b(\lambda)`: either the dual optimum itself lies on the boundary (the relaxation
 may then have a gap), or the damped path ran into the boundary on its way to an interior
-optimum. Those frames (``stuck``: a backtracked step below :math:`2^{-10}`, or steps
-below 1e-3 along the boundary) are completed as in the trust-region subproblem's hard
-case (Moré and Sorensen 1983), with one multiplier per bone
-(:mod:`st_opt.solvers._hard_case`):
+optimum. (On the bundled real recording it is mostly the second: at the 27 frames the
+completion certifies, the smallest eigenvalue of :math:`A + 2\hat\Lambda` is 1e-4..2e-3 of
+the largest.) Those frames (``stuck``: no acceptable step of :math:`2^{-6}` or more) are
+completed as in the trust-region subproblem's hard case (Moré and Sorensen 1983), with
+one multiplier per bone (:mod:`st_opt.solvers._hard_case`):
 
-1. the dense eigendecomposition :math:`M(\lambda) = V \mathrm{diag}(\mu) V^T` at the
-   last iterate; the near-null space N holds the eigenvectors with
-   :math:`\mu_i < 10^{-5} \mu_{\max}` (one, generically, at most three);
+1. the near-null space N of :math:`M(\lambda)` at the last iterate: its smallest
+   eigenpairs by subspace iteration with :math:`M^{-1}` (the tree factorisation; the
+   iterate is strictly positive definite), the eigenvectors with eigenvalues below 1e-5
+   of M's largest diagonal entry (one, generically; at most three);
 2. the completion :math:`b = M^+ \beta + N z`, with z minimising
    :math:`\sum_j ((\|b_j\|^2 - L_j)/L_j)^2` (for one direction the exact local minima
    of a quartic, else Levenberg-Marquardt from five starts);
 3. polishing by Newton's method on the KKT system of Eq. (8)-(9),
-   :math:`(A + 2\Lambda) b = \beta`, :math:`\|b_j\|^2 = L_j`, from :math:`(b, \lambda)`;
+   :math:`(A + 2\Lambda) b = \beta`, :math:`\|b_j\|^2 = L_j`, from :math:`(b, \lambda)`
+   (dense, :math:`4(J-1)` unknowns);
 4. the certificate: the point scaled to the exact lengths (feasible), its least-squares
    multipliers :math:`\hat\lambda` from stationarity, and the bound
-   :math:`\max_t \varphi(\hat\lambda + t\mathbf 1)` over the shifts t for which
-   :math:`M(\hat\lambda + t\mathbf 1)` is positive definite (t = 0 where it already
-   is; otherwise the shift that makes it semidefinite, from its eigenvalues, plus
-   1e-16..1e-7 of its largest diagonal entry). The frame is certified (``OPTIMAL``,
-   ``extras["hard_case_resolved"]``) when the point's objective exceeds that bound by
-   at most ``gap_tol`` :math:`\max(|f|, f_0)`.
+   :math:`\max_t \varphi(\hat\lambda + t\,m\mathbf 1)` over t = 0 and the shifts
+   ``_hard_case.SHIFTS`` (1e-16..1e-6; m is M's largest diagonal entry) for which
+   :math:`M(\hat\lambda + t\,m\mathbf 1)` is positive definite. (In the exact hard case
+   :math:`M(\hat\lambda)` is singular to rounding and only a shift gives a finite,
+   tight value.) The frame is certified (``OPTIMAL``, ``extras["hard_case_resolved"]``)
+   when the point's objective exceeds that bound by at most ``gap_tol``
+   :math:`\max(|f|, f_0)`.
 
-Frames the completion does not certify, and frames at the iteration limit, go on to
-IPOPT (``fallback="ipopt"``) from the ST solution; IPOPT's point, as it is and polished
-as in step 3, is certified the same way where it can be (``certified_by="ipopt"``), and
-is otherwise ``UNCERTIFIED``: a KKT point without a global certificate. With
-``certifier="sdp"`` the frames still uncertified are then given to ``sdp`` (through the
-registry, on those frames only): its point is considered like IPOPT's, with its
-multipliers as one more candidate, and its own float64 bound (see :mod:`st_opt.solvers.sdp`)
-is taken where larger. It costs seconds per frame (measured 9 s per frame on the real
-recording on a busy 2-core machine), hence the default ``"none"``.
+Frames whose dual iterations converge but miss the certificate (an ill-conditioned joint
+makes the point scaled onto the lengths lose accuracy), and the few still iterating after
+10 iterations (``_HANDOFF``; 5 of 100 on the real recording), are polished from their
+iterate (step 3) and certified in the same way (step 4).
+
+Frames that stay uncertified, and frames at the iteration limit, go on to IPOPT
+(``fallback="ipopt"``) from the ST solution; IPOPT's point, polished as in step 3, is
+certified the same way where it can be (``certified_by="ipopt"``), and is otherwise
+``UNCERTIFIED``: a KKT point without a global certificate. With ``certifier="sdp"`` the
+frames still uncertified are then given to ``sdp`` (through the registry, on those frames
+only): its point is considered like IPOPT's, its multipliers as one more candidate, and
+its own float64 bound (see :mod:`st_opt.solvers.sdp`) is taken where larger. It costs
+seconds per frame (measured 9 s per frame on the real recording on a busy 2-core
+machine), hence the default ``"none"``.
 
 What is proven, and what is not
 -------------------------------
@@ -71,7 +80,10 @@ What is proven, and what is not
   ``certifier="sdp"``, sdp's own recomputed bound. Each value is evaluated as
   :math:`l(\tilde X, \lambda) - \rho^T M^{-1} \rho` (exact for any :math:`\tilde X`,
   :math:`\rho` the residual of the factorised solve) and lowered by a first-order bound
-  on its rounding (``_hard_case.rounding_margin``, about 1e-13 of the objective here).
+  on its rounding (``_hard_case.rounding_margin``, about 1e-14 of the objective on the
+  real recording), so that the bound stays below the objective of the certified point
+  (before that margin, 24 of 100 real frames had a bound above their objective, by up to
+  4e-15 relative).
 * A feasible b that minimises the Lagrangian at multipliers with
   :math:`M(\lambda) \succeq 0` is a global minimiser (:math:`f(b) = l(b, \lambda) =
   \varphi(\lambda)`); the certificate tests this numerically, within ``gap_tol``:
