@@ -467,7 +467,7 @@ def test_regress_passes_against_a_fresh_baseline_and_fails_against_a_claim(tmp_p
     # claim more accuracy than st achieves: its distance to the certified optimum 0 mm
     runs = {(r["method"], r["case"]): r for r in data["runs"]}
     runs[("st", "certified-round-c4-s2")]["distance_mm"] = 0.0
-    runs[("newton", "hard-half-c3-s20")]["certified_share"] = 1.0
+    runs[("ipopt", "hard-half-c3-s20")]["certified_share"] = 1.0     # ipopt certifies nothing (newton now does)
     path.write_text(json.dumps(data))
     assert main(["regress", "--baseline", str(path)]) == 1
     out = capsys.readouterr().out
@@ -475,7 +475,7 @@ def test_regress_passes_against_a_fresh_baseline_and_fails_against_a_claim(tmp_p
     lines = out.splitlines()
     assert lines[1].split() == ["method", "case", "measure", "baseline", "now", "allowed"]
     assert any(line.split()[:4] == ["st", "certified-round-c4-s2", "distance_mm", "0.000e+00"] for line in lines)
-    assert any(line.split()[:4] == ["newton", "hard-half-c3-s20", "certified_share", "1.000e+00"] for line in lines)
+    assert any(line.split()[:4] == ["ipopt", "hard-half-c3-s20", "certified_share", "1.000e+00"] for line in lines)
 
 
 def test_regress_bad_arguments_are_one_line_exit_2(tmp_path, capsys):
