@@ -20,8 +20,9 @@ from ..formulations.reduced import TreeFactorization
 __all__ = ["HardFrames", "dense_hessians", "dual_bound", "rounding_margin", "complete_frames", "kkt_multipliers"]
 
 #: Relative size (to the largest diagonal entry of M, within a factor 3(J-1) of its largest eigenvalue)
-#: below which an eigenvalue of M at the stuck dual iterate spans the near-null space N. On the real recording the smallest eigenvalue is 1e-13..2e-9
-#: of the largest and the next one 2e-6..6e-3 (measured at the stuck iterates), so 1e-5 separates them.
+#: below which an eigenvalue of M at the stuck dual iterate spans the near-null space N. On the real
+#: recording the smallest eigenvalue is 1e-13..2e-9 of the largest and the next one 2e-6..6e-3
+#: (measured at the stuck iterates), so 1e-5 separates them.
 NULL_SPACE_TOL = 1e-5
 #: At most this many near-null directions are completed (the hard case generically has one).
 MAX_NULL_DIM = 3
@@ -78,13 +79,29 @@ def dense_hessians(red, frames) -> np.ndarray:
     return 0.5 * (A + A.transpose(0, 2, 1))
 
 
+def _primal(red, fac, frames):
+    """b(lambda) and X(lambda) for a factorisation over ``frames``: :math:`M X = H \\hat X`."""
+    rhs = np.matmul(red.H[frames], red.joint_minimisers[frames][..., None])
+    X = fac.solve(rhs)[..., 0]
+    return red.skeleton.bone_vectors(X), X
+
+
+def _dual_value(red, frames, lam, b, X, L2):
+    """:math:`\\varphi(\\lambda) = f(b(\\lambda)) + \\sum_j \\lambda_j (\\|b_j\\|^2 - L_j)`."""
+    e = X - red.joint_minimisers[frames]
+    He = np.matmul(red.H[frames], e[..., None])[..., 0]
+    f = red.minimum[frames] + np.einsum("fja,fja->f", e, He)
+    return f + np.einsum("fj,fj->f", lam, np.einsum("fja,fja->fj", b, b) - L2)
+
+
 def _joint_residual(red, frames, lam, X):
     r""":math:`\rho = M_J X - H \hat X` in joint coordinates (M_J of ``TreeFactorization``), shape (n, J, 3)."""
     skel = red.skeleton
-    rho = np.matmul(red.H[frames], (X - red.joint_minimisers[frames])[..., None])[..., 0]
+    rho = np.ascontiguousarray(np.matmul(red.H[frames], (X - red.joint_minimisers[frames])[..., None])[..., 0])
     lb = lam[..., None] * skel.bone_vectors(X)                   # lambda_j b_j
     rho[:, skel.bones] += lb
-    np.add.at(rho, (slice(None), skel.bone_parents), -lb)
+    for k, p in enumerate(skel.bone_parents):                    # in bone order: the same sums for any batch
+        rho[:, p] -= lb[:, k]
     return rho
 
 
@@ -115,7 +132,6 @@ def dual_bound(red, frames, lam, L2):
         the first term, so that rounding cannot lift the value above the true :math:`\varphi(\lambda)`
         (up to those second-order terms).
     """
-    from .dual_newton import _dual_value, _primal
     frames = np.asarray(frames, dtype=np.intp)
     fac = TreeFactorization(red, lam, frames)
     pd = fac.positive_definite()
@@ -250,6 +266,13 @@ def _least_squares_z(p, V, L2, rng, steps=50):
     return out
 
 
+def _solve_or_lstsq(K, r):
+    try:
+        return np.linalg.solve(K, r)
+    except np.linalg.LinAlgError:
+        return np.linalg.lstsq(K, r, rcond=None)[0]
+
+
 def polish(A, b0, L2, b, lam):
     r"""Newton's method on the KKT system of Eq. (8)-(9), :math:`A(b-b_0) + 2\Lambda b = 0`,
     :math:`\|b_j\|^2 = L_j`, from (b, lam), batched: A (m, n, n), b0 and b (m, J-1, 3), L2 and lam (m, J-1).
@@ -280,12 +303,12 @@ def polish(A, b0, L2, b, lam):
         K[:, rows, n + cols] = 2.0 * bf
         K[:, n + cols, rows] = 2.0 * bf
         Da = D[a]
+        rhs = -np.concatenate([g, h], axis=1)
         with np.errstate(all="ignore"):
             try:
-                step = Da * np.linalg.solve(K * Da[:, None, :], -np.concatenate([g, h], axis=1)[..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                step = np.stack([Da[i] * np.linalg.lstsq(K[i] * Da[i], -np.concatenate([g[i], h[i]]), rcond=None)[0]
-                                 for i in range(a.size)])
+                step = Da * np.linalg.solve(K * Da[:, None, :], rhs[..., None])[..., 0]
+            except np.linalg.LinAlgError:            # row by row, so that no row depends on the others
+                step = np.stack([Da[i] * _solve_or_lstsq(K[i] * Da[i], rhs[i]) for i in range(a.size)])
         bad = ~np.all(np.isfinite(step), axis=1)
         ok[a[bad]] = active[a[bad]] = False
         good = a[~bad]
@@ -316,7 +339,6 @@ def complete_frames(red, frames, lam, L2, A_all=None):
     """
     frames = np.asarray(frames, dtype=np.intp)
     A_all = dense_hessians(red, frames) if A_all is None else A_all
-    rng = np.random.default_rng(0)
     out = [[] for _ in frames]
     starts = []
     nb = L2.shape[1]
@@ -343,7 +365,7 @@ def complete_frames(red, frames, lam, L2, A_all=None):
         if k == 1:
             zs = [np.array([z]) for z in quartic[i]]
         else:
-            zs = _least_squares_z(p, N, L2[i], rng)
+            zs = _least_squares_z(p, N, L2[i], np.random.default_rng(0))    # the same starts for every frame
         starts.extend((i, p + (N @ z).reshape(nb, 3)) for z in zs)
     if starts:
         who = np.array([i for i, _ in starts])

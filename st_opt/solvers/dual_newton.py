@@ -112,6 +112,7 @@ from ..formulations.reduced import TreeFactorization
 from .._warnings import Notice
 from ..result import SolverOutput, Status
 from . import _hard_case
+from ._hard_case import _dual_value, _primal
 from .base import Solver, get_solver, register
 
 __all__ = ["DualNewton"]
@@ -261,21 +262,6 @@ class DualNewton(Solver):
         return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=lam,
                             lower_bound=lower, certified=certified, extras=extras, message=message,
                             notices=notices)
-
-
-def _primal(red, fac, frames):
-    """b(lambda) and X(lambda) for a factorisation over ``frames``: :math:`M X = H \\hat X`."""
-    rhs = np.matmul(red.H[frames], red.joint_minimisers[frames][..., None])
-    X = fac.solve(rhs)[..., 0]
-    return red.skeleton.bone_vectors(X), X
-
-
-def _dual_value(red, frames, lam, b, X, L2):
-    """:math:`\\varphi(\\lambda) = f(b(\\lambda)) + \\sum_j \\lambda_j (\\|b_j\\|^2 - L_j)`."""
-    e = X - red.joint_minimisers[frames]
-    He = np.matmul(red.H[frames], e[..., None])[..., 0]
-    f = red.minimum[frames] + np.einsum("fja,fja->f", e, He)
-    return f + np.einsum("fj,fj->f", lam, np.einsum("fja,fja->fj", b, b) - L2)
 
 
 #: Frames still unconverged after this many dual iterations (a tail of a few frames, near the boundary:
