@@ -112,7 +112,8 @@ def real(repeats, with_sdp=False):
         t = timed(lambda: st_opt.solve(rec.problem(lengths), "newton", certifier="sdp"))
         r2 = st_opt.solve(rec.problem(lengths), "newton", certifier="sdp")
         g2 = (r2.objective - r2.lower_bound) / np.abs(r2.objective)
-        print(f"newton, certifier='sdp'    {t * 1e3:9.1f} ms (once)   ratio to st: {t / med(times['st']):7.1f}x; certified "
+        print(f"newton, certifier='sdp'    {t * 1e3:9.1f} ms (once)   ratio to st: {t / med(times['st']):7.1f}x; "
+              f"certified "
               f"{r2.certified.mean():.0%}, uncertified gaps {np.nanmin(g2[~r2.certified]):.1e}.."
               f"{np.nanmax(g2[~r2.certified]):.1e}")
 

@@ -295,7 +295,8 @@ def polish(A, b0, L2, b, lam):
         if not a.size:
             break
         bf = b[a].reshape(a.size, n)
-        g = np.matmul(A[a], (bf - b0[a].reshape(a.size, n))[..., None])[..., 0] + 2.0 * np.repeat(lam[a], 3, axis=1) * bf
+        g = np.matmul(A[a], (bf - b0[a].reshape(a.size, n))[..., None])[..., 0]
+        g += 2.0 * np.repeat(lam[a], 3, axis=1) * bf
         h = np.einsum("fja,fja->fj", b[a], b[a]) - L2[a]
         K = np.zeros((a.size, n + nb, n + nb))
         K[:, :n, :n] = A[a]

@@ -68,8 +68,9 @@ certified the same way where it can be (``certified_by="ipopt"``), and is otherw
 frames still uncertified are then given to ``sdp`` (through the registry, on those frames
 only): its point is considered like IPOPT's, its multipliers as one more candidate, and
 its own float64 bound (see :mod:`st_opt.solvers.sdp`) is taken where larger. It costs
-seconds per frame (measured 9 s per frame on the real recording on a busy 2-core
-machine), hence the default ``"none"``.
+seconds per frame (on the real recording: 43 s for its 9 uncertified frames, 1360 times
+``st``, ``python benchmarks/bench_exact.py --real --sdp``, 2-core AMD EPYC VM), hence
+the default ``"none"``; it lowers their gaps from 2e-4..3e-2 to 7e-6..1e-3.
 
 What is proven, and what is not
 -------------------------------
@@ -213,9 +214,8 @@ class DualNewton(Solver):
                 notices.append(Notice(f"newton: {{count}} frame(s) in the hard case that the completion does not "
                                       f"certify (frames {{frames}}): {then}", np.flatnonzero(stuck & left)))
             if (left & ~stuck).any():
-                notices.append(Notice(f"newton: {{count}} frame(s) not converged and not certified (frames {{frames}}): "
-                                      f"{then}",
-                                      np.flatnonzero(left & ~stuck)))
+                notices.append(Notice(f"newton: {{count}} frame(s) not converged and not certified "
+                                      f"(frames {{frames}}): {then}", np.flatnonzero(left & ~stuck)))
             notices = [n for n in notices if len(n.frames)]
         if fallback == "ipopt" and left.any():
             idx = np.flatnonzero(left)
