@@ -381,14 +381,20 @@ def test_every_generated_case_is_reproduced_by_the_solver_that_produced_it(refer
 
 def test_the_generated_answers_are_confirmed_by_independent_solvers():
     """Certified: ipopt reaches them (1e-4 mm, 1e-8), every frame certified, the SDP bound below and within 1e-6.
-    Hard: no certificate, a real gap. Constrained: sqp reaches ipopt's optima."""
+    Hard: certified by the completion, or not tight and a real gap. Constrained: sqp reaches ipopt's optima."""
     for case in reference_cases("certified"):
         assert np.all(case.certified)
         gap = (case.objective - case.lower_bound) / np.abs(case.objective)
         assert np.all(gap >= -1e-12) and np.all(gap <= 1e-6), case.name
         assert_agree(case.solve("ipopt"), case, atol=1e-4, objective_rtol=1e-8)
     for case in reference_cases("hard"):
-        assert not np.any(case.certified) and np.all(case.lower_bound < case.objective)
+        cert, tight = np.asarray(case.certified), np.asarray(case.extras["relaxation_tight"])
+        gap = (case.objective - case.lower_bound) / np.abs(case.objective)
+        # certified (by newton's hard-case completion): the bound meets the objective within newton's gap_tol;
+        # the others are genuinely not tight (sdp agrees) and keep a real gap
+        assert np.all(np.asarray(case.extras["hard_case_resolved"])[cert]) and np.all(np.abs(gap[cert]) <= 1e-9)
+        assert not np.any(tight[~cert]) and np.all(gap[~cert] > 1e-6), case.name
+    assert sum(int(np.sum(~np.asarray(c.certified))) for c in reference_cases("hard")) >= 2
     for case in reference_cases("constrained"):
         assert case.method == "ipopt"
         assert_agree(case.solve("sqp"), case, atol=1e-4, objective_rtol=1e-8)

@@ -10,10 +10,12 @@ a frame that fails its confirmation is left out (and counted in the printout), n
   its gap_tol of 1e-9) AND whose SDP (Shor) lower bound, from ``sdp`` with Clarabel, is within 1e-6 of
   the objective (sdp's own gap_tol); the case's ``lower_bound`` is that SDP bound. ipopt must agree to
   1e-4 mm.
-- ``hard-*``: frames of a noisy 4-camera scene where newton's dual is in the hard case (no certificate;
-  newton finishes them with its ipopt fallback, status 'uncertified'). Kept: frames where a multistart
-  ipopt (the st start and 6 starts perturbed by 150 mm) finds no feasible point better by more than 1e-9
-  relative. ``lower_bound``: newton's dual bound (a valid bound, with a gap).
+- ``hard-*``: frames of noisy scenes where newton's damped dual path runs into the boundary of the
+  positive-definite set (the hard case): newton resolves them by its near-null-space completion
+  (certified where a completion meets the dual bound, ``extras["hard_case_resolved"]``) or finishes them
+  with ipopt (status 'uncertified'). Kept: frames where a multistart ipopt (the st start and 6 starts
+  perturbed by 150 mm) finds no feasible point better by more than 1e-9 relative. ``certified``:
+  newton's; ``lower_bound``: the larger of newton's bound and the sdp (Shor, Clarabel) bound.
 - ``constrained-*``: a knee joint limit (bone lengths fixed; the limit 5 degrees inside the unconstrained
   optimum's angle, so it binds), symmetry with free lengths, and lengths shared over a rigid sequence;
   optima by ``ipopt``, confirmed by ``sqp`` to 1e-4 mm and 1e-8 in the objective.
@@ -22,7 +24,7 @@ Each case stores its inputs (projections, keypoints, bone lengths when fixed; th
 JSON description), the answer (joints, mm), its objective (Eq. 4), ``certified``, ``lower_bound``, the
 tolerance it holds to, and the measured agreements in ``extras``. Units: mm and pixels.
 
-Cost: dominated by the SDP solves (~2.5-6 s per frame with Clarabel on a 2-core machine); the script
+Cost: dominated by the multistart ipopt solves and the SDP solves; the script
 prints its wall-clock time at the end (measured: see st_opt/data/reference/README.txt).
 """
 
@@ -129,28 +131,36 @@ def hard_family(cases, arrays, log):
         scene = st_opt.synthetic.scene(c, layout, sigma, 200, seed=seed)
         problem = scene.problem()
         nw = st_opt.solve(problem, "newton")
-        hard = np.flatnonzero(~nw.certified & nw.frame_ok)
+        hard = np.flatnonzero((~nw.certified | nw.extras["hard_case_resolved"]) & nw.frame_ok)
         best = multistart_best(problem.subset(hard), starts=7)
         confirmed = nw.objective[hard] <= best * (1 + 1e-9)
-        chosen = hard[confirmed][:FRAMES]
-        log(f"hard cases {layout} c={c} sigma={sigma}: {len(hard)} uncertified of {problem.n_frames}, multistart "
+        kept = hard[confirmed]
+        # both kinds, the genuinely non-tight (uncertified) first, then frames the completion certified
+        chosen = np.sort(np.concatenate([kept[~nw.certified[kept]], kept[nw.certified[kept]]])[:FRAMES])
+        log(f"hard cases {layout} c={c} sigma={sigma}: {len(hard)} of {problem.n_frames} (resolved "
+            f"{int(nw.extras['hard_case_resolved'][hard].sum())}, uncertified {int((~nw.certified[hard]).sum())}), multistart "
             f"confirmed {int(confirmed.sum())}, kept {len(chosen)}")
         if len(chosen) < FRAMES:
             raise SystemExit("too few confirmed hard frames")
         final = problem.subset(chosen)
         res = st_opt.solve(final, "newton")
         d = distance(res.joints, nw.joints[chosen])
-        if d > LOCAL_TOL["atol"] or not np.all(res.status == st_opt.Status.UNCERTIFIED):
+        if d > LOCAL_TOL["atol"] or not np.array_equal(res.certified, nw.certified[chosen]):
             raise SystemExit(f"newton on the kept hard frames differs from the whole scene's ({d} mm, {res.status})")
-        gap = (res.objective - res.lower_bound) / np.abs(res.objective)
+        relax = st_opt.solve(final, "sdp")
+        bound = np.fmax(res.lower_bound, relax.lower_bound)
+        gap = (res.objective - bound) / np.abs(res.objective)
         scene_call = f"st_opt.synthetic.scene({c}, {layout!r}, {sigma:g}, 200, seed={seed})"
         extras = {"scene": scene_call, "scene_frames": [int(f) for f in chosen], "multistart_starts": 7,
-                  "relative_duality_gap": [float(g) for g in gap], "subset_max_distance_mm": d}
+                  "relative_duality_gap": [float(g) for g in gap], "subset_max_distance_mm": d,
+                  "hard_case_resolved": [bool(v) for v in res.extras["hard_case_resolved"]],
+                  "relaxation_tight": [bool(v) for v in relax.extras["tight"]]}
         store(cases, arrays, f"hard-{layout}-c{c}-s{sigma:g}", "hard",
-              f"{FRAMES} frames of {scene_call} where the Lagrangian dual is in the hard case: no certificate, "
-              f"newton finishes them with ipopt", final, res,
-              "newton -> its ipopt fallback (status 'uncertified'); a multistart ipopt (7 starts) finds no better "
-              "feasible point; lower_bound: newton's dual bound", LOCAL_TOL, extras)
+              f"{FRAMES} frames of {scene_call} where newton's dual path meets the hard case: resolved by its "
+              f"near-null-space completion (certified) or finished by ipopt (uncertified)", final, res,
+              "newton (its hard-case completion, or its ipopt fallback: status 'uncertified'); a multistart ipopt "
+              "(7 starts) finds no better feasible point; lower_bound: the larger of newton's and the sdp bound",
+              LOCAL_TOL, extras, lower_bound=bound)
 
 
 def _confirmed_by_sqp(name, problem, ip, log, shared=False):

@@ -13,9 +13,11 @@ Four families (``ReferenceCase.family``), all in millimetres and pixels:
     certified globally optimal by its dual bound, and confirmed by the independent ``sdp`` (Shor)
     bound. ``lower_bound`` is the SDP bound.
 ``hard``
-    Frames where the Lagrangian dual is in the hard case (no certificate; ``newton`` finishes
-    them with its ipopt fallback): ``certified`` is False, ``lower_bound`` newton's dual bound;
-    a multistart ipopt found no better feasible point.
+    Frames where ``newton``'s damped dual path runs into the boundary of the positive-definite set
+    (the hard case): newton resolves them by its near-null-space completion (``certified`` True
+    where a completion meets the dual bound) or finishes them with its ipopt fallback
+    (``certified`` False); ``lower_bound`` is the larger of newton's bound and the sdp bound; a
+    multistart ipopt found no better feasible point.
 ``constrained``
     A knee joint limit (bone lengths fixed), symmetry with free lengths, lengths shared over a
     sequence: optima by ``ipopt``, confirmed by ``sqp``.
