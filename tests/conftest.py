@@ -56,6 +56,29 @@ _SKIP_REASON = f"optional cross-check on the development data: set {SHARED_ENV}=
 needs_shared = pytest.mark.shared
 
 
+#: A 5-joint chain (the small skeleton of the relaxation tests).
+CHAIN = st_opt.Skeleton([-1, 0, 1, 2, 3], name="chain5")
+
+
+def hard_chain_problem(trial):
+    """Trial ``trial`` of a fixed random sequence of 2-camera chains with 20-200 px noise.
+
+    Trials 123 and 184 are instances where the relaxation is not tight (found by a search over the
+    first 200 trials: 3 of them are not tight).
+    """
+    rng = np.random.default_rng(0)
+    P = st_opt.synthetic.camera_ring(2, "half")
+    for _ in range(trial + 1):
+        L = rng.uniform(150, 400, size=4)
+        dirs = rng.normal(size=(4, 3))
+        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+        X = np.concatenate([np.zeros((1, 3)), np.cumsum(L[:, None] * dirs, axis=0)])
+        X -= X.mean(axis=0)
+        sigma = rng.choice([20, 80, 200])
+        x = st_opt.synthetic.project(P, X) + rng.normal(scale=sigma, size=(2, 5, 2))
+    return st_opt.Problem(CHAIN, P, x[None], bone_lengths=L[None])
+
+
 def pytest_collection_modifyitems(config, items):
     if not os.environ.get(SHARED_ENV):
         for item in items:

@@ -25,6 +25,7 @@ from st_opt import bone_lengths
 from st_opt.diagnostics import objective_floor
 from st_opt.result import Status
 from st_opt.solvers.ipopt import compiled_nlp
+from st_opt.testing.cases import _onto_the_lengths       # every bone rescaled to its exact length, root first
 
 from conftest import BALANCING, QCA, STATIC
 
@@ -42,17 +43,6 @@ def real():
         warnings.simplefilter("ignore")
         res = st_opt.solve(problem, "newton")
     return problem, res
-
-
-def _onto_the_lengths(problem, joints):
-    """Every bone rescaled to its exact length, root first: an exactly feasible point."""
-    skel, L = problem.skeleton, problem.bone_lengths
-    X = np.array(joints, dtype=float)
-    for j in skel.order[1:]:
-        k, p = skel.bone_index(j), skel.parents[j]
-        b = X[:, j] - X[:, p]
-        X[:, j] = X[:, p] + b * (L[:, k] / np.linalg.norm(b, axis=-1))[:, None]
-    return X
 
 
 @pytest.fixture(scope="module")

@@ -15,27 +15,11 @@ import st_opt.testing
 from st_opt.cli._common import certificate_line
 from st_opt.experiments.certificates import certificate_measures, certificate_row
 
-CHAIN = st_opt.Skeleton([-1, 0, 1, 2, 3], name="chain5")
+from conftest import hard_chain_problem
 
 #: A bound is at most the best objective up to the rounding of evaluating Eq. (4) (measured below
 #: 3e-13 relative, see st_opt/solvers/sdp.py) and ipopt's feasibility tolerance (1e-9 relative).
 BOUND_RTOL = 1e-8
-
-
-def hard_chain_problem(trial):
-    """Trial ``trial`` of the fixed random sequence of tests/test_sdp.py: 2-camera 5-joint chains with
-    20-200 px noise; trial 123 has a relaxation that is not tight (rank ratio > 1e-3 there)."""
-    rng = np.random.default_rng(0)
-    P = st_opt.synthetic.camera_ring(2, "half")
-    for _ in range(trial + 1):
-        L = rng.uniform(150, 400, size=4)
-        dirs = rng.normal(size=(4, 3))
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        X = np.concatenate([np.zeros((1, 3)), np.cumsum(L[:, None] * dirs, axis=0)])
-        X -= X.mean(axis=0)
-        sigma = rng.choice([20, 80, 200])
-        x = st_opt.synthetic.project(P, X) + rng.normal(scale=sigma, size=(2, 5, 2))
-    return st_opt.Problem(CHAIN, P, x[None], bone_lengths=L[None])
 
 
 def best_ipopt_objective(problem, n_random=6, seed=0):

@@ -38,7 +38,7 @@ from scipy.optimize import minimize
 import st_opt
 from st_opt import Status
 from st_opt.solvers import sdp as sdp_module
-from conftest import official_cases
+from conftest import CHAIN, hard_chain_problem, official_cases
 
 BOUND_RTOL = 1e-11
 JOINT_TOL_MM = 1e-2
@@ -51,7 +51,6 @@ PARENTS, NAMES, CASES = official_cases()
 #: A handful of official cases with noise and at least 3 cameras (the SDP costs seconds per frame).
 _SETTINGS = ("c=4 half sigma=2.0", "c=3 round sigma=6.0", "c=6 round sigma=20.0", "c=8 round sigma=10.0")
 OFFICIAL_SDP = [next(c for c in CASES if str(c["setting"]) == name) for name in _SETTINGS]
-CHAIN = st_opt.Skeleton([-1, 0, 1, 2, 3], name="chain5")
 
 
 # -- independent feasible points ------------------------------------------------------------------
@@ -121,25 +120,6 @@ def chain_problem(seed, n_cameras=3, sigma=5.0):
     P = st_opt.synthetic.camera_ring(n_cameras, "half")
     x = st_opt.synthetic.project(P, X) + sigma * rng.standard_normal((n_cameras, 5, 2))
     return st_opt.Problem(CHAIN, P, x[None], bone_lengths=L[None]), X
-
-
-def hard_chain_problem(trial):
-    """Trial ``trial`` of a fixed random sequence of 2-camera chains with 20-200 px noise.
-
-    Trials 123 and 184 are instances where the relaxation is not tight (found by a search over the
-    first 200 trials: 3 of them are not tight).
-    """
-    rng = np.random.default_rng(0)
-    P = st_opt.synthetic.camera_ring(2, "half")
-    for _ in range(trial + 1):
-        L = rng.uniform(150, 400, size=4)
-        dirs = rng.normal(size=(4, 3))
-        dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
-        X = np.concatenate([np.zeros((1, 3)), np.cumsum(L[:, None] * dirs, axis=0)])
-        X -= X.mean(axis=0)
-        sigma = rng.choice([20, 80, 200])
-        x = st_opt.synthetic.project(P, X) + rng.normal(scale=sigma, size=(2, 5, 2))
-    return st_opt.Problem(CHAIN, P, x[None], bone_lengths=L[None])
 
 
 # -- official vectors --------------------------------------------------------------------------------

@@ -67,10 +67,11 @@ certified the same way where it can be (``certified_by="ipopt"``), and is otherw
 ``UNCERTIFIED``: a KKT point without a global certificate. With ``certifier="sdp"`` the
 frames still uncertified are then given to ``sdp`` (through the registry, on those frames
 only): its point is considered like IPOPT's, its multipliers as one more candidate, and
-its own float64 bound (see :mod:`st_opt.solvers.sdp`) is taken where larger. It costs
-seconds per frame (on the real recording: 43 s for its 9 uncertified frames, 1360 times
-``st``, ``python benchmarks/bench_exact.py --real --sdp``, 2-core AMD EPYC VM), hence
-the default ``"none"``; it lowers their gaps from 2e-4..3e-2 to 7e-6..1e-3.
+its own float64 bound (see :mod:`st_opt.solvers.sdp`) is taken where larger. On the real
+recording it adds about 0.7 s for its 9 uncertified frames (the whole call 0.9 s, 17 times
+``st``, against 3.5 times without it; ``python benchmarks/bench_exact.py --real --sdp``,
+2-core AMD EPYC VM), hence the default ``"none"``; it lowers their gaps from 2e-4..3e-2 to
+7e-6..1e-3.
 
 What is proven, and what is not
 -------------------------------

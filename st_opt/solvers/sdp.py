@@ -494,6 +494,26 @@ def _dual_function(red, lam: np.ndarray, L: np.ndarray) -> np.ndarray:
     return out
 
 
+def _solve_backend(problem, solver: str, options: dict):
+    """Solve a cached cvxpy problem with the backend ``solver``; (cvxpy status, iterations)."""
+    import cvxpy as cp
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")       # inaccuracy is reported through the status
+            # No warm start: cvxpy would reuse the previous frame's backend object, with its
+            # settings (options would leak between calls) and, for SCS, its iterate (results
+            # would depend on the order of the frames).
+            problem.solve(solver=solver, warm_start=False, **options)
+        status = problem.status
+    except cp.error.SolverError:
+        status = "solver_error"
+    except (TypeError, ValueError) as exc:           # the backend refused an option
+        raise UnsupportedError(f"solver_options: {solver.lower()} refused {options!r}: {exc}") from exc
+    stats = problem.solver_stats if status != "solver_error" else None
+    iterations = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+    return status, iterations
+
+
 class _Relaxation:
     """The relaxation for one number of bones, built once with cvxpy parameters (DPP) and reused.
 
@@ -515,24 +535,10 @@ class _Relaxation:
         self.lock = threading.Lock()
 
     def solve(self, C: np.ndarray, ell2: np.ndarray, solver: str, options: dict) -> dict:
-        import cvxpy as cp
         with self.lock:
             self.C.value = C
             self.ell2.value = ell2
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")       # inaccuracy is reported through the status
-                    # No warm start: cvxpy would reuse the previous frame's backend object, with its
-                    # settings (options would leak between calls) and, for SCS, its iterate (results
-                    # would depend on the order of the frames).
-                    self.problem.solve(solver=solver, warm_start=False, **options)
-                status = self.problem.status
-            except cp.error.SolverError:
-                status = "solver_error"
-            except (TypeError, ValueError) as exc:           # the backend refused an option
-                raise UnsupportedError(f"solver_options: {solver.lower()} refused {options!r}: {exc}") from exc
-            stats = self.problem.solver_stats if status != "solver_error" else None
-            iterations = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+            status, iterations = _solve_backend(self.problem, solver, options)
             present = status in ("optimal", "optimal_inaccurate", "user_limit") and self.Z.value is not None
             trace_dual = self.trace_constraint.dual_value if present else None
             corner_dual = self.corner_constraint.dual_value if present else None
@@ -637,23 +643,12 @@ class _ChordalRelaxation:
 
         ``Z`` of the answer is the stack of the per-bone 7x7 blocks of W, shape (J-1, 7, 7).
         """
-        import cvxpy as cp
         with self.lock:
             self.H.value = (0.5 * (H + H.transpose(0, 2, 1))).ravel()
             self.u0.value = u0.ravel()
             self.u0sq.value = np.einsum("ka,ka->k", u0, u0)
             self.ell2.value = ell2
-            try:
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore")       # inaccuracy is reported through the status
-                    self.problem.solve(solver=solver, warm_start=False, **options)   # no warm start: see _Relaxation
-                status = self.problem.status
-            except cp.error.SolverError:
-                status = "solver_error"
-            except (TypeError, ValueError) as exc:           # the backend refused an option
-                raise UnsupportedError(f"solver_options: {solver.lower()} refused {options!r}: {exc}") from exc
-            stats = self.problem.solver_stats if status != "solver_error" else None
-            iterations = int(stats.num_iters) if stats is not None and stats.num_iters is not None else 0
+            status, iterations = _solve_backend(self.problem, solver, options)
             present = (status in ("optimal", "optimal_inaccurate", "user_limit") and self.lmi.dual_value is not None
                        and self.y.value is not None and self.nu.value is not None)
             if not present:
