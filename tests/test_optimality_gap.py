@@ -108,3 +108,16 @@ def test_certificate_measures_of_a_frame_that_is_not_tight():
     assert m["lower_bound"][0] <= best * (1 + BOUND_RTOL) and m["objective"][0] >= best * (1 - BOUND_RTOL)
     assert certificate_row(m)["remaining_gap_median"] == pytest.approx(m["remaining_gap"][0], rel=0)
     assert m["remaining_gap"][0] > 1e-6
+
+
+def test_no_frame_with_a_tight_relaxation_is_left_uncertified_at_4_cameras_20px():
+    """The issue's must-show: on virtual data at 4 cameras and 20 px, every frame newton leaves uncertified
+    is checked by sdp (the independent relaxation) and none of them is tight."""
+    problem = st_opt.synthetic.scene(4, "round", 20.0, 200, seed=0).problem()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        m = certificate_measures(problem, st_opt.solve(problem, "newton"))
+    row = certificate_row(m)
+    assert row["tight_uncertified_share"] == 0.0 and not m["tight_uncertified"].any()
+    assert row["certified_share"] >= 0.95                       # measured 0.995 (199 of 200)
+    assert np.all(m["checked"] == ~m["certified"])              # every uncertified frame went to sdp
