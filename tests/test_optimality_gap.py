@@ -121,3 +121,20 @@ def test_no_frame_with_a_tight_relaxation_is_left_uncertified_at_4_cameras_20px(
     assert row["tight_uncertified_share"] == 0.0 and not m["tight_uncertified"].any()
     assert row["certified_share"] >= 0.95                       # measured 0.995 (199 of 200)
     assert np.all(m["checked"] == ~m["certified"])              # every uncertified frame went to sdp
+
+
+def test_newton_with_the_sdp_certifier_hands_its_relaxation_check_to_the_measures():
+    """certifier="sdp": newton records which frames went to sdp and whether their relaxation is tight;
+    the measures read that instead of solving the relaxation again, and agree with a fresh sdp run."""
+    problem = hard_chain_problem(123)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        final = st_opt.solve(problem, "newton", certifier="sdp")
+        fresh = st_opt.solve(problem, "sdp")
+    assert final.extras["relaxation_checked"][0] and not final.extras["relaxation_tight"][0]
+    assert not fresh.extras["tight"][0]
+    m = certificate_measures(problem, final)
+    assert m["checked"][0] and not m["tight"][0] and not m["tight_uncertified"][0]
+    # the bound is at least sdp's own (newton takes the larger), and still below the best ipopt point
+    assert final.lower_bound[0] >= fresh.lower_bound[0]
+    assert final.lower_bound[0] <= best_ipopt_objective(problem, n_random=6, seed=123)[0] * (1 + BOUND_RTOL)

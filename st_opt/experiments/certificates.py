@@ -1,7 +1,8 @@
 r"""How much of a set of frames the exact solver proves globally optimal, and how far the rest can be.
 
 For an exact result (``newton`` by default), every frame it does not certify is handed to ``sdp``,
-Shor's relaxation, as an independent check:
+Shor's relaxation (or, for ``newton`` with ``certifier="sdp"``, the relaxation it ran on those frames
+is read from its extras):
 
 * a frame whose relaxation is *tight* (its optimal Z has rank one, ``extras["tight"]``) has a provable
   global optimum, so an exact solver that leaves it uncertified has missed a certificate it could
@@ -47,8 +48,13 @@ def certificate_measures(problem, exact, threads=None) -> dict:
     joints = np.asarray(exact.joints, dtype=float).copy()
     tight = np.zeros(F, dtype=bool)
     determined = problem.determined_joints().all(axis=1)
-    checked = ~certified & determined           # a frame with an under-observed joint has no bound at all
-    idx = np.flatnonzero(checked)
+    if "relaxation_checked" in exact.extras:    # newton with certifier="sdp" has run the relaxation already
+        checked = np.asarray(exact.extras["relaxation_checked"], dtype=bool).copy()
+        tight = np.asarray(exact.extras["relaxation_tight"], dtype=bool).copy()
+        idx = np.zeros(0, dtype=np.intp)
+    else:
+        checked = ~certified & determined       # a frame with an under-observed joint has no bound at all
+        idx = np.flatnonzero(checked)
     if idx.size:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", RuntimeWarning)      # counted here, not warned about

@@ -1,7 +1,7 @@
 """How far is ST/SCA from the exact optimum? A study on the virtual data.
 
-For each (cameras, sigma), the certified ``newton`` solution is the reference
-(frames it cannot certify are finished by IPOPT and counted as uncertified);
+For each (cameras, sigma), the certified ``newton`` solution (with ``certifier="sdp"``) is the
+reference (frames it cannot certify are finished by IPOPT and counted as uncertified);
 ST with each number of SCA steps is measured against it.
 
 Run it without the CLI::
@@ -26,6 +26,7 @@ from .. import skeletons
 from ..formulations.problem import Problem
 from ..drivers import solve
 from .certificates import certificate_measures, certificate_row
+from .study import EXACT_OPTIONS, EXACT_REFERENCE
 from .virtual import setting_data
 
 __all__ = ["gap_study"]
@@ -51,7 +52,7 @@ def gap_study(cameras=(3, 4, 8), sigmas=(2.0, 10.0, 20.0), n_steps=(1, 3, 9), n_
             problem = Problem(skel, P, x, bone_lengths=skel.bone_lengths(truth))
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                exact = solve(problem, "newton")
+                exact = solve(problem, EXACT_REFERENCE, **dict(EXACT_OPTIONS))
             certificates = certificate_row(certificate_measures(problem, exact))
             for n in n_steps:
                 st = solve(problem, "st", n_steps=int(n), fallback="none")   # ST/SCA itself, as the paper

@@ -30,8 +30,9 @@ per-frame MPJPE), ``mpjpe_rel`` (root-aligned), ``mpble``, ``mbls``, ``pib`` (a 
 usable solution; ``solved`` is the share of those frames. ``outperform_rate``: share of
 frames whose MPJPE is not worse than ``dlt``'s (an unusable frame does not outperform).
 
-For constrained methods, against the exact reference (``newton``, certified dual Newton;
-the frames it cannot certify are finished by IPOPT): ``gap_to_exact``, the median of
+For constrained methods, against the exact reference (``newton``, certified dual Newton with
+its hard-case completion and ``certifier="sdp"``; the frames it cannot certify are finished by
+IPOPT and bounded by the relaxation): ``gap_to_exact``, the median of
 :math:`(f - f^\star) / |f^\star|` with f the objective of Eq. (4) (negative when a method
 ends slightly off the lengths, as SCA does); ``distance_to_exact``, the median over frames
 of the largest joint distance to the reference; ``diverged_share``, the share of frames
@@ -39,8 +40,8 @@ whose objective is more than twice the reference's (gap > 1) or that are unusabl
 ``certified_share``, the share of frames the reference certifies globally optimal.
 
 Certificates, per setting (with ``check_relaxation``, the default; see
-:mod:`st_opt.experiments.certificates`): every frame the reference does not certify is handed
-to ``sdp``. ``tight_uncertified_share`` is the share of frames whose relaxation is tight (a
+:mod:`st_opt.experiments.certificates`): every frame newton's dual and completion do not certify
+is handed to ``sdp`` (its final certifier). ``tight_uncertified_share`` is the share of frames whose relaxation is tight (a
 provable global optimum) that the reference left uncertified, which must be 0;
 ``remaining_gap_median`` the median proven relative gap (best feasible objective against the
 best lower bound) of the frames left uncertified. These columns are the setting's, repeated on
@@ -94,8 +95,9 @@ DEFAULTS = {
     "static_frames": 50,
 }
 
-#: The exact reference of ``gap_to_exact`` and ``certified_share``.
+#: The exact reference of ``gap_to_exact`` and ``certified_share``, and its options.
 EXACT_REFERENCE = "newton"
+EXACT_OPTIONS = (("certifier", "sdp"),)
 #: A frame has diverged when its objective exceeds the exact optimum by this relative gap.
 DIVERGED_GAP = 1.0
 #: Cameras are collinear with the subject when every direction is within this angle of the first's line.
@@ -146,7 +148,11 @@ def method_specs(methods: Sequence[str], n_steps: Sequence[int] = (3,)) -> list[
             raise ProblemError(f"methods: expected each method once, got {solver.name!r} twice")
         seen.add(solver.name)
         constrained = bool(solver.requires_bone_lengths)
-        if solver.name == "st":
+        if solver.name == EXACT_REFERENCE:
+            # the exact reference with its final certifier: sdp bounds (and, where tight, certifies) the
+            # frames newton's dual and hard-case completion leave
+            specs.append(MethodSpec(solver.name, solver.name, EXACT_OPTIONS, constrained))
+        elif solver.name == "st":
             # SCA as the paper runs it: no fallback to newton, so that divergence shows in the study
             specs += [MethodSpec(f"st{n}", "st", (("n_steps", n), ("fallback", "none")), True, n) for n in steps]
         else:
@@ -307,7 +313,7 @@ def run_chunk(task: ChunkTask) -> dict:
             if any(s.constrained for s in task.specs):
                 exact = results.get(EXACT_REFERENCE)
                 if exact is None:
-                    exact = solve(problem, EXACT_REFERENCE, threads=task.threads)
+                    exact = solve(problem, EXACT_REFERENCE, threads=task.threads, **dict(EXACT_OPTIONS))
                 certified = np.asarray(exact.certified, dtype=bool)
                 if task.check_relaxation:
                     measures = certificate_measures(problem, exact, threads=task.threads)
@@ -649,7 +655,7 @@ def _certificate_lines(rows) -> list:
     tight = [r["tight_uncertified_share"] for r in per_setting.values()
              if isinstance(r.get("tight_uncertified_share"), float)]
     gaps = [r["remaining_gap_median"] for r in per_setting.values() if isinstance(r.get("remaining_gap_median"), float)]
-    line = f"  the exact reference ({EXACT_REFERENCE}) certifies {min(cert):.1%}..{max(cert):.1%} of frames per setting"
+    line = f"  the exact reference ({EXACT_REFERENCE}, sdp as final certifier) certifies {min(cert):.1%}..{max(cert):.1%} of frames per setting"
     if tight:
         line += (f"; frames with a tight relaxation left uncertified: {max(tight):.1%} at most (must be 0)"
                  + (f"; median proven gap of the rest {min(gaps):.1e}..{max(gaps):.1e} over the settings with "

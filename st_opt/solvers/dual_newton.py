@@ -135,13 +135,14 @@ class DualNewton(Solver):
     fallback : {"ipopt", "none"}, default "ipopt"
         What finishes the frames Newton and the hard-case completion cannot certify.
     certifier : {"none", "sdp"}, default "none"
-        ``"sdp"``: run ``sdp`` on the frames still uncertified after that (seconds per frame), for a
-        tighter bound and a certificate where its relaxation is tight.
+        ``"sdp"``: run ``sdp`` on the frames still uncertified after that (tens of milliseconds per
+        frame), for a tighter bound and a certificate where its relaxation is tight.
 
     ``extras``: ``dual_value`` (the bound), ``duality_gap`` (objective of the point minus the bound),
     ``fallback`` (frames ipopt finished), ``hard_case_resolved`` (frames certified by the completion)
     and ``certified_by`` (where the certified point came from: ``"dual"``, ``"completion"``, ``"ipopt"``,
-    ``"sdp"``; ``""`` when not certified).
+    ``"sdp"``; ``""`` when not certified); with ``certifier="sdp"`` also ``relaxation_checked`` (frames
+    handed to sdp) and ``relaxation_tight`` (those whose relaxation sdp found tight).
     """
 
     name = "newton"
@@ -233,10 +234,15 @@ class DualNewton(Solver):
                 pos = np.searchsorted(todo, idx)
                 here = (pos < todo.size) & (todo[np.minimum(pos, todo.size - 1)] == idx)
                 frames.offer_points(pos[here], problem.skeleton.bone_vectors(out.joints[here]), "ipopt")
+        relaxation_checked = np.zeros(F, dtype=bool)
+        relaxation_tight = np.zeros(F, dtype=bool)
         if certifier == "sdp" and frames is not None and not current().all():
             rows = np.flatnonzero(~current())
             solver = get_solver("sdp")
             out = solver.run(problem.subset(todo[rows]), **solver.defaults)
+            relaxation_checked[todo[rows]] = True
+            relaxation_tight[todo[rows]] = (np.asarray(out.extras["tight"], dtype=bool)
+                                            & Status.usable(Status.array(out.status)))
             frames.offer_points(rows, problem.skeleton.bone_vectors(out.joints), "sdp",
                                 None if out.multipliers is None else np.asarray(out.multipliers, dtype=float))
             if out.lower_bound is not None:               # sdp's own bound, recomputed in float64 by sdp
@@ -259,6 +265,8 @@ class DualNewton(Solver):
         lower = np.where(determined, bound, np.nan)
         extras = {"dual_value": lower, "duality_gap": np.where(determined, f_feasible - bound, np.nan),
                   "fallback": fallback_used, "hard_case_resolved": resolved, "certified_by": certified_by}
+        if certifier == "sdp":
+            extras.update(relaxation_checked=relaxation_checked, relaxation_tight=relaxation_tight)
         message = "; ".join(n.text() for n in notices if n.message.startswith("newton"))
         return SolverOutput(joints=joints, status=status, iterations=iterations, multipliers=lam,
                             lower_bound=lower, certified=certified, extras=extras, message=message,
