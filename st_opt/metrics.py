@@ -11,7 +11,8 @@ import numpy as np
 from ._validation import as_float_array
 from .exceptions import ProblemError
 
-__all__ = ["mpjpe", "mpjpe_relative", "per_frame_mpjpe", "mpble", "mbls", "pib", "relative_bone_errors"]
+__all__ = ["mpjpe", "mpjpe_relative", "per_frame_mpjpe", "not_worse_than", "mpble", "mbls", "pib",
+           "relative_bone_errors"]
 
 
 def _pair(estimate, truth):
@@ -26,6 +27,16 @@ def _pair(estimate, truth):
     if Y.shape[1:] != X.shape[1:] or Y.shape[0] not in (1, X.shape[0]):
         raise ProblemError(f"truth: expected shape {X.shape} (or one frame), got {np.shape(truth)}")
     return X, np.broadcast_to(Y, X.shape)
+
+
+def not_worse_than(error, reference_error) -> np.ndarray:
+    """Per frame, whether a method's error (e.g. :func:`per_frame_mpjpe`, NaN where it gave no answer) is not
+    worse than a reference method's: ``error <= reference_error``, or the reference gave no answer (NaN)
+    where the method did. A frame without an answer is never counted as not worse."""
+    error = np.asarray(error, dtype=float)
+    reference_error = np.asarray(reference_error, dtype=float)
+    with np.errstate(invalid="ignore"):
+        return (error <= reference_error) | (np.isnan(reference_error) & np.isfinite(error))
 
 
 def per_frame_mpjpe(estimate, truth, root: int | None = None) -> np.ndarray:

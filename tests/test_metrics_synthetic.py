@@ -75,3 +75,10 @@ def test_scene_is_seeded_and_consistent():
     resid = a.keypoints - clean
     assert 2.0 < resid.std() < 6.0
     assert np.allclose(a.bone_lengths, a.skeleton.bone_lengths(a.joints))
+
+
+def test_not_worse_than_counts_an_answer_where_the_reference_has_none():
+    from st_opt.metrics import not_worse_than
+    error = np.array([1.0, 2.0, 3.0, np.nan, np.nan])
+    reference = np.array([1.0, 1.5, np.nan, 4.0, np.nan])
+    assert not_worse_than(error, reference).tolist() == [True, False, True, False, False]
