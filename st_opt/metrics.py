@@ -29,14 +29,16 @@ def _pair(estimate, truth):
     return X, np.broadcast_to(Y, X.shape)
 
 
-def not_worse_than(error, reference_error) -> np.ndarray:
+def not_worse_than(error, reference_error, usable=None) -> np.ndarray:
     """Per frame, whether a method's error (e.g. :func:`per_frame_mpjpe`, NaN where it gave no answer) is not
     worse than a reference method's: ``error <= reference_error``, or the reference gave no answer (NaN)
-    where the method did. A frame without an answer is never counted as not worse."""
+    where the method gave one that is ``usable`` (per-frame bool, e.g. ``Result.frame_ok``; default: any
+    finite one). A frame without an answer is never counted as not worse."""
     error = np.asarray(error, dtype=float)
     reference_error = np.asarray(reference_error, dtype=float)
+    usable = np.isfinite(error) if usable is None else np.asarray(usable, dtype=bool) & np.isfinite(error)
     with np.errstate(invalid="ignore"):
-        return (error <= reference_error) | (np.isnan(reference_error) & np.isfinite(error))
+        return (error <= reference_error) | (np.isnan(reference_error) & usable)
 
 
 def per_frame_mpjpe(estimate, truth, root: int | None = None) -> np.ndarray:

@@ -82,3 +82,6 @@ def test_not_worse_than_counts_an_answer_where_the_reference_has_none():
     error = np.array([1.0, 2.0, 3.0, np.nan, np.nan])
     reference = np.array([1.0, 1.5, np.nan, 4.0, np.nan])
     assert not_worse_than(error, reference).tolist() == [True, False, True, False, False]
+    # an answer flagged unusable (a diverged frame, say) is not better than no answer
+    usable = np.array([True, True, False, True, True])
+    assert not_worse_than(error, reference, usable).tolist() == [True, False, False, False, False]

@@ -29,8 +29,8 @@ per-frame MPJPE), ``mpjpe_rel`` (root-aligned), ``mpble``, ``mbls``, ``pib`` (a 
 :mod:`st_opt.metrics`, against each frame's *true* lengths), all over the frames with a
 usable solution; ``solved`` is the share of those frames. ``outperform_rate``: share of
 frames whose MPJPE is not worse than ``dlt``'s (:func:`st_opt.metrics.not_worse_than`: a frame
-without an answer does not outperform; one where dlt has none, and the method has one, does: dlt
-leaves a joint NaN when dropping the view that sees it from behind leaves it one view).
+without an answer does not outperform; one where dlt has none and the method has a usable one
+does: dlt leaves a joint NaN when dropping the view that sees it from behind leaves it one view).
 
 For constrained methods, against the exact reference (``newton``, certified dual Newton with
 its hard-case completion and ``certifier="sdp"``; the frames it cannot certify are finished by
@@ -361,7 +361,7 @@ def _row_measures(run: dict, true_lengths: np.ndarray, dlt_error: np.ndarray, ce
         "mpble": float(np.abs(est - L).mean()) if n else float("nan"),
         "mbls": float(np.sqrt((est - L).var(axis=0).mean())) if n else float("nan"),
         "pib": 100.0 * float(np.mean((est / L >= 0.8) & (est / L <= 1.2))) if n else float("nan"),   # %
-        "outperform_rate": float(np.mean(metrics.not_worse_than(run["error"], dlt_error))) if ok.size else float("nan"),
+        "outperform_rate": float(np.mean(metrics.not_worse_than(run["error"], dlt_error, ok))) if ok.size else float("nan"),
         "solved": float(ok.mean()) if ok.size else float("nan"),
     }
     if constrained and "gap" in run:

@@ -89,7 +89,7 @@ def setting_rows(layout: str, scene, runs) -> list:
             "mpble": metrics.mpble(skel, res.joints, scene.bone_lengths),
             "mbls": metrics.mbls(skel, res.joints, scene.bone_lengths),
             "pib": metrics.pib(skel, res.joints, scene.bone_lengths),
-            "outperform_rate": float(np.mean(metrics.not_worse_than(per_frame[label], reference))),
+            "outperform_rate": float(np.mean(metrics.not_worse_than(per_frame[label], reference, res.frame_ok))),
             "solved": float(np.mean(res.frame_ok)),
         })
     return rows
