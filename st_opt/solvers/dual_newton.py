@@ -211,7 +211,8 @@ class DualNewton(Solver):
 
         left = hard & ~settled
         if left.any():
-            then = "finished with ipopt (status 'uncertified')" if fallback == "ipopt" else "no certificate"
+            then = ("finished with ipopt (status 'uncertified' unless ipopt's point is certified)" if fallback == "ipopt"
+                    else "no certificate")
             if stuck.any():
                 notices.append(Notice(f"newton: {{count}} frame(s) in the hard case that the completion does not "
                                       f"certify (frames {{frames}}): {then}", np.flatnonzero(stuck & left)))
