@@ -594,7 +594,7 @@ sys.exit(main(sys.argv[1:]))
 
 def test_a_second_ctrl_c_prints_no_traceback(data, tmp_path):
     """Ctrl-C while worker threads solve blocks of frames, then Ctrl-C again while Python waits for them."""
-    raw = np.tile(data["raw"], (60, 1, 1, 1))                    # 600 frames: blocks on 2 threads
+    raw = np.tile(data["raw"], (600, 1, 1, 1))                   # 6000 frames: blocks on 2 threads, seconds of work
     np.savez(tmp_path / "k.npz", keypoints=raw)
     (tmp_path / "interrupt.py").write_text(_INTERRUPT_TWICE)
     root = data["root"]
