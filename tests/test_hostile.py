@@ -580,7 +580,10 @@ import os, signal, sys, threading, time
 from st_opt.cli import main
 
 def interrupt_twice():
+    start = time.monotonic()
     while not any(t.name.startswith("st_opt") for t in threading.enumerate()):
+        if time.monotonic() - start > 4.0:
+            break                         # a solve on the main thread alone (one block per chunk): interrupt it
         time.sleep(0.01)                  # the solver's worker threads have started
     time.sleep(0.3)
     os.kill(os.getpid(), signal.SIGINT)
@@ -593,7 +596,8 @@ sys.exit(main(sys.argv[1:]))
 
 
 def test_a_second_ctrl_c_prints_no_traceback(data, tmp_path):
-    """Ctrl-C while worker threads solve blocks of frames, then Ctrl-C again while Python waits for them."""
+    """Ctrl-C while worker threads solve blocks of frames (or, where the solve runs on the main thread, during
+    it), then Ctrl-C again while Python waits for them."""
     raw = np.tile(data["raw"], (600, 1, 1, 1))                   # 6000 frames: blocks on 2 threads, seconds of work
     np.savez(tmp_path / "k.npz", keypoints=raw)
     (tmp_path / "interrupt.py").write_text(_INTERRUPT_TWICE)
