@@ -17,7 +17,7 @@ import numpy as np
 
 from ..formulations.reduced import TreeFactorization
 
-__all__ = ["HardFrames", "dense_hessians", "dual_bound", "rounding_margin", "complete_frames", "kkt_multipliers"]
+__all__ = ["HardFrames", "dual_bound", "rounding_margin", "complete_frames", "kkt_multipliers"]
 
 #: Relative size (to the largest diagonal entry of M, within a factor 3(J-1) of its largest eigenvalue)
 #: below which an eigenvalue of M at the stuck dual iterate spans the near-null space N. On the real
@@ -57,26 +57,6 @@ def near_null_space(red, frames, lam, M, k, iterations=3):
     T = np.matmul(V.transpose(0, 2, 1), np.matmul(M, V))
     w, Y = np.linalg.eigh(0.5 * (T + T.transpose(0, 2, 1)))
     return w, np.matmul(V, Y)
-
-
-def dense_hessians(red, frames) -> np.ndarray:
-    r"""The dense A of Eq. (8) for some frames, shape (n, 3(J-1), 3(J-1)), from the joint blocks.
-
-    With the root eliminated (Eq. 7), :math:`A = 2 R^T (H - H_c \, H_r^{-1} H_c^T) R`, where H is
-    blockdiag(:math:`H_i`), :math:`H_c` stacks the :math:`H_i`, :math:`H_r = \sum_i H_i` and R maps
-    bone vectors to joints relative to the root (``Skeleton.paths``).
-    """
-    frames = np.asarray(frames, dtype=np.intp)
-    H = red.H[frames]                                            # (n, J, 3, 3)
-    n, J = H.shape[:2]
-    R = np.kron(red.skeleton.paths(), np.eye(3))                 # (3J, 3nb)
-    Hd = np.zeros((n, J, 3, J, 3))
-    Hd[:, np.arange(J), :, np.arange(J), :] = H.transpose(1, 0, 2, 3)
-    Hd = Hd.reshape(n, 3 * J, 3 * J)
-    Hc = H.reshape(n, 3 * J, 3)
-    Hd -= Hc @ red.root_hessian_inv[frames] @ Hc.transpose(0, 2, 1)
-    A = 2.0 * R.T @ Hd @ R
-    return 0.5 * (A + A.transpose(0, 2, 1))
 
 
 def _primal(red, fac, frames):
@@ -339,7 +319,7 @@ def complete_frames(red, frames, lam, L2, A_all=None):
     list (per frame) of lists of (b (J-1, 3), lam (J-1,)) candidate KKT points, the polished ones only.
     """
     frames = np.asarray(frames, dtype=np.intp)
-    A_all = dense_hessians(red, frames) if A_all is None else A_all
+    A_all = red.A[frames] if A_all is None else A_all           # the dense A of Eq. (8)
     out = [[] for _ in frames]
     starts = []
     nb = L2.shape[1]
@@ -395,7 +375,7 @@ class HardFrames:
         self.L2 = sub.bone_lengths ** 2
         n, nb = self.L2.shape
         self.n = n
-        self.A = dense_hessians(self.red, np.arange(n))
+        self.A = self.red.A                                # the dense A of Eq. (8), (n, 3(J-1), 3(J-1))
         self.b = np.full((n, nb, 3), np.nan)
         self.f = np.full(n, np.inf)
         self.lam = np.full((n, nb), np.nan)
