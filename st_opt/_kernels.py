@@ -26,8 +26,10 @@ import numpy as np
 from numba import njit
 
 __all__ = ["frame_major", "normal_blocks", "joint_conditioning", "reduced_form", "joints_from_bones",
-           "tree_hessian_apply", "algebraic_objective", "objective_and_reprojection", "bone_length_violation",
-           "bone_kkt", "structural_triangulation", "st_frames", "sca_diverged", "dlt", "sca_plan", "tree"]
+           "tree_hessian_apply", "tree_factor", "tree_solve", "tree_quadratic_form", "dual_newton", "kkt_polish",
+           "dual_bounds", "rounding_margins", "near_null_space",
+           "algebraic_objective", "objective_and_reprojection", "bone_length_violation", "bone_kkt",
+           "structural_triangulation", "st_frames", "sca_diverged", "dlt", "sca_plan", "tree"]
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
@@ -340,6 +342,652 @@ def tree_hessian_apply(H, RHinv, V, order, up, joint_bone):
     for f in range(F):
         _frame_hessian_apply(H[f], RHinv[f], V[f], order, up, joint_bone, X, out[f])
     return out
+
+
+# ----------------------------------------------------------------------------------------------
+# The Lagrangian's Hessian in joint coordinates, factorised along the tree (newton, its hard case)
+# ----------------------------------------------------------------------------------------------
+@_jit
+def _factor_frame(Hf, lam, child, parent, order, up, D, Dinv, lamj):
+    """:func:`tree_factor` for one frame: ``Dinv`` (J, 3, 3) and ``lamj`` (J,) are overwritten, ``D`` is
+    scratch; returns whether M is positive definite."""
+    J = Hf.shape[0]
+    for j in range(J):
+        lamj[j] = 0.0
+        for a in range(3):
+            for c in range(3):
+                D[j, a, c] = Hf[j, a, c]
+    for k in range(child.shape[0]):
+        lk = lam[k]
+        lamj[child[k]] = lk
+        for a in range(3):
+            D[child[k], a, a] += lk
+            D[parent[k], a, a] += lk
+    good = True
+    for t in range(J - 1, -1, -1):
+        j = order[t]
+        P = D[j]
+        det = _inv3(P, Dinv[j])
+        if not (P[0, 0] > 0 and P[0, 0] * P[1, 1] - P[0, 1] * P[1, 0] > 0 and det > 0):
+            good = False
+        if t:
+            l2 = lamj[j] * lamj[j]
+            p = up[j]
+            for a in range(3):
+                for c in range(3):
+                    D[p, a, c] -= l2 * Dinv[j, a, c]
+    return good
+
+
+@_jit
+def tree_factor(H, frames, lam, child, parent, order, up, joint_bone):
+    r"""Per row r, the factorisation :math:`M = L D L^T` of
+    :math:`M = \mathrm{blockdiag}(H_i) + (S^T \Lambda S) \otimes I_3` for the frame ``frames[r]`` of
+    ``H`` (F, J, 3, 3) and multipliers ``lam[r]`` (J-1,), eliminating joints from the leaves to the root
+    (``order`` reversed): each pivot :math:`D_i` is a 3x3 Schur complement, its parent's pivot
+    receives :math:`-\lambda_i^2 D_i^{-1}`.
+
+    Returns the inverse pivots (n, J, 3, 3), every joint's multiplier (that of the bone ending
+    there, 0 at the root; (n, J)) and, per row, whether every pivot passes Sylvester's criterion
+    (M positive definite)."""
+    n = frames.shape[0]
+    J = H.shape[1]
+    Dinv = np.empty((n, J, 3, 3))
+    lamj = np.zeros((n, J))
+    ok = np.ones(n, dtype=np.bool_)
+    D = np.empty((J, 3, 3))
+    for r in range(n):
+        ok[r] = _factor_frame(H[frames[r]], lam[r], child, parent, order, up, D, Dinv[r], lamj[r])
+    return Dinv, lamj, ok
+
+
+@_jit
+def _tree_forward(Dinv, lamj, order, up, z):
+    """:math:`L^{-1} z` in place, for one row: ``z`` (J, 3, k), children folded into their parents."""
+    J, k = z.shape[0], z.shape[2]
+    for t in range(J - 1, 0, -1):
+        j = order[t]
+        p = up[j]
+        l = lamj[j]
+        for c in range(k):
+            z0, z1, z2 = z[j, 0, c], z[j, 1, c], z[j, 2, c]
+            for a in range(3):
+                z[p, a, c] += l * (Dinv[j, a, 0] * z0 + Dinv[j, a, 1] * z1 + Dinv[j, a, 2] * z2)
+
+
+@_jit
+def _tree_back(Dinv, lamj, order, up, z, X):
+    """Back substitution, root first: ``X`` (J, 3, k) from the forward-reduced ``z`` (J, 3, k) of one row."""
+    J, k = z.shape[0], z.shape[2]
+    for t in range(J):
+        j = order[t]
+        for c in range(k):
+            if t:
+                p = up[j]
+                l = lamj[j]
+                s0, s1, s2 = z[j, 0, c] + l * X[p, 0, c], z[j, 1, c] + l * X[p, 1, c], z[j, 2, c] + l * X[p, 2, c]
+            else:
+                s0, s1, s2 = z[j, 0, c], z[j, 1, c], z[j, 2, c]
+            for a in range(3):
+                X[j, a, c] = Dinv[j, a, 0] * s0 + Dinv[j, a, 1] * s1 + Dinv[j, a, 2] * s2
+
+
+@_jit
+def tree_solve(Dinv, lamj, R, order, up):
+    """Solve :math:`M X = R` per row with the factorisation of :func:`tree_factor`: R (n, J, 3, k) -> X."""
+    n, J, _, k = R.shape
+    X = np.empty(R.shape)
+    z = np.empty((J, 3, k))
+    for r in range(n):
+        z[:] = R[r]
+        _tree_forward(Dinv[r], lamj[r], order, up, z)
+        _tree_back(Dinv[r], lamj[r], order, up, z, X[r])
+    return X
+
+
+@_jit
+def _quadratic_form_frame(Dinv, lamj, order, up, z, w, out):
+    """:func:`tree_quadratic_form` for one row: ``z`` (J, 3, k) holds R and is overwritten, ``w`` (3, k) is
+    scratch, ``out`` (k, k) is overwritten."""
+    J, k = z.shape[0], z.shape[2]
+    _tree_forward(Dinv, lamj, order, up, z)
+    out[:] = 0.0
+    for j in range(J):
+        for a in range(3):
+            for c in range(k):
+                w[a, c] = Dinv[j, a, 0] * z[j, 0, c] + Dinv[j, a, 1] * z[j, 1, c] + Dinv[j, a, 2] * z[j, 2, c]
+        for c in range(k):
+            for d in range(k):
+                out[c, d] += z[j, 0, c] * w[0, d] + z[j, 1, c] * w[1, d] + z[j, 2, c] * w[2, d]
+
+
+@_jit
+def tree_quadratic_form(Dinv, lamj, R, order, up):
+    r""":math:`R^T M^{-1} R = (L^{-1}R)^T D^{-1} (L^{-1}R)` per row: R (n, J, 3, k) -> (n, k, k)."""
+    n, J, _, k = R.shape
+    out = np.empty((n, k, k))
+    z = np.empty((J, 3, k))
+    w = np.empty((3, k))
+    for r in range(n):
+        z[:] = R[r]
+        _quadratic_form_frame(Dinv[r], lamj[r], order, up, z, w, out[r])
+    return out
+
+
+@_jit
+def _primal_frame(Hf, Xhat, fmin, lam, L2, Dinv, lamj, child, parent, order, up, z, X, b):
+    r"""At multipliers ``lam`` of one frame (factorised: ``Dinv``, ``lamj``): the joints X (J, 3) solving
+    :math:`M X = H \hat X`, the bone vectors b (J-1, 3), and the dual value
+    :math:`\varphi = f(X) + \sum_j \lambda_j (\|b_j\|^2 - L_j)` (returned); ``z`` (J, 3, 1) is scratch."""
+    J = Hf.shape[0]
+    for j in range(J):
+        for a in range(3):
+            z[j, a, 0] = Hf[j, a, 0] * Xhat[j, 0] + Hf[j, a, 1] * Xhat[j, 1] + Hf[j, a, 2] * Xhat[j, 2]
+    _tree_forward(Dinv, lamj, order, up, z)
+    Xk = X.reshape((J, 3, 1))
+    _tree_back(Dinv, lamj, order, up, z, Xk)
+    f = fmin
+    for j in range(J):
+        e0, e1, e2 = X[j, 0] - Xhat[j, 0], X[j, 1] - Xhat[j, 1], X[j, 2] - Xhat[j, 2]
+        f += (e0 * (Hf[j, 0, 0] * e0 + Hf[j, 0, 1] * e1 + Hf[j, 0, 2] * e2)
+              + e1 * (Hf[j, 1, 0] * e0 + Hf[j, 1, 1] * e1 + Hf[j, 1, 2] * e2)
+              + e2 * (Hf[j, 2, 0] * e0 + Hf[j, 2, 1] * e1 + Hf[j, 2, 2] * e2))
+    g = 0.0
+    for k in range(child.shape[0]):
+        sq = 0.0
+        for a in range(3):
+            b[k, a] = X[child[k], a] - X[parent[k], a]
+            sq += b[k, a] * b[k, a]
+        g += lam[k] * (sq - L2[k])
+    return f + g
+
+
+@_jit
+def dual_newton(H, Xhat, fmin, L2, tol, max_iterations, handoff, n_halvings, child, parent, order, up):
+    r"""Damped Newton on the Lagrangian dual of Eq. (8)-(11), one frame at a time (``newton``; see
+    :mod:`st_opt.solvers.dual_newton`): from :math:`\lambda = 0`, the direction solves
+    :math:`4 D_b^T (A + 2\Lambda)^{-1} D_b\,\delta = \|b\|^2 - L` with
+    :math:`D_b^T (A + 2\Lambda)^{-1} D_b = \tfrac12 R^T M^{-1} R`, :math:`R = S^T D_b`; the step is the
+    largest of 1, 1/2, ..., :math:`2^{-n_{halvings}}` that keeps M positive definite and does not lower
+    :math:`\varphi` (by more than 1e-13 of it). Stops when every :math:`|\|b_j\|^2 - L_j| \le` tol
+    :math:`L_j` (converged), when no step is accepted (stuck), after ``handoff`` iterations (handed,
+    when ``handoff`` < ``max_iterations``) or at ``max_iterations``.
+
+    H (F, J, 3, 3), Xhat (F, J, 3), fmin (F,), L2 (F, J-1) squared lengths. Returns
+    ``lam, b, X, phi, converged, stuck, iterations, handed``."""
+    F, J = H.shape[0], H.shape[1]
+    nb = child.shape[0]
+    lam_out = np.zeros((F, nb))
+    b_out = np.empty((F, nb, 3))
+    X_out = np.empty((F, J, 3))
+    phi_out = np.empty(F)
+    converged = np.zeros(F, dtype=np.bool_)
+    stuck = np.zeros(F, dtype=np.bool_)
+    handed = np.zeros(F, dtype=np.bool_)
+    iterations = np.zeros(F, dtype=np.int64)
+    D = np.empty((J, 3, 3))
+    Dinv = np.empty((J, 3, 3))
+    Dinv_t = np.empty((J, 3, 3))
+    lamj = np.empty(J)
+    lamj_t = np.empty(J)
+    z = np.empty((J, 3, 1))
+    R = np.empty((J, 3, nb))
+    w = np.empty((3, nb))
+    N = np.empty((nb, nb))
+    Nlu = np.empty((nb, nb))
+    grad = np.empty(nb)
+    delta = np.empty(nb)
+    trial = np.empty(nb)
+    Xt = np.empty((J, 3))
+    bt = np.empty((nb, 3))
+    limit = min(handoff, max_iterations)
+    for f in range(F):
+        lam = lam_out[f]
+        b = b_out[f]
+        X = X_out[f]
+        _factor_frame(H[f], lam, child, parent, order, up, D, Dinv, lamj)
+        phi = _primal_frame(H[f], Xhat[f], fmin[f], lam, L2[f], Dinv, lamj, child, parent, order, up, z, X, b)
+        it = 0
+        while True:
+            worst = 0.0
+            for k in range(nb):
+                grad[k] = b[k, 0] * b[k, 0] + b[k, 1] * b[k, 1] + b[k, 2] * b[k, 2] - L2[f, k]   # Eq. (11)
+                e = np.abs(grad[k]) / L2[f, k]
+                if e > worst or e != e:
+                    worst = e
+            if worst <= tol:
+                converged[f] = True
+                break
+            if it >= limit and limit < max_iterations:
+                handed[f] = True
+                break
+            if it >= max_iterations:
+                break
+            R[:] = 0.0
+            for k in range(nb):
+                for a in range(3):
+                    R[child[k], a, k] = b[k, a]
+                    R[parent[k], a, k] -= b[k, a]
+            _quadratic_form_frame(Dinv, lamj, order, up, R, w, N)
+            for c in range(nb):
+                for d in range(nb):
+                    N[c, d] *= 2.0                                  # 4 * 1/2 R^T M^-1 R
+            Nlu[:] = N
+            _lu_solve(Nlu, grad, delta)
+            if not np.all(np.isfinite(delta)):                    # singular: the least-squares direction
+                delta[:] = np.linalg.lstsq(N.copy(), grad.copy())[0]
+            step = 1.0
+            accepted = False
+            for _ in range(n_halvings + 1):
+                for k in range(nb):
+                    trial[k] = lam[k] + step * delta[k]
+                if _factor_frame(H[f], trial, child, parent, order, up, D, Dinv_t, lamj_t):
+                    phit = _primal_frame(H[f], Xhat[f], fmin[f], trial, L2[f], Dinv_t, lamj_t, child, parent, order,
+                                         up, z, Xt, bt)
+                    if np.isfinite(phit) and phit >= phi - 1e-13 * np.abs(phi):
+                        accepted = True
+                        break
+                step *= 0.5
+            it += 1
+            if not accepted:
+                stuck[f] = True                               # no step of 2^-n_halvings or more: the boundary
+                break
+            lam[:] = trial
+            b[:] = bt
+            X[:] = Xt
+            phi = phit
+            Dinv[:] = Dinv_t
+            lamj[:] = lamj_t
+        phi_out[f] = phi
+        iterations[f] = it
+    return lam_out, b_out, X_out, phi_out, converged, stuck, iterations, handed
+
+
+@_jit
+def _inverse_small(E, out):
+    """Inverse of a small dense matrix by Gauss-Jordan elimination with partial pivoting (E is
+    overwritten); returns False when a pivot is zero or not finite."""
+    n = E.shape[0]
+    for r in range(n):
+        for c in range(n):
+            out[r, c] = 1.0 if r == c else 0.0
+    for k in range(n):
+        p = k
+        big = np.abs(E[k, k])
+        for r in range(k + 1, n):
+            if np.abs(E[r, k]) > big:
+                big = np.abs(E[r, k])
+                p = r
+        if not (big > 0.0 and np.isfinite(big)):
+            return False
+        if p != k:
+            for c in range(n):
+                E[k, c], E[p, c] = E[p, c], E[k, c]
+                out[k, c], out[p, c] = out[p, c], out[k, c]
+        d = 1.0 / E[k, k]
+        for c in range(n):
+            E[k, c] *= d
+            out[k, c] *= d
+        for r in range(n):
+            if r != k:
+                g = E[r, k]
+                if g != 0.0:
+                    for c in range(n):
+                        E[r, c] -= g * E[k, c]
+                        out[r, c] -= g * out[k, c]
+    return True
+
+
+@_jit
+def _kkt_step_tree(Hf, X, lam, L2, child, parent, order, up, joint_bone, D, r, Einv, rhs, dX, dlam, E, b, rho, h):
+    r"""One Newton step on the KKT system of Eq. (8)-(9) in joint coordinates, solved along the tree.
+
+    With :math:`\rho = H(X - \hat X) + \sum_j \lambda_j (e_{c_j} - e_{p_j}) b_j` (half the Lagrangian's
+    gradient; ``rho`` holds it on entry) and :math:`h_j = \|b_j\|^2 - L_j`, it solves
+    :math:`M\,dX + G^T d\lambda = -\rho`, :math:`G\,dX = -h/2` (G's row j: :math:`b_j^T` at the bone's
+    child, :math:`-b_j^T` at its parent). Eliminating every joint with its bone's multiplier (a 4x4
+    pivot :math:`[[D_c, b_j], [b_j^T, 0]]`) from the leaves to the root creates no fill: each parent's
+    3x3 block receives :math:`-C^T E^{-1} C`, :math:`C = [[-\lambda_j I], [-b_j^T]]`. Returns False when
+    a pivot is singular (the caller then solves the dense system); ``dX`` (J, 3) and ``dlam`` (J-1,) are
+    overwritten."""
+    J = Hf.shape[0]
+    for j in range(J):
+        for a in range(3):
+            r[j, a] = -rho[j, a]
+            for c in range(3):
+                D[j, a, c] = Hf[j, a, c]
+    for k in range(child.shape[0]):
+        for a in range(3):
+            D[child[k], a, a] += lam[k]
+            D[parent[k], a, a] += lam[k]
+    CE = np.empty((3, 4))
+    for t in range(J - 1, 0, -1):                                # leaves first
+        j = order[t]
+        k = joint_bone[j]
+        p = up[j]
+        for a in range(3):
+            for c in range(3):
+                E[a, c] = D[j, a, c]
+            E[a, 3] = b[k, a]
+            E[3, a] = b[k, a]
+            rhs[j, a] = r[j, a]
+        E[3, 3] = 0.0
+        rhs[j, 3] = -0.5 * h[k]
+        if not _inverse_small(E, Einv[j]):
+            return False
+        l = lam[k]
+        # C^T E^-1, C = [[-l I], [-b^T]]: row a of C^T is (-l e_a, -b_a)
+        for a in range(3):
+            for c in range(4):
+                CE[a, c] = -l * Einv[j, a, c] - b[k, a] * Einv[j, 3, c]
+        for a in range(3):
+            s = 0.0
+            for c in range(4):
+                s += CE[a, c] * rhs[j, c]
+            r[p, a] -= s
+            for c in range(3):
+                D[p, a, c] -= -l * CE[a, c] - CE[a, 3] * b[k, c]
+    root = order[0]
+    for a in range(3):
+        for c in range(3):
+            E[a, c] = D[root, a, c]
+    R3 = np.empty((3, 3))
+    if not _inverse_small(E[:3, :3], R3):
+        return False
+    for a in range(3):
+        dX[root, a] = R3[a, 0] * r[root, 0] + R3[a, 1] * r[root, 1] + R3[a, 2] * r[root, 2]
+    for t in range(1, J):                                        # back substitution, root first
+        j = order[t]
+        k = joint_bone[j]
+        p = up[j]
+        l = lam[k]
+        v0 = rhs[j, 0] + l * dX[p, 0]
+        v1 = rhs[j, 1] + l * dX[p, 1]
+        v2 = rhs[j, 2] + l * dX[p, 2]
+        v3 = rhs[j, 3] + b[k, 0] * dX[p, 0] + b[k, 1] * dX[p, 1] + b[k, 2] * dX[p, 2]
+        for a in range(3):
+            dX[j, a] = Einv[j, a, 0] * v0 + Einv[j, a, 1] * v1 + Einv[j, a, 2] * v2 + Einv[j, a, 3] * v3
+        dlam[k] = Einv[j, 3, 0] * v0 + Einv[j, 3, 1] * v1 + Einv[j, 3, 2] * v2 + Einv[j, 3, 3] * v3
+    return True
+
+
+@_jit
+def _kkt_residuals(Hf, Xhat, X, lam, L2, child, parent, b, rho, h):
+    """``b`` (bones of X), ``rho`` (half the Lagrangian's gradient in joint coordinates) and ``h``
+    (``|b|^2 - L``) at (X, lam), overwritten."""
+    J = Hf.shape[0]
+    for j in range(J):
+        e0, e1, e2 = X[j, 0] - Xhat[j, 0], X[j, 1] - Xhat[j, 1], X[j, 2] - Xhat[j, 2]
+        for a in range(3):
+            rho[j, a] = Hf[j, a, 0] * e0 + Hf[j, a, 1] * e1 + Hf[j, a, 2] * e2
+    for k in range(child.shape[0]):
+        sq = 0.0
+        for a in range(3):
+            b[k, a] = X[child[k], a] - X[parent[k], a]
+            sq += b[k, a] * b[k, a]
+            rho[child[k], a] += lam[k] * b[k, a]
+            rho[parent[k], a] -= lam[k] * b[k, a]
+        h[k] = sq - L2[k]
+
+
+@_jit
+def kkt_polish(H, Xhat, RHinv, frames, b0, lam0, L2, steps, tol, child, parent, order, up, joint_bone):
+    r"""Newton's method on the KKT system of Eq. (8)-(9) from (b0, lam0), per row, in joint coordinates
+    (the root free; its optimality is one of the equations), each step solved along the tree
+    (:func:`_kkt_step_tree`). Row r is frame ``frames[r]`` of H (F, J, 3, 3), Xhat (F, J, 3), RHinv (F, 3, 3);
+    b0 (n, J-1, 3) and lam0, L2 (n, J-1).
+
+    Stops a row when its relative feasibility is at most ``tol`` after a bone step of at most 1e-8 of the
+    RMS bone length (quadratic convergence: the point is then exact to rounding), or after ``steps``.
+    Returns the polished bone vectors and multipliers, per row ``ok`` (every step finite, not diverging:
+    a bone still off by 100% after 6 steps) and ``singular`` (a pivot of the tree elimination was singular,
+    or the step's residual in the full system exceeded 1e-8 of its scale: the row is left to the dense
+    solve)."""
+    n = frames.shape[0]
+    J = H.shape[1]
+    nb = child.shape[0]
+    b_out = np.empty((n, nb, 3))
+    lam_out = np.empty((n, nb))
+    ok = np.ones(n, dtype=np.bool_)
+    singular = np.zeros(n, dtype=np.bool_)
+    X = np.empty((J, 3))
+    D = np.empty((J, 3, 3))
+    r = np.empty((J, 3))
+    Einv = np.empty((J, 4, 4))
+    rhs = np.empty((J, 4))
+    dX = np.empty((J, 3))
+    dlam = np.empty(nb)
+    E = np.empty((4, 4))
+    b = np.empty((nb, 3))
+    rho = np.empty((J, 3))
+    h = np.empty(nb)
+    lam = np.empty(nb)
+    for q in range(n):
+        f = frames[q]
+        Hf = H[f]
+        _frame_joints(Xhat[f], Hf, RHinv[f], b0[q], order, up, joint_bone, X)
+        lam[:] = lam0[q]
+        sb = np.sqrt(np.mean(L2[q]))
+        good = np.all(np.isfinite(X)) and np.all(np.isfinite(lam))
+        for it in range(steps):
+            if not good:
+                break
+            _kkt_residuals(Hf, Xhat[f], X, lam, L2[q], child, parent, b, rho, h)
+            if not _kkt_step_tree(Hf, X, lam, L2[q], child, parent, order, up, joint_bone, D, r, Einv, rhs, dX,
+                                  dlam, E, b, rho, h):
+                singular[q] = True
+                good = False
+                break
+            # the step's residual in the full system, M dX + G^T dlam + rho and G dX + h/2, each over the
+            # largest magnitude of the terms it sums (rounding is relative to those, not to the residual)
+            scale = 0.0
+            for j in range(J):
+                for a in range(3):
+                    v = rho[j, a]
+                    m = np.abs(rho[j, a])
+                    for c in range(3):
+                        v += Hf[j, a, c] * dX[j, c]
+                        m += np.abs(Hf[j, a, c] * dX[j, c])
+                    r[j, a] = v
+                    scale = max(scale, m)
+            cres = 0.0
+            cscale = 0.0
+            for k in range(nb):
+                c, p = child[k], parent[k]
+                g = 0.0
+                m = np.abs(h[k])
+                for a in range(3):
+                    u = lam[k] * (dX[c, a] - dX[p, a]) + dlam[k] * b[k, a]
+                    r[c, a] += u
+                    r[p, a] -= u
+                    scale = max(scale, np.abs(lam[k]) * (np.abs(dX[c, a]) + np.abs(dX[p, a])) + np.abs(dlam[k] * b[k, a]))
+                    g += b[k, a] * (dX[c, a] - dX[p, a])
+                    m += np.abs(b[k, a]) * (np.abs(dX[c, a]) + np.abs(dX[p, a]))
+                cres = max(cres, np.abs(g + 0.5 * h[k]))
+                cscale = max(cscale, m)
+            res = cres / (cscale + 1e-300)
+            for j in range(J):
+                for a in range(3):
+                    res = max(res, np.abs(r[j, a]) / (scale + 1e-300))
+            if not (res <= 1e-8):
+                singular[q] = True
+                good = False
+                break
+            step = 0.0
+            for k in range(nb):
+                for a in range(3):
+                    step = max(step, np.abs(dX[child[k], a] - dX[parent[k], a]))
+            for j in range(J):
+                for a in range(3):
+                    X[j, a] += dX[j, a]
+            for k in range(nb):
+                lam[k] += dlam[k]
+            feas = 0.0
+            for k in range(nb):
+                sq = 0.0
+                for a in range(3):
+                    d = X[child[k], a] - X[parent[k], a]
+                    sq += d * d
+                e = np.abs(sq - L2[q, k]) / L2[q, k]
+                if e > feas or e != e:
+                    feas = e
+            if feas <= tol and step <= 1e-8 * sb:
+                break
+            if not (feas <= 1.0) and it >= 5:                    # a bone still off by 100% after 6 steps
+                good = False
+                break
+        for k in range(nb):
+            for a in range(3):
+                b_out[q, k, a] = X[child[k], a] - X[parent[k], a] if good else np.nan
+            lam_out[q, k] = lam[k] if good else np.nan
+        ok[q] = good
+    return b_out, lam_out, ok, singular
+
+
+@_jit
+def _rounding_margin_frame(Hf, Xhat, fmin, X, lam, L2, child, parent):
+    """:func:`st_opt.solvers._hard_case.rounding_margin` of one frame at joints X (J, 3)."""
+    u = 0.5 * np.finfo(np.float64).eps
+    quad_abs = 0.0
+    quad = 0.0
+    for j in range(Hf.shape[0]):
+        e0, e1, e2 = X[j, 0] - Xhat[j, 0], X[j, 1] - Xhat[j, 1], X[j, 2] - Xhat[j, 2]
+        for a in range(3):
+            ea = e0 if a == 0 else (e1 if a == 1 else e2)
+            quad_abs += np.abs(ea) * (np.abs(Hf[j, a, 0]) * np.abs(e0) + np.abs(Hf[j, a, 1]) * np.abs(e1)
+                                      + np.abs(Hf[j, a, 2]) * np.abs(e2))
+            quad += ea * (Hf[j, a, 0] * e0 + Hf[j, a, 1] * e1 + Hf[j, a, 2] * e2)
+    s_len = 0.0
+    s_res = 0.0
+    for k in range(child.shape[0]):
+        sq = 0.0
+        for a in range(3):
+            d = X[child[k], a] - X[parent[k], a]
+            sq += d * d
+        al = np.abs(lam[k])
+        s_len += al * (sq + L2[k])
+        s_res += al * np.abs(sq - L2[k])
+    return 8 * u * quad_abs + 4 * u * s_len + 64 * u * (np.abs(fmin) + np.abs(quad) + s_res)
+
+
+@_jit
+def rounding_margins(H, Xhat, fmin, frames, X, lam, L2, child, parent):
+    """:func:`_rounding_margin_frame` per row r (frame ``frames[r]``; X (n, J, 3), lam and L2 (n, J-1))."""
+    n = frames.shape[0]
+    out = np.empty(n)
+    for r in range(n):
+        f = frames[r]
+        out[r] = _rounding_margin_frame(H[f], Xhat[f], fmin[f], X[r], lam[r], L2[r], child, parent)
+    return out
+
+
+@_jit
+def dual_bounds(H, Xhat, fmin, frames, lam, L2, child, parent, order, up):
+    r"""Valid values of the dual function at multipliers ``lam[r]`` of frame ``frames[r]``
+    (:func:`st_opt.solvers._hard_case.dual_bound` states the bound): the factorisation, the primal
+    :math:`\tilde X`, :math:`l(\tilde X, \lambda)`, the residual :math:`\rho = M \tilde X - H \hat X` and
+    :math:`l - 2\max(\rho^T M^{-1} \rho, 0) -` the rounding margin; -inf where M is not positive definite
+    or the value is not finite. Shape (n,)."""
+    n = frames.shape[0]
+    J = H.shape[1]
+    nb = child.shape[0]
+    out = np.empty(n)
+    D = np.empty((J, 3, 3))
+    Dinv = np.empty((J, 3, 3))
+    lamj = np.empty(J)
+    z = np.empty((J, 3, 1))
+    X = np.empty((J, 3))
+    b = np.empty((nb, 3))
+    w = np.empty((3, 1))
+    corr = np.empty((1, 1))
+    for r in range(n):
+        f = frames[r]
+        Hf = H[f]
+        if not _factor_frame(Hf, lam[r], child, parent, order, up, D, Dinv, lamj):
+            out[r] = -np.inf
+            continue
+        Xf = Xhat[f]
+        value = _primal_frame(Hf, Xf, fmin[f], lam[r], L2[r], Dinv, lamj, child, parent, order, up, z, X, b)
+        for j in range(J):
+            e0, e1, e2 = X[j, 0] - Xf[j, 0], X[j, 1] - Xf[j, 1], X[j, 2] - Xf[j, 2]
+            for a in range(3):
+                z[j, a, 0] = Hf[j, a, 0] * e0 + Hf[j, a, 1] * e1 + Hf[j, a, 2] * e2
+        for k in range(nb):
+            for a in range(3):
+                v = lam[r, k] * b[k, a]
+                z[child[k], a, 0] += v
+                z[parent[k], a, 0] -= v
+        _quadratic_form_frame(Dinv, lamj, order, up, z, w, corr)
+        v = value - 2.0 * max(corr[0, 0], 0.0) - _rounding_margin_frame(Hf, Xf, fmin[f], X, lam[r], L2[r], child,
+                                                                        parent)
+        out[r] = v if np.isfinite(v) else -np.inf
+    return out
+
+
+@_jit
+def _orthonormalise(V):
+    """Modified Gram-Schmidt on the columns of V (n, k), in place (a column that vanishes stays 0)."""
+    n, k = V.shape
+    for c in range(k):
+        for d in range(c):
+            s = 0.0
+            for i in range(n):
+                s += V[i, d] * V[i, c]
+            for i in range(n):
+                V[i, c] -= s * V[i, d]
+        s = 0.0
+        for i in range(n):
+            s += V[i, c] * V[i, c]
+        s = np.sqrt(s)
+        for i in range(n):
+            V[i, c] = V[i, c] / s if s > 0 else 0.0
+
+
+@_jit
+def near_null_space(H, frames, lam, M, V0, iterations, child, parent, order, up):
+    r"""The k smallest eigenpairs of :math:`M = A + 2\\Lambda` (``M[r]`` dense, n = 3(J-1)), positive definite
+    at ``lam[r]``, for frame ``frames[r]``: subspace iteration from ``V0`` (n, k) with
+    :math:`M^{-1} = \\tfrac12 S M_J^{-1} S^T` (the tree factorisation of :func:`tree_factor`), ``iterations``
+    times, then Rayleigh-Ritz. Returns eigenvalues (m, k) ascending and orthonormal eigenvectors (m, n, k)."""
+    m = frames.shape[0]
+    n, k = V0.shape
+    J = H.shape[1]
+    nb = child.shape[0]
+    w_out = np.empty((m, k))
+    V_out = np.empty((m, n, k))
+    D = np.empty((J, 3, 3))
+    Dinv = np.empty((J, 3, 3))
+    lamj = np.empty(J)
+    z = np.empty((J, 3, k))
+    X = np.empty((J, 3, k))
+    V = np.empty((n, k))
+    for r in range(m):
+        _factor_frame(H[frames[r]], lam[r], child, parent, order, up, D, Dinv, lamj)
+        V[:] = V0
+        _orthonormalise(V)
+        _orthonormalise(V)
+        for _ in range(iterations):
+            z[:] = 0.0                                           # S^T V, joint coordinates
+            for b in range(nb):
+                for a in range(3):
+                    for c in range(k):
+                        z[child[b], a, c] += V[3 * b + a, c]
+                        z[parent[b], a, c] -= V[3 * b + a, c]
+            _tree_forward(Dinv, lamj, order, up, z)
+            _tree_back(Dinv, lamj, order, up, z, X)
+            for b in range(nb):                                  # 1/2 S X, bone coordinates
+                for a in range(3):
+                    for c in range(k):
+                        V[3 * b + a, c] = 0.5 * (X[child[b], a, c] - X[parent[b], a, c])
+            _orthonormalise(V)                                   # twice: the columns are nearly parallel
+            _orthonormalise(V)
+        MV = M[r] @ V
+        T = V.T @ MV
+        T = 0.5 * (T + T.T)
+        w, Y = np.linalg.eigh(T)
+        w_out[r] = w
+        V_out[r] = V @ Y
+    return w_out, V_out
 
 
 # ----------------------------------------------------------------------------------------------

@@ -42,7 +42,6 @@ from functools import cached_property
 
 import numpy as np
 
-from .._linalg import inv3
 from ..skeleton import Skeleton
 from .objectives import AlgebraicObjective
 
@@ -87,6 +86,23 @@ class ReducedQuadratic:
         self._prior = None          # (mu (F, 1), centre (F, 3), mask (F, J)) of the weak prior
         if determined is not None and not determined.all():
             self._prior = (prior[:, :1], prior[:, 1:], under)
+
+    def subset(self, frames) -> "ReducedQuadratic":
+        """The reduced quadratic of some of its frames (index array): the same numbers, sliced, with no
+        recomputation (what ``Problem.subset(frames).reduced`` would compute again)."""
+        from .objectives import AlgebraicObjective
+        frames = np.asarray(frames, dtype=np.intp)
+        out = object.__new__(ReducedQuadratic)
+        out.skeleton, out._tree = self.skeleton, self._tree
+        o = self.objective
+        out.objective = AlgebraicObjective(o.projections[frames], o.keypoints[frames], o.confidences[frames])
+        for name in ("H", "H_inv", "joint_minimisers", "root_hessian", "root_hessian_inv", "b0"):
+            setattr(out, name, np.ascontiguousarray(getattr(self, name)[frames]))
+        out._prior = None if self._prior is None else tuple(a[frames] for a in self._prior)
+        for name in ("minimum", "A", "beta", "A_diagonal"):   # computed already: sliced, not recomputed
+            if name in self.__dict__:
+                out.__dict__[name] = self.__dict__[name][frames]
+        return out
 
     @property
     def _half_H_inv(self) -> np.ndarray:
@@ -185,6 +201,25 @@ class ReducedQuadratic:
         A = self._dense(self.A_apply)
         return 0.5 * (A + A.transpose(0, 2, 1))
 
+    def A_of(self, frames) -> np.ndarray:
+        """:attr:`A` of some frames only (index array), computed for those frames alone unless A is known."""
+        if "A" in self.__dict__:
+            return self.A[frames]
+        return self.subset(frames).A
+
+    @cached_property
+    def A_diagonal(self) -> np.ndarray:
+        """The diagonal of A, shape (F, 3(J-1)), without forming A: bone k's 3x3 block of A is
+        :math:`2(S_k - S_k (\\sum_i H_i)^{-1} S_k)`, with :math:`S_k` the sum of :math:`H_i` over the joints
+        that bone carries (its child's subtree)."""
+        t = self._tree
+        S = self.H.copy()                                       # subtree sums, leaves first
+        for j in t.order[:0:-1]:
+            S[:, t.up[j]] += S[:, j]
+        Sk = S[:, t.child]                                      # (F, J-1, 3, 3)
+        block = 2.0 * (Sk - np.matmul(Sk, np.matmul(self.root_hessian_inv[:, None], Sk)))
+        return np.einsum("fkaa->fka", block).reshape(self.n_frames, -1)
+
     @cached_property
     def A_inv(self) -> np.ndarray:
         """The dense inverse of A, shape (F, 3(J-1), 3(J-1)), from its closed form."""
@@ -252,119 +287,46 @@ class TreeFactorization:
     """
 
     def __init__(self, red: "ReducedQuadratic", lam: np.ndarray, frames=slice(None)):
-        skel = self.skeleton = red.skeleton
-        F = lam.shape[0]
-        self.lam_joint = np.zeros((skel.n_joints, F))           # multiplier of the bone ending at each joint
-        self.lam_joint[skel.bones] = lam.T
-        shift = np.zeros((skel.n_joints, F))                    # each bone adds lambda at both of its joints
-        shift[skel.bones] += lam.T
-        np.add.at(shift, skel.bone_parents, lam.T)
-        D = np.ascontiguousarray(np.swapaxes(red.H[frames], 0, 1))  # (J, F, 3, 3): joint-major, contiguous
-        D[..., [0, 1, 2], [0, 1, 2]] += shift[..., None]
-        self.Dinv = np.empty_like(D)
-        self._minors_ok = np.ones(F, dtype=bool)
-        for level in _levels(skel)[::-1]:                        # deepest joints first, a level at a time
-            Di = D[level.joints]
-            self.Dinv[level.joints], det = inv3(Di, with_det=True)
-            self._minors_ok &= np.all((Di[..., 0, 0] > 0) & (Di[..., 0, 0] * Di[..., 1, 1] - Di[..., 0, 1] * Di[..., 1, 0] > 0)
-                                      & (det > 0), axis=0)
-            if level.parents.size:
-                li = self.lam_joint[level.joints][..., None, None]
-                level.subtract_into(D, (li * li) * self.Dinv[level.joints])
-        self.pivots = D
+        from .. import _kernels
+        self.skeleton = red.skeleton
+        t = self._tree = red._tree
+        lam = np.ascontiguousarray(lam, dtype=float)
+        frames = np.arange(red.H.shape[0])[frames] if isinstance(frames, slice) else np.asarray(frames, dtype=np.int64)
+        # compiled (st_opt._kernels.tree_factor): one frame at a time, leaves to root
+        self.Dinv, self.lam_joint, self._pd = _kernels.tree_factor(red.H, frames.astype(np.int64, copy=False), lam,
+                                                                   t.child, t.parent, t.order, t.up, t.joint_bone)
 
     def subset(self, index) -> "TreeFactorization":
         """The factorisation of some of its frames (a copy)."""
         out = object.__new__(TreeFactorization)
-        out.skeleton = self.skeleton
-        out.lam_joint = self.lam_joint[:, index]
-        out.Dinv = self.Dinv[:, index]
-        out.pivots = self.pivots[:, index]
-        out._minors_ok = self._minors_ok[index]
+        out.skeleton, out._tree = self.skeleton, self._tree
+        out.Dinv = self.Dinv[index]
+        out.lam_joint = self.lam_joint[index]
+        out._pd = self._pd[index]
         return out
 
     def assign(self, index, other: "TreeFactorization") -> None:
         """Replace the factorisation of frames ``index`` by ``other``'s."""
-        self.lam_joint[:, index] = other.lam_joint
-        self.Dinv[:, index] = other.Dinv
-        self.pivots[:, index] = other.pivots
-        self._minors_ok[index] = other._minors_ok
+        self.Dinv[index] = other.Dinv
+        self.lam_joint[index] = other.lam_joint
+        self._pd[index] = other._pd
 
     def positive_definite(self) -> np.ndarray:
         """Per frame, whether M (equivalently :math:`A + 2\\Lambda`) is positive definite
         (Sylvester's criterion on every 3x3 pivot)."""
-        return self._minors_ok.copy()
-
-    def _forward(self, R):
-        """:math:`L^{-1} R` of the factorisation :math:`M = L D L^T`, joint-major (J, F, 3, k)."""
-        r = np.ascontiguousarray(np.swapaxes(R, 0, 1))         # (J, F, 3, k), a copy
-        for level in _levels(self.skeleton)[::-1]:               # fold children into parents
-            if level.parents.size:
-                js = level.joints
-                level.subtract_into(r, -self.lam_joint[js][..., None, None] * np.matmul(self.Dinv[js], r[js]))
-        return r
+        return self._pd.copy()
 
     def solve(self, R: np.ndarray) -> np.ndarray:
         """Solve :math:`M X = R` for R of shape (F, J, 3, k); returns X of the same shape."""
-        skel = self.skeleton
-        r = self._forward(R)
-        X = np.empty_like(r)
-        for level in _levels(skel):                              # back substitution, root first
-            js = level.joints
-            rhs = r[js]
-            if level.parents.size:
-                rhs = rhs + self.lam_joint[js][..., None, None] * X[skel.parents[js]]
-            X[js] = np.matmul(self.Dinv[js], rhs)
-        return np.swapaxes(X, 0, 1)
+        from .. import _kernels
+        return _kernels.tree_solve(self.Dinv, self.lam_joint, np.ascontiguousarray(R, dtype=float),
+                                   self._tree.order, self._tree.up)
 
     def quadratic_form(self, R: np.ndarray) -> np.ndarray:
         """:math:`R^T M^{-1} R` for R of shape (F, J, 3, k), shape (F, k, k).
 
         With :math:`M = L D L^T` this is :math:`(L^{-1}R)^T D^{-1} (L^{-1}R)`: the forward pass only.
         """
-        Z = self._forward(R)                                     # (J, F, 3, k)
-        W = np.matmul(self.Dinv, Z)
-        J, F, _, k = Z.shape
-        Zf = Z.transpose(1, 0, 2, 3).reshape(F, 3 * J, k)
-        Wf = W.transpose(1, 0, 2, 3).reshape(F, 3 * J, k)
-        return np.matmul(Zf.transpose(0, 2, 1), Wf)
-
-
-class _Level:
-    """Joints at one depth of the tree, and how to add their contributions into their parents."""
-
-    def __init__(self, joints, parents):
-        self.joints = np.asarray(joints, dtype=np.intp)
-        self.parents = np.asarray(parents, dtype=np.intp)
-        self.targets, where = (np.unique(self.parents, return_inverse=True) if self.parents.size
-                               else (self.parents, self.parents))
-        self._scatter = None
-        if self.parents.size and self.targets.size < self.parents.size:    # siblings share a parent
-            self._scatter = np.zeros((self.targets.size, self.parents.size))
-            self._scatter[where.ravel(), np.arange(self.parents.size)] = 1.0
-
-    def subtract_into(self, A, values):
-        """``A[parent] -= value`` for every joint of the level (summing over siblings)."""
-        if self._scatter is None:
-            A[self.parents] -= values
-        else:
-            n = values.shape[0]
-            A[self.targets] -= (self._scatter @ values.reshape(n, -1)).reshape((-1,) + values.shape[1:])
-
-
-_LEVEL_CACHE: dict = {}
-
-
-def _levels(skeleton) -> list:
-    """The tree's joints by depth, root level first (cached per skeleton)."""
-    key = skeleton._key()
-    if key not in _LEVEL_CACHE:
-        depth = np.zeros(skeleton.n_joints, dtype=int)
-        for j in skeleton.order[1:]:
-            depth[j] = depth[skeleton.parents[j]] + 1
-        levels = []
-        for d in range(depth.max() + 1):
-            js = np.flatnonzero(depth == d)
-            levels.append(_Level(js, skeleton.parents[js] if d else []))
-        _LEVEL_CACHE[key] = levels
-    return _LEVEL_CACHE[key]
+        from .. import _kernels
+        return _kernels.tree_quadratic_form(self.Dinv, self.lam_joint, np.ascontiguousarray(R, dtype=float),
+                                            self._tree.order, self._tree.up)

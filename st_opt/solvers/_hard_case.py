@@ -2,9 +2,11 @@ r"""The hard case of ``newton``: completing the primal on the boundary, and vali
 
 Used by :mod:`st_opt.solvers.dual_newton` for the few frames whose dual iterate is pinned
 against the boundary of :math:`\{\lambda : A + 2\Lambda \succ 0\}`; the mathematics (what is
-proven, what is not) is stated in that module's docstring. Everything here is per frame and
-dense (:math:`n = 3(J-1)`, 63 for body25b), except the dual bound itself, which is evaluated
-with the tree factorisation exactly as for the other frames.
+proven, what is not) is stated in that module's docstring. The dual bounds, the near-null
+space's subspace iteration and the Newton-KKT polishing run along the tree in compiled per-frame
+kernels (:mod:`st_opt._kernels`: O(J) per step); only the completion's projected solve, the
+Rayleigh-Ritz step and the polishing of a row whose tree elimination meets a singular pivot
+use the dense A of Eq. (8) (:math:`n = 3(J-1)`, 63 for body25b).
 
 The symbols are those of Eq. (8)-(11): A, :math:`\beta`, :math:`b_0 = A^{-1}\beta`,
 :math:`\lambda` (one multiplier per bone, of :math:`\|b_j\|^2 - L_j^2`), and
@@ -13,9 +15,10 @@ The symbols are those of Eq. (8)-(11): A, :math:`\beta`, :math:`b_0 = A^{-1}\bet
 
 from __future__ import annotations
 
+from functools import lru_cache
+
 import numpy as np
 
-from ..formulations.reduced import TreeFactorization
 
 __all__ = ["HardFrames", "dual_bound", "rounding_margin", "complete_frames", "kkt_multipliers"]
 
@@ -36,6 +39,14 @@ POLISH_TOL = 1e-13
 SHIFTS = np.array([1e-16, 1e-15, 1e-14, 1e-12, 1e-10, 1e-8, 1e-6])
 
 
+@lru_cache(maxsize=16)
+def _subspace_start(n, k):
+    """The fixed random start of the subspace iteration, (n, k) (read-only, cached)."""
+    start = np.random.default_rng(0).standard_normal((n, k))
+    start.flags.writeable = False
+    return start
+
+
 def near_null_space(red, frames, lam, M, k, iterations=3):
     r"""The k smallest eigenpairs of :math:`M = A + 2\Lambda` (m, n, n), positive definite at ``lam``
     (the accepted dual iterates are), by subspace iteration with :math:`M^{-1}` through the tree
@@ -44,45 +55,13 @@ def near_null_space(red, frames, lam, M, k, iterations=3):
     in the hard case (measured gaps of 1e-9 against 1e-3 relative), so three iterations leave them
     exact to rounding; the larger Ritz values are only upper bounds, which is all the threshold needs.
     Returns eigenvalues (m, k) ascending and orthonormal eigenvectors (m, n, k)."""
-    frames = np.asarray(frames, dtype=np.intp)
-    m, n = M.shape[:2]
-    nb = n // 3
-    S = red.skeleton.incidence()                              # (nb, J)
-    fac = TreeFactorization(red, lam, frames)
-    V = np.linalg.qr(np.broadcast_to(np.random.default_rng(0).standard_normal((n, k)), (m, n, k)))[0]
-    for _ in range(iterations):
-        Z = np.einsum("bj,mbak->mjak", S, V.reshape(m, nb, 3, k))          # S^T V, joint coordinates
-        X = fac.solve(Z)
-        V = np.linalg.qr(0.5 * np.einsum("bj,mjak->mbak", S, X).reshape(m, n, k))[0]
-    T = np.matmul(V.transpose(0, 2, 1), np.matmul(M, V))
-    w, Y = np.linalg.eigh(0.5 * (T + T.transpose(0, 2, 1)))
-    return w, np.matmul(V, Y)
-
-
-def _primal(red, fac, frames):
-    """b(lambda) and X(lambda) for a factorisation over ``frames``: :math:`M X = H \\hat X`."""
-    rhs = np.matmul(red.H[frames], red.joint_minimisers[frames][..., None])
-    X = fac.solve(rhs)[..., 0]
-    return red.skeleton.bone_vectors(X), X
-
-
-def _dual_value(red, frames, lam, b, X, L2):
-    """:math:`\\varphi(\\lambda) = f(b(\\lambda)) + \\sum_j \\lambda_j (\\|b_j\\|^2 - L_j)`."""
-    e = X - red.joint_minimisers[frames]
-    He = np.matmul(red.H[frames], e[..., None])[..., 0]
-    f = red.minimum[frames] + np.einsum("fja,fja->f", e, He)
-    return f + np.einsum("fj,fj->f", lam, np.einsum("fja,fja->fj", b, b) - L2)
-
-
-def _joint_residual(red, frames, lam, X):
-    r""":math:`\rho = M_J X - H \hat X` in joint coordinates (M_J of ``TreeFactorization``), shape (n, J, 3)."""
-    skel = red.skeleton
-    rho = np.ascontiguousarray(np.matmul(red.H[frames], (X - red.joint_minimisers[frames])[..., None])[..., 0])
-    lb = lam[..., None] * skel.bone_vectors(X)                   # lambda_j b_j
-    rho[:, skel.bones] += lb
-    for k, p in enumerate(skel.bone_parents):                    # in bone order: the same sums for any batch
-        rho[:, p] -= lb[:, k]
-    return rho
+    from .. import _kernels
+    t = red._tree
+    n = M.shape[1]
+    start = _subspace_start(n, k)                                  # the same start for every frame
+    return _kernels.near_null_space(red.H, np.asarray(frames, dtype=np.int64), np.ascontiguousarray(lam, dtype=float),
+                                    np.ascontiguousarray(M, dtype=float), start, int(iterations), t.child, t.parent,
+                                    t.order, t.up)
 
 
 def dual_bound(red, frames, lam, L2):
@@ -103,7 +82,7 @@ def dual_bound(red, frames, lam, L2):
     ndarray, shape (n,)
         :math:`\varphi(\lambda)` where :math:`A + 2\Lambda` is positive definite (the tree
         factorisation's pivots decide), -inf elsewhere. With :math:`\tilde X` the solution of the
-        factorised system and :math:`\rho` its residual (``_joint_residual``), the Lagrangian in joint
+        factorised system and :math:`\rho = M \tilde X - H \hat X` its residual, the Lagrangian in joint
         coordinates has Hessian 2M and gradient :math:`2\rho`, so
         :math:`\varphi(\lambda) = l(\tilde X, \lambda) - \rho^T M^{-1} \rho` exactly; both terms are
         evaluated without cancellation. The correction is subtracted twice (it is itself computed with
@@ -112,20 +91,17 @@ def dual_bound(red, frames, lam, L2):
         the first term, so that rounding cannot lift the value above the true :math:`\varphi(\lambda)`
         (up to those second-order terms).
     """
-    frames = np.asarray(frames, dtype=np.intp)
-    fac = TreeFactorization(red, lam, frames)
-    pd = fac.positive_definite()
+    from .. import _kernels
+    t = red._tree
     with np.errstate(all="ignore"):
-        b, X = _primal(red, fac, frames)
-        value = _dual_value(red, frames, lam, b, X, L2)
-        rho = _joint_residual(red, frames, lam, X)
-        correction = fac.quadratic_form(rho[..., None])[:, 0, 0]
-        out = value - 2.0 * np.maximum(correction, 0.0) - rounding_margin(red, frames, lam, X, L2)
-    return np.where(pd & np.isfinite(out), out, -np.inf)
+        return _kernels.dual_bounds(red.H, red.joint_minimisers, np.ascontiguousarray(red.minimum, dtype=float),
+                                    np.asarray(frames, dtype=np.int64), np.ascontiguousarray(lam, dtype=float),
+                                    np.ascontiguousarray(L2, dtype=float), t.child, t.parent, t.order, t.up)
 
 
 def rounding_margin(red, frames, lam, X, L2):
-    r"""A bound on the rounding error of ``_dual_value`` at joints X, shape (n,).
+    r"""A bound on the rounding error of the dual value :math:`f(X) + \sum_j \lambda_j (\|b_j\|^2 - L_j)` at
+    joints X, shape (n,) (compiled: :func:`st_opt._kernels.rounding_margins`).
 
     The value is :math:`f_{\min} + \sum_i q_i + \sum_j \lambda_j r_j` with :math:`q_i = e_i^T H_i e_i`,
     :math:`e_i = X_i - \hat X_i`, :math:`r_j = \|b_j\|^2 - L_j` and :math:`b_j = X_j - X_{p(j)}`. The
@@ -142,38 +118,36 @@ def rounding_margin(red, frames, lam, X, L2):
 
     (first order in u). On the real recording it is about 1e-14 of the objective.
     """
-    u = np.finfo(float).eps / 2
-    e = X - red.joint_minimisers[frames]
-    H = red.H[frames]
-    ae = np.abs(e)
-    quad_abs = np.einsum("fja,fja->f", ae, np.matmul(np.abs(H), ae[..., None])[..., 0])
-    quad = np.abs(np.einsum("fja,fja->f", e, np.matmul(H, e[..., None])[..., 0]))
-    b = red.skeleton.bone_vectors(X)
-    bb = np.einsum("fja,fja->fj", b, b)
-    alam = np.abs(lam)
-    return (8 * u * quad_abs + 4 * u * np.sum(alam * (bb + L2), axis=1)
-            + 64 * u * (np.abs(red.minimum[frames]) + quad + np.sum(alam * np.abs(bb - L2), axis=1)))
+    from .. import _kernels
+    t = red._tree
+    return _kernels.rounding_margins(red.H, red.joint_minimisers, np.ascontiguousarray(red.minimum, dtype=float),
+                                     np.asarray(frames, dtype=np.int64), np.ascontiguousarray(X, dtype=float),
+                                     np.ascontiguousarray(lam, dtype=float), np.ascontiguousarray(L2, dtype=float),
+                                     t.child, t.parent)
 
 
-def kkt_multipliers(A, b0, b):
+def kkt_multipliers(red, frames, b):
     r"""Least-squares multipliers of stationarity, :math:`A(b - b_0) + 2\Lambda b = 0` (Eq. 10), per bone:
-    :math:`\lambda_j = -b_j^T g_j / (2\|b_j\|^2)`, g = A (b - b0). Shapes (n, J-1, 3) -> (n, J-1)."""
-    n, nb, _ = b.shape
-    g = np.matmul(A, (b - b0).reshape(n, -1, 1)).reshape(n, nb, 3)
+    :math:`\lambda_j = -b_j^T g_j / (2\|b_j\|^2)`, g = A (b - b0), for bone vectors b (n, J-1, 3) of frames
+    ``frames`` (n,) of ``red`` (repeats allowed); A is applied along the tree. Shape (n, J-1)."""
+    from .. import _kernels
+    t = red._tree
+    g = _kernels.tree_hessian_apply(red.H[frames], red.root_hessian_inv[frames],
+                                    np.ascontiguousarray(b - red.b0[frames], dtype=float), t.order, t.up, t.joint_bone)
     return -np.einsum("fja,fja->fj", b, g) / (2.0 * np.einsum("fja,fja->fj", b, b))
 
 
-def shifted_candidates(A, lam):
+def shifted_candidates(A_diagonal, lam):
     r"""Candidate multipliers :math:`\lambda + t\,m\,\mathbf 1` for t in ``SHIFTS``, shape (n, K, J-1), with m the
     largest diagonal entry of M = A + 2 Lambda (Eq. 10; within a factor 3(J-1) of its largest eigenvalue:
-    a scale). A shift of t m raises every eigenvalue of M by 2 t m: where M is indefinite by more than the
-    largest shift, no candidate is positive definite (and no such bound could be close: it misses the
-    objective by about t m times a squared bone length)."""
-    m = np.max(np.einsum("fii->fi", A) + 2.0 * np.repeat(lam, 3, axis=1), axis=1)
+    a scale), from the diagonal of A (n, 3(J-1)). A shift of t m raises every eigenvalue of M by 2 t m: where
+    M is indefinite by more than the largest shift, no candidate is positive definite (and no such bound could
+    be close: it misses the objective by about t m times a squared bone length)."""
+    m = np.max(A_diagonal + 2.0 * np.repeat(lam, 3, axis=1), axis=1)
     return lam[:, None, :] + (SHIFTS[None, :] * np.abs(m)[:, None])[..., None]
 
 
-def best_bound(red, frames, A, lam, L2, target=None):
+def best_bound(red, frames, lam, L2, target=None):
     """Valid dual values at candidate multipliers ``lam`` (m, J-1) of ``frames`` (m,) (repeats allowed; rows
     with non-finite entries give -inf): each taken as it is, and the best of its shifts
     (``shifted_candidates``) where A + 2 Lambda is not positive definite or the value is below ``target``
@@ -189,7 +163,7 @@ def best_bound(red, frames, A, lam, L2, target=None):
     poor = ~np.isfinite(best[ok]) if target is None else ~(best[ok] >= target[ok])
     shift = ok[poor]                                  # not positive definite, or a poor value: shift along 1
     if shift.size:
-        cands = shifted_candidates(A[shift], lam[shift])                            # (s, K, nb)
+        cands = shifted_candidates(red.A_diagonal[frames[shift]], lam[shift])        # (s, K, nb)
         K = cands.shape[1]
         phi = dual_bound(red, np.repeat(frames[shift], K), cands.reshape(-1, nb),
                          np.repeat(L2[shift], K, axis=0)).reshape(-1, K)
@@ -253,9 +227,34 @@ def _solve_or_lstsq(K, r):
         return np.linalg.lstsq(K, r, rcond=None)[0]
 
 
-def polish(A, b0, L2, b, lam):
+def polish(red, frames, L2, b, lam, A=None):
+    r"""Newton's method on the KKT system of Eq. (8)-(9) from (b, lam) for frames ``frames`` (m,) of ``red``
+    (repeats allowed): b (m, J-1, 3), L2 and lam (m, J-1).
+
+    Each step is solved along the tree in joint coordinates (compiled: :func:`st_opt._kernels.kkt_polish`,
+    O(J) per step); rows where that elimination meets a singular pivot are polished by the dense system in
+    bone coordinates instead (``_polish_dense``, with the dense A of Eq. (8): ``A`` (m, n, n) if given).
+    Returns the polished (b, lam) and, per row, whether it succeeded (rows that failed keep NaN).
+    """
+    from .. import _kernels
+    frames = np.asarray(frames, dtype=np.int64)
+    t = red._tree
+    with np.errstate(all="ignore"):
+        pb, pl, ok, singular = _kernels.kkt_polish(
+            red.H, red.joint_minimisers, red.root_hessian_inv, frames, np.ascontiguousarray(b, dtype=float),
+            np.ascontiguousarray(lam, dtype=float), np.ascontiguousarray(L2, dtype=float), POLISH_STEPS, POLISH_TOL,
+            t.child, t.parent, t.order, t.up, t.joint_bone)
+    if singular.any():
+        rows = np.flatnonzero(singular)
+        dense = red.A_of(frames[rows]) if A is None else A[rows]
+        pb[rows], pl[rows], ok[rows] = _polish_dense(dense, red.b0[frames[rows]], L2[rows], b[rows], lam[rows])
+    return pb, pl, ok
+
+
+def _polish_dense(A, b0, L2, b, lam):
     r"""Newton's method on the KKT system of Eq. (8)-(9), :math:`A(b-b_0) + 2\Lambda b = 0`,
-    :math:`\|b_j\|^2 = L_j`, from (b, lam), batched: A (m, n, n), b0 and b (m, J-1, 3), L2 and lam (m, J-1).
+    :math:`\|b_j\|^2 = L_j`, from (b, lam), batched and dense: A (m, n, n), b0 and b (m, J-1, 3), L2 and
+    lam (m, J-1).
 
     Returns the polished (b, lam) and, per row, whether every step was finite (rows that failed keep NaN).
     The unknowns are scaled (b by the RMS bone length, lambda by A's mean diagonal) so that the KKT
@@ -319,7 +318,7 @@ def complete_frames(red, frames, lam, L2, A_all=None):
     list (per frame) of lists of (b (J-1, 3), lam (J-1,)) candidate KKT points, the polished ones only.
     """
     frames = np.asarray(frames, dtype=np.intp)
-    A_all = red.A[frames] if A_all is None else A_all           # the dense A of Eq. (8)
+    A_all = red.A_of(frames) if A_all is None else A_all          # the dense A of Eq. (8)
     out = [[] for _ in frames]
     starts = []
     nb = L2.shape[1]
@@ -350,7 +349,7 @@ def complete_frames(red, frames, lam, L2, A_all=None):
         starts.extend((i, p + (N @ z).reshape(nb, 3)) for z in zs)
     if starts:
         who = np.array([i for i, _ in starts])
-        pb, pl, ok = polish(A_all[who], red.b0[frames[who]], L2[who], np.stack([b for _, b in starts]), lam[who])
+        pb, pl, ok = polish(red, frames[who], L2[who], np.stack([b for _, b in starts]), lam[who], A_all[who])
         for k in np.flatnonzero(ok):
             out[who[k]].append((pb[k], pl[k]))
     return out, A_all
@@ -361,27 +360,29 @@ class HardFrames:
 
     Parameters
     ----------
-    sub : Problem
-        The hard frames only (``problem.subset``); all of its joints determined.
+    red : ReducedQuadratic
+        The hard frames only (``ReducedQuadratic.subset``); all of their joints determined.
+    L2 : ndarray, shape (n, J-1)
+        Their squared bone lengths.
+    floor : ndarray, shape (n,)
+        Their objective floors (:func:`st_opt.diagnostics.objective_floor`).
     bound : ndarray, shape (n,)
         Valid bounds already known (the dual iterates' values), -inf where none.
     gap_tol : float
         The certificate's tolerance (``newton``'s option): candidates whose bound misses it try the shifts.
     """
 
-    def __init__(self, sub, bound, gap_tol):
-        from ..diagnostics import objective_floor
-        self.red = sub.reduced
-        self.L2 = sub.bone_lengths ** 2
+    def __init__(self, red, L2, floor, bound, gap_tol):
+        self.red = red
+        self.L2 = np.ascontiguousarray(L2, dtype=float)
         n, nb = self.L2.shape
         self.n = n
-        self.A = self.red.A                                # the dense A of Eq. (8), (n, 3(J-1), 3(J-1))
         self.b = np.full((n, nb, 3), np.nan)
         self.f = np.full(n, np.inf)
         self.lam = np.full((n, nb), np.nan)
         self.bound = np.asarray(bound, dtype=float).copy()
         self.source = np.full(n, "", dtype="<U10")
-        self.floor = objective_floor(sub)
+        self.floor = np.asarray(floor, dtype=float)
         self.gap_tol = gap_tol
 
     def gap(self) -> np.ndarray:
@@ -419,11 +420,11 @@ class HardFrames:
             if not rows.size:
                 return
             f = self._value(rows, bf)
-            lam_hat = kkt_multipliers(self.A[rows], self.red.b0[rows], bf)
+            lam_hat = kkt_multipliers(self.red, rows, bf)
             sets = [lam_hat] if lam is None else [lam_hat, lam]
             target = f - self.gap_tol * np.maximum(np.abs(f), self.floor[rows])
-            bound = best_bound(self.red, np.tile(rows, len(sets)), self.A[np.tile(rows, len(sets))],
-                               np.concatenate(sets), np.tile(L2, (len(sets), 1)), np.tile(target, len(sets)))
+            bound = best_bound(self.red, np.tile(rows, len(sets)), np.concatenate(sets), np.tile(L2, (len(sets), 1)),
+                               np.tile(target, len(sets)))
         np.maximum.at(self.bound, np.tile(rows, len(sets)), bound)
         for k in np.argsort(f):                              # lowest objective first
             r = rows[k]
@@ -433,7 +434,7 @@ class HardFrames:
     def complete(self, lam, rows):
         """Offer the polished hard-case completions of frames ``rows`` at their dual iterates ``lam[rows]``."""
         rows = np.asarray(rows, dtype=np.intp)
-        cands, _ = complete_frames(self.red, rows, lam[rows], self.L2[rows], self.A[rows])
+        cands, _ = complete_frames(self.red, rows, lam[rows], self.L2[rows], self.red.A_of(rows))
         rows = np.array([r for r, x in zip(rows, cands) for _ in x], dtype=np.intp)
         if rows.size:
             self.offer(rows, np.stack([b for x in cands for b, _ in x]), "completion")
@@ -449,10 +450,10 @@ class HardFrames:
         lam = None if lam is None else lam[keep]
         if not rows.size:
             return
-        lam0 = kkt_multipliers(self.A[rows], self.red.b0[rows], bf)
-        pb, pl, ok = polish(self.A[rows], self.red.b0[rows], self.L2[rows], bf, lam0)
+        lam0 = kkt_multipliers(self.red, rows, bf)
+        pb, pl, ok = polish(self.red, rows, self.L2[rows], bf, lam0)
         self.offer(rows, np.where(ok[:, None, None], pb, bf), source, np.where(ok[:, None], pl, lam0))
         if lam is not None:
             with np.errstate(all="ignore"):
-                bound = best_bound(self.red, rows, self.A[rows], lam, self.L2[rows])
+                bound = best_bound(self.red, rows, lam, self.L2[rows])
             np.maximum.at(self.bound, rows, bound)

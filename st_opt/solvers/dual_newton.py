@@ -20,7 +20,8 @@ optimal. We maximise :math:`\varphi` by damped Newton with a backtracking line
 search that keeps :math:`A + 2\Lambda` positive definite and does not let
 :math:`\varphi` decrease. Everything is computed in joint coordinates with the
 tree factorisation of :class:`~st_opt.formulations.reduced.TreeFactorization`
-(O(J) per frame), vectorised over frames; :math:`\varphi` is evaluated as
+(O(J) per frame), one frame at a time in compiled code (:func:`st_opt._kernels.dual_newton`,
+so a frame's iterates do not depend on its batch); :math:`\varphi` is evaluated as
 :math:`f(b(\lambda)) + \sum_j \lambda_j (\|b_j\|^2 - L_j)`, which avoids the
 cancellation of the closed form.
 
@@ -110,11 +111,9 @@ import numpy as np
 from ..exceptions import ProblemError
 from ..diagnostics import objective_floor
 from ..formulations.constraints import BoneLengths
-from ..formulations.reduced import TreeFactorization
 from .._warnings import Notice
 from ..result import SolverOutput, Status
 from . import _hard_case
-from ._hard_case import _dual_value, _primal
 from .base import Solver, get_solver, register
 
 __all__ = ["DualNewton"]
@@ -165,9 +164,8 @@ class DualNewton(Solver):
         red = problem.reduced
         L2 = problem.bone_lengths ** 2
         F = problem.n_frames
-        parts = [_maximise_dual(red, L2[sl], tol, int(max_iterations), sl.start, _HANDOFF)
-                 for sl in (slice(a, min(F, a + _CHUNK)) for a in range(0, F, _CHUNK))]
-        lam, b, X, phi, converged, stuck, iterations, handed = (np.concatenate(v) for v in zip(*parts))
+        lam, b, X, phi, converged, stuck, iterations, handed = _maximise_dual(red, L2, tol, int(max_iterations),
+                                                                              _HANDOFF)
 
         # A feasible point: each bone scaled to its exact length (the change is O(tol)).
         b_feasible = b * np.sqrt(L2 / np.einsum("fja,fja->fj", b, b))[..., None]
@@ -193,8 +191,7 @@ class DualNewton(Solver):
         frames = None
         settled = np.zeros(F, dtype=bool)
         if todo.size:
-            sub = problem.subset(todo)
-            frames = _hard_case.HardFrames(sub, bound[todo], gap_tol)
+            frames = _hard_case.HardFrames(red.subset(todo), L2[todo], floor[todo], bound[todo], gap_tol)
             near = stuck[todo]
             if near.any():
                 frames.complete(lam[todo], np.flatnonzero(near))
@@ -279,78 +276,19 @@ class DualNewton(Solver):
 #: like the hard ones, rather than keeping the whole batch iterating.
 _HANDOFF = 10
 
-#: Frames per block: small enough that the per-iteration arrays stay in cache.
-_CHUNK = 1024
-
 #: No acceptable step of at least this (after halving) means the iterates are pinned against the
 #: boundary of the positive-definite set: the frame goes to the hard-case completion. (It was 2^-30,
 #: with 1e-3 for crawling; the completion resolves such frames, so they need not be followed further.)
 _MIN_STEP = 2.0 ** -6
-#: The steps tried, in groups factorised together: the full step, then 1/2 and 1/4 (most damped steps),
-#: then the rest down to _MIN_STEP.
-_HALVINGS = 2.0 ** -np.arange(1.0, 1.0 - np.log2(_MIN_STEP))
-_STEP_GROUPS = (np.ones(1), _HALVINGS[:2], _HALVINGS[2:])
 
 
-def _maximise_dual(red, L2, tol, max_iterations, first=0, handoff=None):
-    """Damped Newton on the dual for frames ``first .. first + len(L2)`` of ``red``; frames still running after
-    ``handoff`` iterations (if given and below ``max_iterations``) stop there, flagged ``handed``."""
-    skel = red.skeleton
-    F, nb = L2.shape
-    lam = np.zeros((F, nb))
-    every = np.arange(first, first + F)
-    fac = TreeFactorization(red, lam, every)
-    b, X = _primal(red, fac, every)
-    phi = _dual_value(red, every, lam, b, X, L2)
-    converged = np.zeros(F, dtype=bool)
-    stuck = np.zeros(F, dtype=bool)
-    iterations = np.zeros(F, dtype=int)
-    handed = np.zeros(F, dtype=bool)
-    limit = max_iterations if handoff is None else min(handoff, max_iterations)
-    k = np.arange(nb)
-    for _ in range(max_iterations + 1):
-        grad = np.einsum("fja,fja->fj", b, b) - L2                          # Eq. (11)
-        converged |= np.max(np.abs(grad) / L2, axis=1) <= tol
-        handed |= ~converged & ~stuck & (iterations >= limit) & (limit < max_iterations)
-        active = np.flatnonzero(~converged & ~stuck & ~handed & (iterations < max_iterations))
-        if active.size == 0:
-            break
-        # Newton direction: 4 D_b^T (A + 2 Lambda)^-1 D_b delta = grad, with
-        # D_b^T (A + 2 Lambda)^-1 D_b = 1/2 R^T M^-1 R and R = S^T D_b.
-        ba = b[active]
-        R = np.zeros((active.size, skel.n_joints, 3, nb))
-        R[:, skel.bones[k], :, k] = ba.transpose(1, 0, 2)
-        R[:, skel.bone_parents[k], :, k] -= ba.transpose(1, 0, 2)          # (parent, bone) pairs are distinct
-        N = 2.0 * fac.subset(active).quadratic_form(R)                     # 4 * 1/2 R^T M^-1 R
-        with np.errstate(invalid="ignore"):
-            try:
-                delta = np.linalg.solve(N, grad[active][..., None])[..., 0]
-            except np.linalg.LinAlgError:
-                delta = np.stack([np.linalg.lstsq(n, g, rcond=None)[0] for n, g in zip(N, grad[active])])
-        # Backtracking: keep A + 2 Lambda positive definite and phi from decreasing. The full step first;
-        # where it fails, the halvings down to _MIN_STEP in two groups (each one factorisation of the stacked
-        # trials), taking the largest that succeeds: the same choice as halving one at a time.
-        pending = np.arange(active.size)
-        for steps in _STEP_GROUPS:
-            if not pending.size:
-                break
-            frames = active[pending]
-            K = steps.size
-            trial = (lam[frames][:, None, :] + steps[None, :, None] * delta[pending][:, None, :]).reshape(-1, nb)
-            rows = np.repeat(frames, K)
-            fac_t = TreeFactorization(red, trial, first + rows)
-            bt, Xt = _primal(red, fac_t, first + rows)
-            phit = _dual_value(red, first + rows, trial, bt, Xt, L2[rows])
-            slack = 1e-13 * np.abs(phi[rows])
-            good = (fac_t.positive_definite() & np.isfinite(phit) & (phit >= phi[rows] - slack)).reshape(-1, K)
-            first_good = np.argmax(good, axis=1)                         # the largest step that succeeds
-            hit = good[np.arange(frames.size), first_good]
-            if hit.any():
-                ok = frames[hit]
-                pick = np.flatnonzero(hit) * K + first_good[hit]
-                lam[ok], b[ok], X[ok], phi[ok] = trial[pick], bt[pick], Xt[pick], phit[pick]
-                fac.assign(ok, fac_t.subset(pick))
-            pending = pending[~hit]
-        stuck[active[pending]] = True                                      # no step of 2^-6 or more: the boundary
-        iterations[active] += 1
-    return lam, b, X, phi, converged, stuck & ~converged, iterations, handed & ~converged
+def _maximise_dual(red, L2, tol, max_iterations, handoff):
+    """Damped Newton on the dual for every frame of ``red`` (compiled, one frame at a time:
+    :func:`st_opt._kernels.dual_newton`); frames still running after ``handoff`` iterations (when below
+    ``max_iterations``) stop there, flagged ``handed``. Returns ``lam, b, X, phi, converged, stuck,
+    iterations, handed``."""
+    from .. import _kernels
+    t = red._tree
+    return _kernels.dual_newton(red.H, red.joint_minimisers, np.ascontiguousarray(red.minimum, dtype=float),
+                                np.ascontiguousarray(L2, dtype=float), float(tol), int(max_iterations), int(handoff),
+                                int(round(-np.log2(_MIN_STEP))), t.child, t.parent, t.order, t.up)
