@@ -27,7 +27,8 @@ from numba import njit
 
 __all__ = ["frame_major", "normal_blocks", "joint_conditioning", "reduced_form", "joints_from_bones",
            "tree_hessian_apply", "tree_factor", "tree_solve", "tree_quadratic_form", "dual_newton", "kkt_polish",
-           "dual_bounds", "rounding_margins", "near_null_space",
+           "dual_bounds", "rounding_margins", "near_null_space", "quartic_minimisers",
+           "dense_hessian",
            "algebraic_objective", "objective_and_reprojection", "bone_length_violation", "bone_kkt",
            "structural_triangulation", "st_frames", "sca_diverged", "dlt", "sca_plan", "tree"]
 
@@ -475,6 +476,59 @@ def tree_quadratic_form(Dinv, lamj, R, order, up):
 
 
 @_jit
+def _all_finite(v):
+    """Whether every entry of the array v is finite."""
+    for x in v.ravel():
+        if not np.isfinite(x):
+            return False
+    return True
+
+
+@_jit
+def _newton_matrix(Dinv, lamj, b, child, parent, order, up, sub_ptr, sub_idx, z, w, N):
+    r"""The dual's Newton matrix of one frame, :math:`4 D_b^T (A + 2\Lambda)^{-1} D_b = 2 R^T M^{-1} R` with
+    :math:`R = S^T D_b` (column j: :math:`b_j` at the bone's child, :math:`-b_j` at its parent), as
+    :func:`_quadratic_form_frame` but over the non-zeros only: after the forward pass column j is non-zero
+    exactly on the path from its child to the root, so joint i contributes to the entries of the bones of
+    its subtree (``sub_ptr``, ``sub_idx``: :attr:`Tree.subtree_bones`). ``z`` (J, 3, J-1) and ``w``
+    (3, J-1) are scratch; ``N`` (J-1, J-1) is overwritten."""
+    J = z.shape[0]
+    nb = child.shape[0]
+    for j in range(J):
+        for q in range(sub_ptr[j], sub_ptr[j + 1]):
+            c = sub_idx[q]
+            for a in range(3):
+                z[j, a, c] = 0.0
+    for k in range(nb):
+        for a in range(3):
+            z[child[k], a, k] = b[k, a]
+            z[parent[k], a, k] = -b[k, a]
+    for t in range(J - 1, 0, -1):                                # forward pass, over the subtree's columns
+        j = order[t]
+        p = up[j]
+        l = lamj[j]
+        for q in range(sub_ptr[j], sub_ptr[j + 1]):
+            c = sub_idx[q]
+            z0, z1, z2 = z[j, 0, c], z[j, 1, c], z[j, 2, c]
+            for a in range(3):
+                z[p, a, c] += l * (Dinv[j, a, 0] * z0 + Dinv[j, a, 1] * z1 + Dinv[j, a, 2] * z2)
+    for c in range(nb):
+        for d in range(nb):
+            N[c, d] = 0.0
+    for j in range(J):
+        lo, hi = sub_ptr[j], sub_ptr[j + 1]
+        for q in range(lo, hi):
+            c = sub_idx[q]
+            for a in range(3):
+                w[a, c] = Dinv[j, a, 0] * z[j, 0, c] + Dinv[j, a, 1] * z[j, 1, c] + Dinv[j, a, 2] * z[j, 2, c]
+        for q in range(lo, hi):
+            c = sub_idx[q]
+            for r in range(lo, hi):
+                d = sub_idx[r]
+                N[c, d] += 2.0 * (z[j, 0, c] * w[0, d] + z[j, 1, c] * w[1, d] + z[j, 2, c] * w[2, d])
+
+
+@_jit
 def _primal_frame(Hf, Xhat, fmin, lam, L2, Dinv, lamj, child, parent, order, up, z, X, b):
     r"""At multipliers ``lam`` of one frame (factorised: ``Dinv``, ``lamj``): the joints X (J, 3) solving
     :math:`M X = H \hat X`, the bone vectors b (J-1, 3), and the dual value
@@ -503,7 +557,8 @@ def _primal_frame(Hf, Xhat, fmin, lam, L2, Dinv, lamj, child, parent, order, up,
 
 
 @_jit
-def dual_newton(H, Xhat, fmin, L2, tol, max_iterations, handoff, n_halvings, child, parent, order, up):
+def dual_newton(H, Xhat, fmin, L2, tol, max_iterations, handoff, n_halvings, child, parent, order, up, sub_ptr,
+                sub_idx):
     r"""Damped Newton on the Lagrangian dual of Eq. (8)-(11), one frame at a time (``newton``; see
     :mod:`st_opt.solvers.dual_newton`): from :math:`\lambda = 0`, the direction solves
     :math:`4 D_b^T (A + 2\Lambda)^{-1} D_b\,\delta = \|b\|^2 - L` with
@@ -563,19 +618,17 @@ def dual_newton(H, Xhat, fmin, L2, tol, max_iterations, handoff, n_halvings, chi
                 break
             if it >= max_iterations:
                 break
-            R[:] = 0.0
-            for k in range(nb):
-                for a in range(3):
-                    R[child[k], a, k] = b[k, a]
-                    R[parent[k], a, k] -= b[k, a]
-            _quadratic_form_frame(Dinv, lamj, order, up, R, w, N)
-            for c in range(nb):
-                for d in range(nb):
-                    N[c, d] *= 2.0                                  # 4 * 1/2 R^T M^-1 R
+            _newton_matrix(Dinv, lamj, b, child, parent, order, up, sub_ptr, sub_idx, R, w, N)
             Nlu[:] = N
             _lu_solve(Nlu, grad, delta)
-            if not np.all(np.isfinite(delta)):                    # singular: the least-squares direction
-                delta[:] = np.linalg.lstsq(N.copy(), grad.copy())[0]
+            if not _all_finite(delta):              # singular (a bone of length 0): a slightly damped system
+                big = 0.0
+                for c in range(nb):
+                    big = max(big, np.abs(N[c, c]))
+                Nlu[:] = N
+                for c in range(nb):
+                    Nlu[c, c] += 1e-12 * big
+                _lu_solve(Nlu, grad, delta)
             step = 1.0
             accepted = False
             for _ in range(n_halvings + 1):
@@ -767,8 +820,11 @@ def kkt_polish(H, Xhat, RHinv, frames, b0, lam0, L2, steps, tol, child, parent, 
         Hf = H[f]
         _frame_joints(Xhat[f], Hf, RHinv[f], b0[q], order, up, joint_bone, X)
         lam[:] = lam0[q]
-        sb = np.sqrt(np.mean(L2[q]))
-        good = np.all(np.isfinite(X)) and np.all(np.isfinite(lam))
+        sb = 0.0
+        for k in range(nb):
+            sb += L2[q, k]
+        sb = np.sqrt(sb / nb)
+        good = _all_finite(X) and _all_finite(lam)
         for it in range(steps):
             if not good:
                 break
@@ -944,6 +1000,55 @@ def _orthonormalise(V):
 
 
 @_jit
+def _symmetric_eigen(T, w, Y):
+    """Eigenvalues w (ascending) and orthonormal eigenvectors Y (columns) of a small symmetric matrix T (k, k),
+    by cyclic Jacobi rotations until the off-diagonal part is below 1e-15 of the matrix (T is overwritten)."""
+    k = T.shape[0]
+    for i in range(k):
+        for j in range(k):
+            Y[i, j] = 1.0 if i == j else 0.0
+    scale = 0.0
+    for i in range(k):
+        for j in range(k):
+            scale += T[i, j] * T[i, j]
+    for _ in range(100):
+        off = 0.0
+        for i in range(k):
+            for j in range(i + 1, k):
+                off += T[i, j] * T[i, j]
+        if not off > 1e-30 * scale:
+            break
+        for p in range(k):
+            for q in range(p + 1, k):
+                if T[p, q] == 0.0:
+                    continue
+                theta = (T[q, q] - T[p, p]) / (2.0 * T[p, q])
+                t = (1.0 if theta >= 0 else -1.0) / (np.abs(theta) + np.sqrt(theta * theta + 1.0))
+                c = 1.0 / np.sqrt(t * t + 1.0)
+                sn = t * c
+                for r in range(k):                              # columns p, q
+                    a, b = T[r, p], T[r, q]
+                    T[r, p], T[r, q] = c * a - sn * b, sn * a + c * b
+                for r in range(k):                              # rows p, q
+                    a, b = T[p, r], T[q, r]
+                    T[p, r], T[q, r] = c * a - sn * b, sn * a + c * b
+                for r in range(k):
+                    a, b = Y[r, p], Y[r, q]
+                    Y[r, p], Y[r, q] = c * a - sn * b, sn * a + c * b
+    for i in range(k):
+        w[i] = T[i, i]
+    for i in range(k):                                          # sort ascending (selection), columns with them
+        best = i
+        for j in range(i + 1, k):
+            if w[j] < w[best]:
+                best = j
+        if best != i:
+            w[i], w[best] = w[best], w[i]
+            for r in range(k):
+                Y[r, i], Y[r, best] = Y[r, best], Y[r, i]
+
+
+@_jit
 def near_null_space(H, frames, lam, M, V0, iterations, child, parent, order, up):
     r"""The k smallest eigenpairs of :math:`M = A + 2\\Lambda` (``M[r]`` dense, n = 3(J-1)), positive definite
     at ``lam[r]``, for frame ``frames[r]``: subspace iteration from ``V0`` (n, k) with
@@ -961,6 +1066,9 @@ def near_null_space(H, frames, lam, M, V0, iterations, child, parent, order, up)
     z = np.empty((J, 3, k))
     X = np.empty((J, 3, k))
     V = np.empty((n, k))
+    MV = np.empty((n, k))
+    T = np.empty((k, k))
+    Y = np.empty((k, k))
     for r in range(m):
         _factor_frame(H[frames[r]], lam[r], child, parent, order, up, D, Dinv, lamj)
         V[:] = V0
@@ -981,13 +1089,117 @@ def near_null_space(H, frames, lam, M, V0, iterations, child, parent, order, up)
                         V[3 * b + a, c] = 0.5 * (X[child[b], a, c] - X[parent[b], a, c])
             _orthonormalise(V)                                   # twice: the columns are nearly parallel
             _orthonormalise(V)
-        MV = M[r] @ V
-        T = V.T @ MV
-        T = 0.5 * (T + T.T)
-        w, Y = np.linalg.eigh(T)
-        w_out[r] = w
-        V_out[r] = V @ Y
+        Mr = M[r]
+        for i in range(n):                                       # M V
+            for c in range(k):
+                acc = 0.0
+                for q in range(n):
+                    acc += Mr[i, q] * V[q, c]
+                MV[i, c] = acc
+        for c in range(k):                                       # T = V^T M V, symmetrised
+            for d in range(c, k):
+                acc = 0.0
+                acc2 = 0.0
+                for i in range(n):
+                    acc += V[i, c] * MV[i, d]
+                    acc2 += V[i, d] * MV[i, c]
+                T[c, d] = T[d, c] = 0.5 * (acc + acc2)
+        _symmetric_eigen(T, w_out[r], Y)
+        for i in range(n):
+            for c in range(k):
+                acc = 0.0
+                for d in range(k):
+                    acc += V[i, d] * Y[d, c]
+                V_out[r, i, c] = acc
     return w_out, V_out
+
+
+@_jit
+def quartic_minimisers(p, v, L2):
+    r"""Real local minimisers z of :math:`\\sum_j ((\\|p_j + z v_j\\|^2 - L_j)/L_j)^2` per row (p, v (m, J-1, 3),
+    L2 (m, J-1)): the real roots of the derivative, a cubic (the eigenvalues of its companion matrix, real
+    where the imaginary part is at most 1e-8 of max(1, |root|)), where the second derivative is >= 0.
+    Shape (m, 3), NaN-padded."""
+    m, nb = L2.shape
+    out = np.full((m, 3), np.nan)
+    comp = np.zeros((3, 3), dtype=np.complex128)
+    for r in range(m):
+        q4 = q3 = q2 = q1 = 0.0
+        for j in range(nb):
+            pp = pv = vv = 0.0
+            for a in range(3):
+                pp += p[r, j, a] * p[r, j, a]
+                pv += p[r, j, a] * v[r, j, a]
+                vv += v[r, j, a] * v[r, j, a]
+            a0 = (pp - L2[r, j]) / L2[r, j]
+            c = 2.0 * pv / L2[r, j]
+            s = vv / L2[r, j]
+            # (a + c z + s z^2)^2 = s^2 z^4 + 2cs z^3 + (c^2 + 2as) z^2 + 2ac z + a^2
+            q4 += s * s
+            q3 += 2.0 * c * s
+            q2 += c * c + 2.0 * a0 * s
+            q1 += 2.0 * a0 * c
+        comp[:] = 0.0
+        comp[0, 0] = -3.0 * q3 / (4.0 * q4)                     # monic cubic z^3 + d0 z^2 + d1 z + d2
+        comp[0, 1] = -2.0 * q2 / (4.0 * q4)
+        comp[0, 2] = -q1 / (4.0 * q4)
+        comp[1, 0] = 1.0
+        comp[2, 1] = 1.0
+        roots = np.linalg.eigvals(comp)
+        n = 0
+        for i in range(3):
+            z = roots[i]
+            if np.abs(z.imag) <= 1e-8 * max(1.0, np.abs(z)):
+                x = z.real
+                if 12.0 * q4 * x * x + 6.0 * q3 * x + 2.0 * q2 >= 0:
+                    out[r, n] = x
+                    n += 1
+    return out
+
+
+@_jit
+def dense_hessian(H, RHinv, child, order, up, nested):
+    r"""The dense Hessian A of Eq. (8) per frame, shape (F, 3(J-1), 3(J-1)), in closed form: with the root
+    eliminated (Eq. 7), :math:`A = 2 R^T (H - H \\mathbf 1 (\\sum_i H_i)^{-1} \\mathbf 1^T H) R`, whose block
+    (k, l) is :math:`2 (S_{k \\cap l} - S_k (\\sum_i H_i)^{-1} S_l)`, with :math:`S_k` the sum of :math:`H_i` over
+    the joints bone k carries (its child's subtree) and :math:`S_{k \\cap l}` the sum over the joints both carry:
+    :math:`S_l` when l's child lies in k's subtree (``nested[k, l]``), :math:`S_k` when k's lies in l's, else 0.
+    Blocks (l, k) are the transposes of blocks (k, l): A is symmetric to the last bit."""
+    F, J = H.shape[0], H.shape[1]
+    nb = child.shape[0]
+    A = np.empty((F, 3 * nb, 3 * nb))
+    S = np.empty((J, 3, 3))
+    T = np.empty((3, 3))
+    for f in range(F):
+        for j in range(J):
+            for a in range(3):
+                for c in range(3):
+                    S[j, a, c] = H[f, j, a, c]
+        for t in range(J - 1, 0, -1):                           # subtree sums, leaves first
+            j = order[t]
+            p = up[j]
+            for a in range(3):
+                for c in range(3):
+                    S[p, a, c] += S[j, a, c]
+        R = RHinv[f]
+        for k in range(nb):
+            Sk = S[child[k]]
+            for a in range(3):                                   # T = S_k (sum H)^-1
+                for c in range(3):
+                    T[a, c] = Sk[a, 0] * R[0, c] + Sk[a, 1] * R[1, c] + Sk[a, 2] * R[2, c]
+            for l in range(k, nb):
+                Sl = S[child[l]]
+                rel = nested[k, l]
+                for a in range(3):
+                    for c in range(3):
+                        v = -(T[a, 0] * Sl[0, c] + T[a, 1] * Sl[1, c] + T[a, 2] * Sl[2, c])
+                        if rel == 1:
+                            v += Sl[a, c]
+                        elif rel == 2:
+                            v += Sk[a, c]
+                        A[f, 3 * k + a, 3 * l + c] = 2.0 * v
+                        A[f, 3 * l + c, 3 * k + a] = 2.0 * v
+    return A
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1878,7 +2090,10 @@ def st_frames(projections, keypoints, confidences, lengths, parents: tuple, n_st
 class Tree:
     """A skeleton's tree as the kernels take it (int64 arrays): ``child``, ``parent`` per bone,
     ``up`` (every joint's parent, -1 at the root), ``order`` (root first, parents before
-    children) and ``joint_bone`` (the bone ending at each joint, -1 at the root)."""
+    children) and ``joint_bone`` (the bone ending at each joint, -1 at the root); ``subtree_bones``
+    (``subtree_ptr``) lists, per joint, the bones whose child lies in its subtree, in increasing order
+    (compressed rows); ``nested`` (J-1, J-1) is 1 where bone l's child lies in bone k's subtree (and on the
+    diagonal), 2 where k's lies in l's, 0 otherwise."""
 
     def __init__(self, parents: tuple):
         up = np.asarray(parents, dtype=np.int64)
@@ -1898,6 +2113,19 @@ class Tree:
             order.extend(kids[j])
         self.order = np.asarray(order, dtype=np.int64)
         self.kids = kids
+        below = [set() for _ in range(J)]
+        for j in order[:0:-1]:                                   # leaves first
+            below[j].add(int(self.joint_bone[j]))
+            below[up[j]] |= below[j]
+        self.subtree_ptr = np.cumsum([0] + [len(x) for x in below]).astype(np.int64)
+        self.subtree_bones = np.asarray([k for x in below for k in sorted(x)], dtype=np.int64)
+        nb = J - 1
+        self.nested = np.zeros((nb, nb), dtype=np.int64)        # 1: l's child in k's subtree (k == l too); 2: k's in l's
+        for k in range(nb):
+            for l in below[self.child[k]]:
+                self.nested[k, l] = 1
+                if l != k:
+                    self.nested[l, k] = 2
 
 
 @lru_cache(maxsize=64)

@@ -6,7 +6,8 @@
 - Newton-KKT polishing solved along the tree (4x4 pivots, joint and bone multiplier) against the dense
   polishing in bone coordinates, from the same perturbed starts.
 - The near-null space by subspace iteration through the tree against a dense eigendecomposition.
-- The reduced quadratic's sliced subset and its diagonal of A against what they replace.
+- The reduced quadratic's sliced subset, its dense A in closed form and A's diagonal against what they
+  replace.
 """
 
 from __future__ import annotations
@@ -123,7 +124,7 @@ def test_near_null_space_through_the_tree_against_eigh(problem):
     np.testing.assert_allclose(np.einsum("fik,fil->fkl", U, U), np.broadcast_to(np.eye(4), (F, 4, 4)), atol=1e-12)
 
 
-def test_reduced_subset_and_the_diagonal_of_A(problem):
+def test_reduced_subset_dense_A_and_its_diagonal(problem):
     red = problem.reduced
     idx = np.array([7, 2, 2, 9])
     sub, again = red.subset(idx), problem.subset(idx).reduced
@@ -131,7 +132,34 @@ def test_reduced_subset_and_the_diagonal_of_A(problem):
     # new problem recomputes
     for name in ("H", "joint_minimisers", "root_hessian_inv", "b0", "minimum", "A"):
         np.testing.assert_array_equal(getattr(sub, name), getattr(again, name), err_msg=name)
+    # A in closed form (subtree sums) against A applied to the identity through the root map (numpy)
+    n = 3 * red.n_bones
+    eye = np.ascontiguousarray(np.broadcast_to(np.eye(n).reshape(1, red.n_bones, 3, n), (problem.n_frames,
+                                                                                       red.n_bones, 3, n)))
+    applied = red.A_apply(eye).reshape(problem.n_frames, n, n)
+    np.testing.assert_array_equal(red.A, red.A.transpose(0, 2, 1))
+    assert np.max(np.abs(red.A - applied)) <= 1e-13 * np.max(np.abs(applied))     # sums of O(J) terms
     d = np.einsum("fii->fi", red.A)
     # the diagonal blocks 2(S_k - S_k (sum H)^-1 S_k) are sums of O(J) products: rounding of a few eps of the
     # largest entry
     assert np.max(np.abs(red.A_diagonal - d) / np.abs(d).max(axis=1, keepdims=True)) <= 1e-12
+
+
+def test_small_symmetric_eigensolver_against_eigh():
+    """The Jacobi eigensolver of the Rayleigh-Ritz step, on random symmetric matrices with eigenvalues spread
+    over 12 decades (as M's are near the boundary): eigenvalues to 1e-15 of the largest, vectors orthonormal
+    and M Y = Y diag(w) to the same accuracy."""
+    from st_opt import _kernels
+    rng = np.random.default_rng(4)
+    for k in (1, 2, 4, 5):
+        for _ in range(20):
+            Q = np.linalg.qr(rng.standard_normal((k, k)))[0]
+            mu = np.sort(10.0 ** rng.uniform(-12, 0, size=k) * rng.choice([-1, 1], size=k))
+            T = (Q * mu) @ Q.T
+            T = 0.5 * (T + T.T)
+            w, Y = np.empty(k), np.empty((k, k))
+            _kernels._symmetric_eigen(T.copy(), w, Y)
+            scale = np.abs(mu).max()
+            np.testing.assert_allclose(w, np.linalg.eigvalsh(T), rtol=0, atol=1e-15 * scale * k)
+            np.testing.assert_allclose(Y.T @ Y, np.eye(k), rtol=0, atol=1e-14)
+            np.testing.assert_allclose(T @ Y, Y * w, rtol=0, atol=1e-15 * scale * k)

@@ -166,12 +166,6 @@ class ReducedQuadratic:
         return _kernels.tree_hessian_apply(self.H, self.root_hessian_inv, np.ascontiguousarray(v, dtype=float),
                                            t.order, t.up, t.joint_bone)
 
-    def _dense(self, apply, n_frames: int | None = None) -> np.ndarray:
-        n = 3 * self.n_bones
-        F = self.n_frames if n_frames is None else n_frames
-        eye = np.broadcast_to(np.eye(n).reshape(1, self.n_bones, 3, n), (F, self.n_bones, 3, n))
-        return apply(np.ascontiguousarray(eye)).reshape(F, n, n)
-
     def dense_A_inv(self, frames: slice = slice(None)) -> np.ndarray:
         """The dense inverse of A for a slice of frames, shape (F', 3(J-1), 3(J-1)).
 
@@ -197,9 +191,11 @@ class ReducedQuadratic:
 
     @cached_property
     def A(self) -> np.ndarray:
-        """The dense Hessian A of Eq. (8), shape (F, 3(J-1), 3(J-1))."""
-        A = self._dense(self.A_apply)
-        return 0.5 * (A + A.transpose(0, 2, 1))
+        """The dense Hessian A of Eq. (8), shape (F, 3(J-1), 3(J-1)), symmetric (compiled, in closed form
+        from the subtree sums of H: :func:`st_opt._kernels.dense_hessian`)."""
+        from .. import _kernels
+        t = self._tree
+        return _kernels.dense_hessian(self.H, self.root_hessian_inv, t.child, t.order, t.up, t.nested)
 
     def A_of(self, frames) -> np.ndarray:
         """:attr:`A` of some frames only (index array), computed for those frames alone unless A is known."""

@@ -174,23 +174,12 @@ def best_bound(red, frames, lam, L2, target=None):
 def _quartic_minimisers(p, v, L2):
     r"""Real local minimisers z of :math:`\sum_j ((\|p_j + z v_j\|^2 - L_j)/L_j)^2` (one near-null direction v),
     for m frames at once: p, v (m, J-1, 3), L2 (m, J-1). The derivative is a cubic; its roots are the
-    eigenvalues of its companion matrix. Returns a list of m arrays."""
-    a = (np.einsum("mja,mja->mj", p, p) - L2) / L2
-    c = 2.0 * np.einsum("mja,mja->mj", p, v) / L2
-    s = np.einsum("mja,mja->mj", v, v) / L2
-    # sum (a + c z + s z^2)^2 = q4 z^4 + q3 z^3 + q2 z^2 + q1 z + q0
-    q4, q3 = np.sum(s * s, axis=1), 2 * np.sum(c * s, axis=1)
-    q2, q1 = np.sum(c * c + 2 * a * s, axis=1), 2 * np.sum(a * c, axis=1)
-    d = np.stack([3 * q3, 2 * q2, q1], axis=1) / (4 * q4)[:, None]       # monic cubic z^3 + d0 z^2 + d1 z + d2
-    comp = np.zeros((len(q4), 3, 3))
-    comp[:, 0, :] = -d
-    comp[:, 1, 0] = comp[:, 2, 1] = 1.0
-    roots = np.linalg.eigvals(comp)
-    out = []
-    for r, k4, k3, k2 in zip(roots, q4, q3, q2):
-        real = r[np.abs(r.imag) <= 1e-8 * np.maximum(1.0, np.abs(r))].real
-        out.append(real[12 * k4 * real ** 2 + 6 * k3 * real + 2 * k2 >= 0])       # second derivative >= 0
-    return out
+    eigenvalues of its companion matrix (compiled: :func:`st_opt._kernels.quartic_minimisers`). Returns a
+    list of m arrays."""
+    from .. import _kernels
+    z = _kernels.quartic_minimisers(np.ascontiguousarray(p, dtype=float), np.ascontiguousarray(v, dtype=float),
+                                    np.ascontiguousarray(L2, dtype=float))
+    return [row[np.isfinite(row)] for row in z]
 
 
 def _least_squares_z(p, V, L2, rng, steps=50):

@@ -59,8 +59,8 @@ one multiplier per bone (:mod:`st_opt.solvers._hard_case`):
 
 Frames whose dual iterations converge but miss the certificate (an ill-conditioned joint
 makes the point scaled onto the lengths lose accuracy), and the few still iterating after
-10 iterations (``_HANDOFF``; 5 of 100 on the real recording), are polished from their
-iterate (step 3) and certified in the same way (step 4).
+20 iterations (``_HANDOFF``; none of the 100 real frames, whose converged frames take at most 14),
+are polished from their iterate (step 3) and certified in the same way (step 4).
 
 Frames that stay uncertified, and frames at the iteration limit, go on to IPOPT
 (``fallback="ipopt"``) from the ST solution; IPOPT's point, polished as in step 3, is
@@ -271,10 +271,12 @@ class DualNewton(Solver):
                             notices=notices)
 
 
-#: Frames still unconverged after this many dual iterations (a tail of a few frames, near the boundary:
-#: 5 of 100 on the real recording) are finished by Newton-KKT polishing from their iterate and certified
-#: like the hard ones, rather than keeping the whole batch iterating.
-_HANDOFF = 10
+#: Frames still unconverged after this many dual iterations (crawling near the boundary) are finished by
+#: Newton-KKT polishing from their iterate and certified like the hard ones. (It was 10 when the iterations
+#: ran batched in numpy, where every iteration cost the whole batch; each frame now iterates on its own in
+#: compiled code, about 10 us per iteration on the real recording, and the frames that 10 handed off there,
+#: 3 of 100, converge by iteration 14 and are certified by the dual alone.)
+_HANDOFF = 20
 
 #: No acceptable step of at least this (after halving) means the iterates are pinned against the
 #: boundary of the positive-definite set: the frame goes to the hard-case completion. (It was 2^-30,
@@ -291,4 +293,5 @@ def _maximise_dual(red, L2, tol, max_iterations, handoff):
     t = red._tree
     return _kernels.dual_newton(red.H, red.joint_minimisers, np.ascontiguousarray(red.minimum, dtype=float),
                                 np.ascontiguousarray(L2, dtype=float), float(tol), int(max_iterations), int(handoff),
-                                int(round(-np.log2(_MIN_STEP))), t.child, t.parent, t.order, t.up)
+                                int(round(-np.log2(_MIN_STEP))), t.child, t.parent, t.order, t.up, t.subtree_ptr,
+                                t.subtree_bones)
