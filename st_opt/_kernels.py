@@ -657,6 +657,18 @@ def dual_newton(H, Xhat, fmin, L2, tol, max_iterations, handoff, n_halvings, chi
 
 
 @_jit
+def _pivot(M, k):
+    """Partial pivoting: the row r >= k with the largest |M[r, k]|, and that value."""
+    p = k
+    big = np.abs(M[k, k])
+    for r in range(k + 1, M.shape[0]):
+        if np.abs(M[r, k]) > big:
+            big = np.abs(M[r, k])
+            p = r
+    return p, big
+
+
+@_jit
 def _inverse_small(E, out):
     """Inverse of a small dense matrix by Gauss-Jordan elimination with partial pivoting (E is
     overwritten); returns False when a pivot is zero or not finite."""
@@ -665,12 +677,7 @@ def _inverse_small(E, out):
         for c in range(n):
             out[r, c] = 1.0 if r == c else 0.0
     for k in range(n):
-        p = k
-        big = np.abs(E[k, k])
-        for r in range(k + 1, n):
-            if np.abs(E[r, k]) > big:
-                big = np.abs(E[r, k])
-                p = r
+        p, big = _pivot(E, k)
         if not (big > 0.0 and np.isfinite(big)):
             return False
         if p != k:
@@ -784,6 +791,44 @@ def _kkt_residuals(Hf, Xhat, X, lam, L2, child, parent, b, rho, h):
 
 
 @_jit
+def _kkt_step_residual(Hf, lam, child, parent, b, rho, h, dX, dlam, r):
+    """The relative residual of a step (dX, dlam) of :func:`_kkt_step_tree` in the full system,
+    :math:`M\,dX + G^T d\lambda + \rho` and :math:`G\,dX + h/2`, each over the largest magnitude of the terms
+    it sums (rounding is relative to those, not to the residual); ``r`` (J, 3) is scratch."""
+    J = Hf.shape[0]
+    scale = 0.0
+    for j in range(J):
+        for a in range(3):
+            v = rho[j, a]
+            m = np.abs(rho[j, a])
+            for c in range(3):
+                v += Hf[j, a, c] * dX[j, c]
+                m += np.abs(Hf[j, a, c] * dX[j, c])
+            r[j, a] = v
+            scale = max(scale, m)
+    cres = 0.0
+    cscale = 0.0
+    for k in range(child.shape[0]):
+        c, p = child[k], parent[k]
+        g = 0.0
+        m = np.abs(h[k])
+        for a in range(3):
+            u = lam[k] * (dX[c, a] - dX[p, a]) + dlam[k] * b[k, a]
+            r[c, a] += u
+            r[p, a] -= u
+            scale = max(scale, np.abs(lam[k]) * (np.abs(dX[c, a]) + np.abs(dX[p, a])) + np.abs(dlam[k] * b[k, a]))
+            g += b[k, a] * (dX[c, a] - dX[p, a])
+            m += np.abs(b[k, a]) * (np.abs(dX[c, a]) + np.abs(dX[p, a]))
+        cres = max(cres, np.abs(g + 0.5 * h[k]))
+        cscale = max(cscale, m)
+    res = cres / (cscale + 1e-300)
+    for j in range(J):
+        for a in range(3):
+            res = max(res, np.abs(r[j, a]) / (scale + 1e-300))
+    return res
+
+
+@_jit
 def kkt_polish(H, Xhat, RHinv, frames, b0, lam0, L2, steps, tol, child, parent, order, up, joint_bone):
     r"""Newton's method on the KKT system of Eq. (8)-(9) from (b0, lam0), per row, in joint coordinates
     (the root free; its optimality is one of the equations), each step solved along the tree
@@ -829,43 +874,9 @@ def kkt_polish(H, Xhat, RHinv, frames, b0, lam0, L2, steps, tol, child, parent, 
             if not good:
                 break
             _kkt_residuals(Hf, Xhat[f], X, lam, L2[q], child, parent, b, rho, h)
-            if not _kkt_step_tree(Hf, X, lam, L2[q], child, parent, order, up, joint_bone, D, r, Einv, rhs, dX,
-                                  dlam, E, b, rho, h):
-                singular[q] = True
-                good = False
-                break
-            # the step's residual in the full system, M dX + G^T dlam + rho and G dX + h/2, each over the
-            # largest magnitude of the terms it sums (rounding is relative to those, not to the residual)
-            scale = 0.0
-            for j in range(J):
-                for a in range(3):
-                    v = rho[j, a]
-                    m = np.abs(rho[j, a])
-                    for c in range(3):
-                        v += Hf[j, a, c] * dX[j, c]
-                        m += np.abs(Hf[j, a, c] * dX[j, c])
-                    r[j, a] = v
-                    scale = max(scale, m)
-            cres = 0.0
-            cscale = 0.0
-            for k in range(nb):
-                c, p = child[k], parent[k]
-                g = 0.0
-                m = np.abs(h[k])
-                for a in range(3):
-                    u = lam[k] * (dX[c, a] - dX[p, a]) + dlam[k] * b[k, a]
-                    r[c, a] += u
-                    r[p, a] -= u
-                    scale = max(scale, np.abs(lam[k]) * (np.abs(dX[c, a]) + np.abs(dX[p, a])) + np.abs(dlam[k] * b[k, a]))
-                    g += b[k, a] * (dX[c, a] - dX[p, a])
-                    m += np.abs(b[k, a]) * (np.abs(dX[c, a]) + np.abs(dX[p, a]))
-                cres = max(cres, np.abs(g + 0.5 * h[k]))
-                cscale = max(cscale, m)
-            res = cres / (cscale + 1e-300)
-            for j in range(J):
-                for a in range(3):
-                    res = max(res, np.abs(r[j, a]) / (scale + 1e-300))
-            if not (res <= 1e-8):
+            if not (_kkt_step_tree(Hf, X, lam, L2[q], child, parent, order, up, joint_bone, D, r, Einv, rhs, dX,
+                                   dlam, E, b, rho, h)
+                    and _kkt_step_residual(Hf, lam, child, parent, b, rho, h, dX, dlam, r) <= 1e-8):
                 singular[q] = True
                 good = False
                 break
@@ -1711,12 +1722,7 @@ def _lu_solve(M, rhs, out):
     n = rhs.shape[0]
     x = rhs.copy()
     for k in range(n):
-        p = k
-        big = np.abs(M[k, k])
-        for r in range(k + 1, n):
-            if np.abs(M[r, k]) > big:
-                big = np.abs(M[r, k])
-                p = r
+        p, big = _pivot(M, k)
         if not big > 0.0:
             for r in range(n):
                 out[r] = np.nan

@@ -90,7 +90,6 @@ class ReducedQuadratic:
     def subset(self, frames) -> "ReducedQuadratic":
         """The reduced quadratic of some of its frames (index array): the same numbers, sliced, with no
         recomputation (what ``Problem.subset(frames).reduced`` would compute again)."""
-        from .objectives import AlgebraicObjective
         frames = np.asarray(frames, dtype=np.intp)
         out = object.__new__(ReducedQuadratic)
         out.skeleton, out._tree = self.skeleton, self._tree
@@ -287,10 +286,10 @@ class TreeFactorization:
         self.skeleton = red.skeleton
         t = self._tree = red._tree
         lam = np.ascontiguousarray(lam, dtype=float)
-        frames = np.arange(red.H.shape[0])[frames] if isinstance(frames, slice) else np.asarray(frames, dtype=np.int64)
+        frames = np.asarray(np.arange(red.H.shape[0])[frames] if isinstance(frames, slice) else frames, dtype=np.int64)
         # compiled (st_opt._kernels.tree_factor): one frame at a time, leaves to root
-        self.Dinv, self.lam_joint, self._pd = _kernels.tree_factor(red.H, frames.astype(np.int64, copy=False), lam,
-                                                                   t.child, t.parent, t.order, t.up, t.joint_bone)
+        self.Dinv, self.lam_joint, self._pd = _kernels.tree_factor(red.H, frames, lam, t.child, t.parent, t.order,
+                                                                   t.up, t.joint_bone)
 
     def subset(self, index) -> "TreeFactorization":
         """The factorisation of some of its frames (a copy)."""

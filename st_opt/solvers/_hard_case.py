@@ -19,7 +19,6 @@ from functools import lru_cache
 
 import numpy as np
 
-
 __all__ = ["HardFrames", "dual_bound", "rounding_margin", "complete_frames", "kkt_multipliers"]
 
 #: Relative size (to the largest diagonal entry of M, within a factor 3(J-1) of its largest eigenvalue)

@@ -69,8 +69,8 @@ certified the same way where it can be (``certified_by="ipopt"``), and is otherw
 frames still uncertified are then given to ``sdp`` (through the registry, on those frames
 only): its point is considered like IPOPT's, its multipliers as one more candidate, and
 its own float64 bound (see :mod:`st_opt.solvers.sdp`) is taken where larger. On the real
-recording it adds about 0.7 s for its 9 uncertified frames (the whole call 0.9 s, 17 times
-``st``, against 3.5 times without it; ``python benchmarks/bench_exact.py --real --sdp``,
+recording it adds about 1 s for its 9 uncertified frames (the whole call 1.05 s, 88 times
+``st``, against 6 times without it; ``python benchmarks/bench_exact.py --real --sdp``,
 2-core AMD EPYC VM), hence the default ``"none"``; it lowers their gaps from 2e-4..3e-2 to
 7e-6..1e-3.
 
@@ -274,8 +274,8 @@ class DualNewton(Solver):
 #: Frames still unconverged after this many dual iterations (crawling near the boundary) are finished by
 #: Newton-KKT polishing from their iterate and certified like the hard ones. (It was 10 when the iterations
 #: ran batched in numpy, where every iteration cost the whole batch; each frame now iterates on its own in
-#: compiled code, about 10 us per iteration on the real recording, and the frames that 10 handed off there,
-#: 3 of 100, converge by iteration 14 and are certified by the dual alone.)
+#: compiled code, about 10 us per iteration on the real recording, and the 5 of 100 frames that 10 handed
+#: off there converge by iteration 14.)
 _HANDOFF = 20
 
 #: No acceptable step of at least this (after halving) means the iterates are pinned against the
