@@ -792,7 +792,7 @@ def _kkt_residuals(Hf, Xhat, X, lam, L2, child, parent, b, rho, h):
 
 @_jit
 def _kkt_step_residual(Hf, lam, child, parent, b, rho, h, dX, dlam, r):
-    """The relative residual of a step (dX, dlam) of :func:`_kkt_step_tree` in the full system,
+    r"""The relative residual of a step (dX, dlam) of :func:`_kkt_step_tree` in the full system,
     :math:`M\,dX + G^T d\lambda + \rho` and :math:`G\,dX + h/2`, each over the largest magnitude of the terms
     it sums (rounding is relative to those, not to the residual); ``r`` (J, 3) is scratch."""
     J = Hf.shape[0]
@@ -1061,9 +1061,9 @@ def _symmetric_eigen(T, w, Y):
 
 @_jit
 def near_null_space(H, frames, lam, M, V0, iterations, child, parent, order, up):
-    r"""The k smallest eigenpairs of :math:`M = A + 2\\Lambda` (``M[r]`` dense, n = 3(J-1)), positive definite
+    r"""The k smallest eigenpairs of :math:`M = A + 2\Lambda` (``M[r]`` dense, n = 3(J-1)), positive definite
     at ``lam[r]``, for frame ``frames[r]``: subspace iteration from ``V0`` (n, k) with
-    :math:`M^{-1} = \\tfrac12 S M_J^{-1} S^T` (the tree factorisation of :func:`tree_factor`), ``iterations``
+    :math:`M^{-1} = \tfrac12 S M_J^{-1} S^T` (the tree factorisation of :func:`tree_factor`), ``iterations``
     times, then Rayleigh-Ritz. Returns eigenvalues (m, k) ascending and orthonormal eigenvectors (m, n, k)."""
     m = frames.shape[0]
     n, k = V0.shape
@@ -1127,7 +1127,7 @@ def near_null_space(H, frames, lam, M, V0, iterations, child, parent, order, up)
 
 @_jit
 def quartic_minimisers(p, v, L2):
-    r"""Real local minimisers z of :math:`\\sum_j ((\\|p_j + z v_j\\|^2 - L_j)/L_j)^2` per row (p, v (m, J-1, 3),
+    r"""Real local minimisers z of :math:`\sum_j ((\|p_j + z v_j\|^2 - L_j)/L_j)^2` per row (p, v (m, J-1, 3),
     L2 (m, J-1)): the real roots of the derivative, a cubic (the eigenvalues of its companion matrix, real
     where the imaginary part is at most 1e-8 of max(1, |root|)), where the second derivative is >= 0.
     Shape (m, 3), NaN-padded."""
@@ -1171,9 +1171,9 @@ def quartic_minimisers(p, v, L2):
 @_jit
 def dense_hessian(H, RHinv, child, order, up, nested):
     r"""The dense Hessian A of Eq. (8) per frame, shape (F, 3(J-1), 3(J-1)), in closed form: with the root
-    eliminated (Eq. 7), :math:`A = 2 R^T (H - H \\mathbf 1 (\\sum_i H_i)^{-1} \\mathbf 1^T H) R`, whose block
-    (k, l) is :math:`2 (S_{k \\cap l} - S_k (\\sum_i H_i)^{-1} S_l)`, with :math:`S_k` the sum of :math:`H_i` over
-    the joints bone k carries (its child's subtree) and :math:`S_{k \\cap l}` the sum over the joints both carry:
+    eliminated (Eq. 7), :math:`A = 2 R^T (H - H \mathbf 1 (\sum_i H_i)^{-1} \mathbf 1^T H) R`, whose block
+    (k, l) is :math:`2 (S_{k \cap l} - S_k (\sum_i H_i)^{-1} S_l)`, with :math:`S_k` the sum of :math:`H_i` over
+    the joints bone k carries (its child's subtree) and :math:`S_{k \cap l}` the sum over the joints both carry:
     :math:`S_l` when l's child lies in k's subtree (``nested[k, l]``), :math:`S_k` when k's lies in l's, else 0.
     Blocks (l, k) are the transposes of blocks (k, l): A is symmetric to the last bit."""
     F, J = H.shape[0], H.shape[1]
