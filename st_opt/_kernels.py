@@ -2126,7 +2126,7 @@ class Tree:
         self.subtree_ptr = np.cumsum([0] + [len(x) for x in below]).astype(np.int64)
         self.subtree_bones = np.asarray([k for x in below for k in sorted(x)], dtype=np.int64)
         nb = J - 1
-        self.nested = np.zeros((nb, nb), dtype=np.int64)        # 1: l's child in k's subtree (k == l too); 2: k's in l's
+        self.nested = np.zeros((nb, nb), dtype=np.int64)        # see the class docstring
         for k in range(nb):
             for l in below[self.child[k]]:
                 self.nested[k, l] = 1

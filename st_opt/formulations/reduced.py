@@ -200,7 +200,11 @@ class ReducedQuadratic:
         """:attr:`A` of some frames only (index array), computed for those frames alone unless A is known."""
         if "A" in self.__dict__:
             return self.A[frames]
-        return self.subset(frames).A
+        from .. import _kernels
+        t = self._tree
+        return _kernels.dense_hessian(np.ascontiguousarray(self.H[frames]),
+                                      np.ascontiguousarray(self.root_hessian_inv[frames]), t.child, t.order, t.up,
+                                      t.nested)
 
     @cached_property
     def A_diagonal(self) -> np.ndarray:
