@@ -381,7 +381,7 @@ def _factor_frame(Hf, lam, child, parent, order, up, D, Dinv, lamj):
 
 
 @_jit
-def tree_factor(H, frames, lam, child, parent, order, up, joint_bone):
+def tree_factor(H, frames, lam, child, parent, order, up):
     r"""Per row r, the factorisation :math:`M = L D L^T` of
     :math:`M = \mathrm{blockdiag}(H_i) + (S^T \Lambda S) \otimes I_3` for the frame ``frames[r]`` of
     ``H`` (F, J, 3, 3) and multipliers ``lam[r]`` (J-1,), eliminating joints from the leaves to the root

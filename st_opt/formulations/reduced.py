@@ -293,22 +293,7 @@ class TreeFactorization:
         frames = np.asarray(np.arange(red.H.shape[0])[frames] if isinstance(frames, slice) else frames, dtype=np.int64)
         # compiled (st_opt._kernels.tree_factor): one frame at a time, leaves to root
         self.Dinv, self.lam_joint, self._pd = _kernels.tree_factor(red.H, frames, lam, t.child, t.parent, t.order,
-                                                                   t.up, t.joint_bone)
-
-    def subset(self, index) -> "TreeFactorization":
-        """The factorisation of some of its frames (a copy)."""
-        out = object.__new__(TreeFactorization)
-        out.skeleton, out._tree = self.skeleton, self._tree
-        out.Dinv = self.Dinv[index]
-        out.lam_joint = self.lam_joint[index]
-        out._pd = self._pd[index]
-        return out
-
-    def assign(self, index, other: "TreeFactorization") -> None:
-        """Replace the factorisation of frames ``index`` by ``other``'s."""
-        self.Dinv[index] = other.Dinv
-        self.lam_joint[index] = other.lam_joint
-        self._pd[index] = other._pd
+                                                                   t.up)
 
     def positive_definite(self) -> np.ndarray:
         """Per frame, whether M (equivalently :math:`A + 2\\Lambda`) is positive definite
