@@ -1957,9 +1957,13 @@ def _normalising_transform(P, N):
 
 @_jit
 def _null_vector(A, h):
-    r"""The right singular vector of the smallest singular value of A (m x 4, m >= 4, overwritten):
-    Householder QR to a 4x4 R, then one-sided (Hestenes) Jacobi on R, which is accurate to rounding
-    in every singular vector. ``h`` (4,) receives it (unit norm)."""
+    r"""The right singular vector of the smallest singular value of A (m x 4, m >= 4, overwritten),
+    ``h`` (4,) receives it (unit norm). Householder QR to a 4x4 R, then inverse iteration on
+    :math:`R^T R` (two triangular solves a step), which converges at the rate
+    :math:`(\sigma_4 / \sigma_3)^2` per step: a triangulated joint's rows have one small singular value,
+    so two to four steps reach rounding. When R is (nearly) rank-deficient in its leading 3x3 block or
+    the iteration has not settled in 8 steps (a second small singular value: fewer than two useful
+    views), one-sided Jacobi on R (:func:`_jacobi_null_vector`), accurate to rounding in every case."""
     m = A.shape[0]
     for c in range(4):                                   # Householder: A <- Q^T A
         norm = 0.0
@@ -1986,6 +1990,50 @@ def _null_vector(A, h):
         A[c, c] = alpha
         for r in range(c + 1, m):
             A[r, c] = 0.0
+    scale = max(np.abs(A[0, 0]), np.abs(A[1, 1]), np.abs(A[2, 2]), np.abs(A[3, 3]))
+    for a in range(3):
+        if not np.abs(A[a, a]) > 1e-8 * scale:
+            _jacobi_null_vector(A, h)
+            return
+    r33 = A[3, 3]
+    # start: R^-1 e_4, scaled by r_44 (R v = r_44 e_4): within |r_44| / sigma_3 of the null vector already
+    v3 = 1.0
+    v2 = -(A[2, 3] * v3) / A[2, 2]
+    v1 = -(A[1, 2] * v2 + A[1, 3] * v3) / A[1, 1]
+    v0 = -(A[0, 1] * v1 + A[0, 2] * v2 + A[0, 3] * v3) / A[0, 0]
+    n = np.sqrt(v0 * v0 + v1 * v1 + v2 * v2 + v3 * v3)
+    v0, v1, v2, v3 = v0 / n, v1 / n, v2 / n, v3 / n
+    if np.abs(r33) <= 1e-30 * scale:                     # (exactly) singular: the start is the null vector
+        h[0], h[1], h[2], h[3] = v0, v1, v2, v3
+        return
+    for step in range(8):
+        # y = R^-T v (forward), then u = R^-1 y (back)
+        y0 = v0 / A[0, 0]
+        y1 = (v1 - A[0, 1] * y0) / A[1, 1]
+        y2 = (v2 - A[0, 2] * y0 - A[1, 2] * y1) / A[2, 2]
+        y3 = (v3 - A[0, 3] * y0 - A[1, 3] * y1 - A[2, 3] * y2) / r33
+        u3 = y3 / r33
+        u2 = (y2 - A[2, 3] * u3) / A[2, 2]
+        u1 = (y1 - A[1, 2] * u2 - A[1, 3] * u3) / A[1, 1]
+        u0 = (y0 - A[0, 1] * u1 - A[0, 2] * u2 - A[0, 3] * u3) / A[0, 0]
+        n = np.sqrt(u0 * u0 + u1 * u1 + u2 * u2 + u3 * u3)
+        if not (n > 0.0 and n < np.inf):
+            break
+        if u0 * v0 + u1 * v1 + u2 * v2 + u3 * v3 < 0.0:
+            n = -n
+        u0, u1, u2, u3 = u0 / n, u1 / n, u2 / n, u3 / n
+        d = max(np.abs(u0 - v0), np.abs(u1 - v1), np.abs(u2 - v2), np.abs(u3 - v3))
+        v0, v1, v2, v3 = u0, u1, u2, u3
+        if d <= 8.0 * 2.220446049250313e-16:
+            h[0], h[1], h[2], h[3] = v0, v1, v2, v3
+            return
+    _jacobi_null_vector(A, h)
+
+
+@_jit
+def _jacobi_null_vector(A, h):
+    """One-sided (Hestenes) Jacobi on the 4x4 upper triangle of ``A`` (R of the QR, untouched): its
+    right singular vector of the smallest singular value into ``h``."""
     R = np.zeros((4, 4))
     for r in range(4):
         for c in range(r, 4):
@@ -2030,6 +2078,8 @@ def _null_vector(A, h):
             best = c
     for a in range(4):
         h[a] = V[a, best]
+
+
 
 
 @_jit

@@ -2,7 +2,7 @@
 
 Tolerances: the kernels and the references solve the same small systems in float64 by different
 routes (sparse Cholesky in a fill-reducing order against dense inverses, QR + Jacobi against
-LAPACK's SVD), so they agree to rounding amplified by the systems' conditioning: 1e-9 relative on
+LAPACK's SVD, QR + inverse iteration against the same), so they agree to rounding amplified by the systems' conditioning: 1e-9 relative on
 these well-posed scenes (measured: 1e-13 to 1e-11), far below any change of algorithm (using
 T^(0) in every SCA step moves joints by ~1e-2 relative, test_official.py). Frame independence is
 exact: a frame's numbers must be bitwise the same alone and inside any batch.
@@ -90,6 +90,29 @@ def test_dlt_matches_the_svd():
         if normalize:
             h = np.einsum("fab,fjb->fja", N, h)
         assert relative_error(got, h[..., :3] / h[..., 3:4]) < TOL
+
+
+@pytest.mark.parametrize("case", ["noisy", "rank3", "double", "rank2", "zero"])
+def test_null_vector_paths(case):
+    """The null vector by inverse iteration (one small singular value) and by the Jacobi fallback (an exactly
+    singular R, two equal small singular values, rank 2, zero) against LAPACK: unit norm, the same direction,
+    and ||A h|| the smallest singular value. Where the smallest singular value is not simple (rank 2, zero),
+    only the residual is defined."""
+    rng = np.random.default_rng(4)
+    U, _ = np.linalg.qr(rng.standard_normal((8, 8)))
+    V, _ = np.linalg.qr(rng.standard_normal((4, 4)))
+    sigma = {"noisy": [3.0, 1.0, 0.5, 1e-3], "rank3": [3.0, 1.0, 0.5, 0.0], "double": [3.0, 1.0, 1e-3, 1e-3],
+             "rank2": [3.0, 1.0, 0.0, 0.0], "zero": [0.0, 0.0, 0.0, 0.0]}[case]
+    A = U[:, :4] @ np.diag(sigma) @ V.T
+    h = np.empty(4)
+    _kernels._null_vector(A.copy(), h)
+    assert abs(np.linalg.norm(h) - 1.0) < 1e-14 or case == "zero"
+    s_min = np.linalg.svd(A, compute_uv=False)[-1]
+    assert np.linalg.norm(A @ h) <= s_min + 1e-13 * sigma[0] + 1e-300
+    if case in ("noisy", "rank3", "double"):
+        ref = np.linalg.svd(A)[2][-1]
+        if case != "double":                 # a double singular value: any unit vector of its plane
+            assert min(np.abs(h - ref).max(), np.abs(h + ref).max()) < 1e-12
 
 
 def _kernels_normalising(P):

@@ -48,7 +48,8 @@ class DLT(Solver):
     def run(self, problem, normalize=True) -> SolverOutput:
         # Compiled, frame by frame (st_opt._kernels.dlt): the normalising transform from the camera
         # centres (once when the cameras are shared), then per joint a Householder QR of the
-        # stacked rows and one-sided Jacobi on its R for the smallest right singular vector.
+        # stacked rows and inverse iteration on its R for the smallest right singular vector
+        # (one-sided Jacobi where that singular value is not well separated).
         from .. import _kernels
         fm = _kernels.frame_major
         X = _kernels.dlt(fm(problem.projections), fm(problem.keypoints), fm(problem.confidences), bool(normalize))
