@@ -29,8 +29,8 @@ __all__ = ["frame_major", "normal_blocks", "joint_conditioning", "reduced_form",
            "tree_hessian_apply", "tree_factor", "tree_solve", "tree_quadratic_form", "dual_newton", "kkt_polish",
            "dual_bounds", "rounding_margins", "near_null_space", "quartic_minimisers",
            "dense_hessian",
-           "algebraic_objective", "objective_and_reprojection", "bone_length_violation", "bone_kkt",
-           "structural_triangulation", "st_frames", "sca_diverged", "dlt", "sca_plan", "tree"]
+           "algebraic_objective", "objective_and_reprojection", "behind_cameras", "bone_length_violation", "bone_kkt",
+           "structural_triangulation", "st_frames", "relative_length_errors", "median_rows", "sca_diverged", "dlt", "sca_plan", "tree"]
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
@@ -1274,6 +1274,38 @@ def objective_and_reprojection(P, x, w, X):
 
 
 @_jit
+def behind_cameras(P, w, X):
+    r"""Per frame, camera and joint (F, C, J): the camera observes the joint (``w > 0``) and the finite
+    joint has a negative depth :math:`\mathrm{sign}(\det M_k)\,(P_k \tilde X)_3` (M_k the left 3x3 block of
+    P_k, so that the sign of P_k does not matter)."""
+    F, J = X.shape[0], X.shape[1]
+    C = w.shape[1]
+    out = np.zeros((F, C, J), dtype=np.bool_)
+    sign = np.empty(C)
+    last = -1
+    for f in range(F):
+        fp = min(f, P.shape[0] - 1)
+        if fp != last:                                    # shared cameras: their signs once
+            last = fp
+            for k in range(C):
+                M = P[fp, k]
+                d = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+                     - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+                     + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+                sign[k] = 1.0 if d > 0.0 else (-1.0 if d < 0.0 else 0.0)
+        wf = w[min(f, w.shape[0] - 1)]
+        for j in range(J):
+            X0, X1, X2 = X[f, j, 0], X[f, j, 1], X[f, j, 2]
+            if not (np.isfinite(X0) and np.isfinite(X1) and np.isfinite(X2)):
+                continue
+            for k in range(C):
+                if wf[k, j] > 0.0:
+                    depth = P[fp, k, 2, 0] * X0 + P[fp, k, 2, 1] * X1 + P[fp, k, 2, 2] * X2 + P[fp, k, 2, 3]
+                    out[f, k, j] = depth * sign[k] < 0.0
+    return out
+
+
+@_jit
 def bone_length_violation(X, L, child, parent):
     r"""Per frame, the largest ``| |x_child - x_parent| - L |`` over bones, and the largest first-order
     distance to a constraint :math:`|\,\|b\|^2 - L^2| / (2\sqrt2\,\|b\|)` (:math:`|c| / \|\nabla c\|_2`);
@@ -1882,6 +1914,44 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
                    vec, vec2, vec3, rhs, sol, lam[f], viol[f])
         _frame_joints(Xhat, H, RHinv, b, order, up, joint_bone, joints[f])
     return bones, joints, lam, viol
+
+
+@_jit
+def median_rows(a):
+    """The median of each row of a 2-D array of finite numbers (F or 1, n), shape (F,): the middle of the sorted
+    row, or the mean of the two middle values (the value of ``np.median``)."""
+    F, n = a.shape
+    out = np.empty(F)
+    row = np.empty(n)
+    for f in range(F):
+        for k in range(n):                                   # insertion sort: rows are short (bones)
+            v = a[f, k]
+            i = k
+            while i > 0 and row[i - 1] > v:
+                row[i] = row[i - 1]
+                i -= 1
+            row[i] = v
+        out[f] = row[n // 2] if n % 2 else 0.5 * (row[n // 2 - 1] + row[n // 2])
+    return out
+
+
+@_jit
+def relative_length_errors(b, L):
+    """Per frame, the largest relative bone-length error :math:`\max_j | \|b_j\| - L_j | / L_j` of bone vectors
+    ``b`` (F, J-1, 3) against lengths ``L`` (F or 1, J-1), shape (F,); NaN when any bone is not finite."""
+    F, nb = b.shape[0], b.shape[1]
+    out = np.empty(F)
+    for f in range(F):
+        Lf = L[min(f, L.shape[0] - 1)]
+        worst = 0.0
+        for k in range(nb):
+            e = np.abs(np.sqrt(b[f, k, 0] * b[f, k, 0] + b[f, k, 1] * b[f, k, 1] + b[f, k, 2] * b[f, k, 2]) - Lf[k]) / Lf[k]
+            if e > worst or e != e:
+                worst = e
+                if e != e:
+                    break
+        out[f] = worst
+    return out
 
 
 @_jit

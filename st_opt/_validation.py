@@ -55,10 +55,20 @@ def check_shape(arr: np.ndarray, name: str, allowed: Sequence[tuple], text: str)
 
 def check_finite(arr: np.ndarray, name: str) -> None:
     """Refuse NaN and infinite entries, naming the first offending index."""
+    if np.isfinite(arr).all():
+        return
     bad = ~np.isfinite(arr)
     if bad.any():
         first = tuple(int(i) for i in np.argwhere(bad)[0])
         raise ProblemError(f"{name}: expected finite values, got {arr[first]} at index {first} ({int(bad.sum())} non-finite entries)")
+
+
+def with_frames(arr: np.ndarray, n_frames: int) -> np.ndarray:
+    """A read-only view of ``arr`` with a leading frame axis of ``n_frames`` (a broadcast view; for one
+    frame a plain ``arr[None]``, which costs a fraction of ``np.broadcast_to``)."""
+    out = arr[None] if n_frames == 1 else np.broadcast_to(arr, (n_frames,) + arr.shape)
+    out.flags.writeable = False
+    return out
 
 
 def check_int(value, name: str, minimum: int | None = None, maximum: int | None = None) -> int:

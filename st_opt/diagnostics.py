@@ -190,10 +190,10 @@ def behind_cameras(problem, joints: np.ndarray) -> np.ndarray:
     The depth is :math:`\\mathrm{sign}(\\det M_k)\\,(P_k \\tilde X)_3` with :math:`M_k` the left 3x3 block of
     :math:`P_k`, which does not depend on the (arbitrary) sign of the projection matrix.
     """
-    X, finite = _located(joints)
-    P = problem.projections
-    depth = np.einsum("fca,fja->fcj", P[:, :, 2, :3], X) + P[:, :, 2, 3][..., None]      # (F, C, J)
-    return problem.observed & finite[:, None, :] & (depth * problem.camera_orientation[..., None] < 0)
+    from . import _kernels                  # compiled, frame by frame
+    fm = _kernels.frame_major
+    return _kernels.behind_cameras(fm(problem.projections), fm(problem.confidences),
+                                   np.ascontiguousarray(joints, dtype=float))
 
 
 def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shared=None) -> KKT:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
@@ -75,6 +76,13 @@ class Status(str, Enum):
         members = np.empty(len(kinds), dtype=object)
         members[:] = [Status(k) for k in kinds]
         return members[where.ravel()]
+
+    @staticmethod
+    def equal(statuses, member) -> np.ndarray:
+        """Per entry of a status array, whether it is ``member``, as a bool array (without numpy's comparison of
+        an object array with a string)."""
+        flat = np.atleast_1d(np.asarray(statuses, dtype=object))
+        return np.fromiter((s == member for s in flat.tolist()), dtype=bool, count=flat.size)
 
     @staticmethod
     def usable(statuses) -> np.ndarray:
@@ -164,7 +172,7 @@ class KKT:
     multipliers = property(lambda self: self._get("multipliers"))
 
     def squeezed(self) -> "KKT":
-        out = KKT(self.feasibility, self._compute, self.multiplier_source)
+        out = KKT(self.feasibility, self._compute, self.multiplier_source, self.relative_feasibility)
         out._values = self._values          # share the cache with the batched record
         out.feasibility = _one(self.feasibility)
         out.relative_feasibility = _one(self.relative_feasibility)
@@ -379,11 +387,13 @@ class Result:
 
     def squeezed(self) -> "Result":
         """The single-frame form of a one-frame result."""
-        changes = {name: _one(getattr(self, name)) for name in
-                   ("joints", "objective", "reprojection_error", "status", "iterations",
-                    "multipliers", "lower_bound", "certified", "joint_status", "optimality_gap")}
-        changes["status"] = Status(changes["status"])
-        return replace(self, kkt=self.kkt.squeezed(), **changes)
+        out = copy.copy(self)                # every field carried over, then the per-frame ones unbatched
+        for name in ("joints", "objective", "reprojection_error", "iterations", "multipliers", "lower_bound",
+                     "certified", "joint_status", "optimality_gap"):
+            setattr(out, name, _one(getattr(self, name)))
+        out.status = Status(_one(self.status))
+        out.kkt = self.kkt.squeezed()
+        return out
 
     def __repr__(self) -> str:
         counts = ", ".join(f"{k}: {v}" for k, v in self.status_counts().items())

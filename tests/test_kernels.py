@@ -235,3 +235,36 @@ def test_divergence_flags_match_their_definition():
         grew = np.any(v[1:] > 1.5 * np.maximum(v[:-1], 1e-9), axis=0)
         expected = grew | (v[-1] > v[0]) | ~np.all(np.isfinite(v), axis=0)
     assert np.array_equal(_diverged(v), expected)
+
+
+def test_small_diagnostic_kernels_match_numpy():
+    """The compiled helpers of the diagnostics against their numpy definitions, exactly (they compute the same
+    values by the same operations: a sort, a norm, a sign): the median of each row, the largest relative
+    bone-length error (NaN propagating), and which observed joints lie behind a camera (with the sign of det M)."""
+    rng = np.random.default_rng(7)
+    for n in (1, 2, 3, 16, 24):
+        a = rng.random((40, n)) * 1000
+        assert np.array_equal(_kernels.median_rows(a), np.median(a, axis=1))
+    b = rng.standard_normal((30, 16, 3))
+    L = rng.random((30, 16)) + 0.5
+    b[3, 5, 1] = np.nan
+    want = np.max(np.abs(np.linalg.norm(b, axis=-1) - L) / L, axis=-1)
+    got = _kernels.relative_length_errors(b, L)
+    assert np.isnan(got[3]) and np.array_equal(np.isnan(got), np.isnan(want))
+    assert np.allclose(got, want, rtol=1e-15, atol=0, equal_nan=True)
+    scene = st_opt.synthetic.scene(4, "round", 4.0, 6, seed=3)
+    problem = scene.problem()
+    P = np.array(problem.projections)
+    P[:, 1] *= -1.0                                          # a camera given with the opposite sign: same depths
+    X = scene.joints.copy()
+    centre = -np.linalg.solve(P[0, 0, :, :3], P[0, 0, :, 3])          # camera 0's centre
+    X[1, 4] = centre + 2.0 * (centre - X[1, 4])                       # behind camera 0 (and maybe others)
+    X[2, 0] = np.nan
+    w = np.array(problem.confidences)
+    w[1, 2, 4] = 0.0                                                  # camera 2 does not observe it
+    got = _kernels.behind_cameras(P, w, X)
+    M = P[..., :3]
+    depth = np.einsum("fca,fja->fcj", P[:, :, 2, :3], np.nan_to_num(X)) + P[:, :, 2, 3][..., None]
+    want = (w > 0) & np.isfinite(X).all(axis=-1)[:, None, :] & (depth * np.sign(np.linalg.det(M))[..., None] < 0)
+    assert got[1, 0, 4] and not got[1, 2, 4] and not got[2, :, 0].any()
+    assert np.array_equal(got, want)

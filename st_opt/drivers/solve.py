@@ -264,7 +264,7 @@ def _resolve_behind_cameras(problem, solver, opts, threads, res, notices) -> Res
     already reports failed (a diverged SCA with ``fallback="none"``, say) keeps its own status, and the
     flag on its joints says where its answer lies."""
     from ..diagnostics import behind_cameras
-    demoted = np.asarray(res.status, dtype=object) == Status.INACCURATE
+    demoted = Status.equal(res.status, Status.INACCURATE)
     frames = np.zeros(0, dtype=np.intp)
     if demoted.any():
         status = np.asarray(res.joint_status, dtype=str)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .._validation import as_float_array, check_finite, describe
+from .._validation import as_float_array, check_finite, describe, with_frames
 from ..exceptions import ProblemError
 from .terms import ObjectiveTerm, Term, pixel_value
 
@@ -130,15 +130,14 @@ class BoneLengths(Constraint):
         L = as_float_array(self._raw, "bone_lengths")
         nb = skeleton.n_bones
         if L.shape == (nb,):
-            L = np.broadcast_to(L, (n_frames, nb))
+            L = with_frames(L, n_frames)
         elif L.shape != (n_frames, nb):
             raise ProblemError(
                 f"bone_lengths: expected shape ({nb},) or ({n_frames}, {nb}) (one length per bone, "
                 f"bones ordered by distal joint), got {L.shape}")
         check_finite(L, "bone_lengths")
-        bad = np.argwhere(L <= 0)
-        if bad.size:
-            f, k = (int(v) for v in bad[0])
+        if not (L > 0).all():
+            f, k = (int(v) for v in np.argwhere(L <= 0)[0])
             raise ProblemError(
                 f"bone_lengths: expected strictly positive lengths, got {L[f, k]} for bone "
                 f"{skeleton.bone_names[k]!r} (index {k}" + (f", frame {f}" if n_frames > 1 else "") + ")")

@@ -7,7 +7,7 @@ from typing import Iterable
 
 import numpy as np
 
-from .._validation import as_float_array, check_finite, check_shape
+from .._validation import as_float_array, check_finite, check_shape, with_frames
 from ..exceptions import ProblemError
 from ..skeleton import Skeleton
 from .constraints import BoneLengths, Constraint, JointAngle
@@ -99,15 +99,18 @@ class Problem:
 
         check_finite(P, "projections")
         check_finite(w, "confidences")
-        missing = np.isnan(x).any(axis=-1)
-        check_finite(np.where(missing[..., None], 0.0, x), "keypoints")
-        if np.any(w < 0):
+        if np.isfinite(x).all():
+            missing = None
+        else:
+            missing = np.isnan(x).any(axis=-1)
+            check_finite(np.where(missing[..., None], 0.0, x), "keypoints")
+        if not (w >= 0).all():
             idx = tuple(int(i) for i in np.argwhere(w < 0)[0])
             raise ProblemError(f"confidences: expected non-negative weights, got {w[idx]} at index {idx}")
 
-        self.projections = P if P_batched else np.broadcast_to(P, (F,) + P.shape)
-        self.keypoints = x if x_batched else np.broadcast_to(x, (F,) + x.shape)
-        self.confidences = w if w_batched else np.broadcast_to(w, (F,) + w.shape)
+        self.projections = P if P_batched else with_frames(P, F)
+        self.keypoints = x if x_batched else with_frames(x, F)
+        self.confidences = w if w_batched else with_frames(w, F)
         self.image_size = None
         if image_size is not None:
             size = as_float_array(image_size, "image_size")
@@ -118,8 +121,8 @@ class Problem:
             self.image_size = np.broadcast_to(size, (C, 2)).copy()
             with np.errstate(invalid="ignore"):
                 outside = ((x < 0) | (x > self.image_size[:, None, :])).any(axis=-1)
-            missing = missing | outside
-        if missing.any():       # NaN or out-of-image keypoints: missing observations (weight 0)
+            missing = outside if missing is None else missing | outside
+        if missing is not None and missing.any():       # NaN or out-of-image keypoints: missing observations (weight 0)
             missing = np.broadcast_to(missing, self.keypoints.shape[:-1])
             self.keypoints = np.where(missing[..., None], 0.0, self.keypoints)
             self.confidences = np.where(missing, 0.0, self.confidences)
@@ -278,8 +281,13 @@ class Problem:
     @cached_property
     def length_scale(self) -> np.ndarray:
         """Per frame, the median given bone length (F,), calibration units; None without fixed lengths."""
-        from .._linalg import median_rows
-        return None if self.bone_lengths is None else median_rows(self.bone_lengths)
+        if self.bone_lengths is None:
+            return None
+        from .. import _kernels        # compiled: a sort of each frame's few lengths
+        L = self.bone_lengths
+        if L.shape[0] > 1 and L.strides[0] == 0:       # lengths shared by every frame: one median
+            return np.repeat(_kernels.median_rows(np.ascontiguousarray(L[:1])), L.shape[0])
+        return _kernels.median_rows(np.ascontiguousarray(L))
 
     @cached_property
     def all_determined(self) -> bool:

@@ -252,7 +252,7 @@ class Term:
             _parameter_shape(arr.shape, name, "params")
             shared[name] = arr
         for name, arr in list(frame.items()) + list(shared.items()):
-            if not np.all(np.isfinite(arr)):
+            if not np.isfinite(arr).all():
                 raise ProblemError(f"{'frame_params' if name in frame else 'params'}[{name!r}]: expected finite "
                                    f"values, got {describe(arr)}")
         out._frame_data, out._data = frame, shared

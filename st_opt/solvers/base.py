@@ -280,7 +280,8 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
     ill = determined & (problem.joint_conditioning() < problem.ILL_CONDITIONED)
     ok = Status.usable(status)
     none = np.zeros(F, dtype=bool)
-    if problem.all_determined and not ill.any():         # the common case: every joint observed, by good views
+    common = problem.all_determined and not ill.any()   # every joint observed, by good views
+    if common:
         joint_status = np.full(determined.shape, JointStatus.OBSERVED.value, dtype="<U15")
         degenerate = bridged = partial = ill_frames = none
         broken = ~np.isfinite(joints).all(axis=(1, 2))
@@ -307,25 +308,27 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
     behind_frames = none
     if behind.any():
         joint_status = np.where(behind, JointStatus.BEHIND_CAMERA.value, joint_status)
-        behind_frames = behind.any(axis=1) & (Status.usable(status) | (status == Status.ILL_CONDITIONED))
+        behind_frames = behind.any(axis=1) & (Status.usable(status) | Status.equal(status, Status.ILL_CONDITIONED))
         status[behind_frames] = Status.INACCURATE
 
     notices = []
     names = problem.skeleton.names
-    if (bridged & ~broken).any():
-        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no joint seen by two views (frames {{frames}}); "
-                              f"the temporal term bridges them from the neighbouring frames, and they are flagged "
-                              f"'partial'", np.flatnonzero(bridged & ~broken)))
-    if degenerate.any():
-        notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no joint seen by two views (frames "
-                              f"{{frames}}); they are NaN and flagged 'degenerate'", np.flatnonzero(degenerate)))
+    if not common:
+        if (bridged & ~broken).any():
+            notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no joint seen by two views (frames "
+                                  f"{{frames}}); the temporal term bridges them from the neighbouring frames, and they "
+                                  f"are flagged 'partial'", np.flatnonzero(bridged & ~broken)))
+        if degenerate.any():
+            notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no joint seen by two views (frames "
+                                  f"{{frames}}); they are NaN and flagged 'degenerate'", np.flatnonzero(degenerate)))
     if broken.any():
         notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no usable solution (frames {{frames}}); "
                               f"they are NaN and flagged in Result.status", np.flatnonzero(broken)))
-    for frames, joints_flagged, what, flag in (
-            (ill_frames, ill, "have joints whose views are nearly parallel", "ill_conditioned"),
-            (partial & ~bridged, ~determined, "have joints seen by fewer than two views", "partial"),
-            (behind_frames, behind, "place a joint behind a camera that observes it", "inaccurate")):
+    flagged = [(behind_frames, behind, "place a joint behind a camera that observes it", "inaccurate")]
+    if not common:
+        flagged[:0] = [(ill_frames, ill, "have joints whose views are nearly parallel", "ill_conditioned"),
+                       (partial & ~bridged, ~determined, "have joints seen by fewer than two views", "partial")]
+    for frames, joints_flagged, what, flag in flagged:
         if frames.any():
             rows = np.flatnonzero(frames)
             notices.append(Notice(f"method {name!r}: {{count}} frame(s) {what} (first: joint {{first}}, frame "
@@ -345,18 +348,31 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
                               f"beyond the method's declared tolerance (stationarity {tol['stationarity']:g}, "
                               f"relative feasibility {tol['feasibility']:g}; frames {{frames}}); they are flagged "
                               f"'inaccurate'", np.flatnonzero(inaccurate)))
-    lower = np.full(F, np.nan) if out.lower_bound is None else np.asarray(out.lower_bound, dtype=float)
-    cert = np.zeros(F, dtype=bool) if out.certified is None else np.asarray(out.certified, dtype=bool).copy()
-    cert &= Status.usable(status) | (status == Status.ILL_CONDITIONED)          # demoted frames lose it
+    if out.lower_bound is None:                          # no bound: no gap (NaN)
+        lower, gap = np.full(F, np.nan), np.full(F, np.nan)
+    else:
+        lower = np.asarray(out.lower_bound, dtype=float)
+        gap = diagnostics.optimality_gap(problem, objective, lower, joints)
+    if out.certified is None:
+        cert = np.zeros(F, dtype=bool)
+    else:
+        cert = np.asarray(out.certified, dtype=bool).copy()
+        cert &= Status.usable(status) | Status.equal(status, Status.ILL_CONDITIONED)      # demoted frames lose it
     result = Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
-                    iterations=np.broadcast_to(np.asarray(out.iterations, dtype=int), (F,)).copy(),
+                    iterations=_per_frame(out.iterations, F, int),
                     solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
                     certified=cert, joint_status=joint_status, message=out.message, extras=dict(out.extras),
-                    optimality_gap=diagnostics.optimality_gap(problem, objective, lower, joints))
+                    optimality_gap=gap)
     if with_notices:
         return result, notices
     emit(list(out.notices) + notices, F)
     return result
+
+
+def _per_frame(values, F, dtype) -> np.ndarray:
+    """``values`` (one per frame, or one for all) as a new array of shape (F,)."""
+    arr = np.asarray(values, dtype=dtype)
+    return arr.copy() if arr.shape == (F,) else np.broadcast_to(arr, (F,)).copy()
 
 
 def _bridged(problem, determined) -> np.ndarray:
@@ -377,8 +393,10 @@ def _beyond_tolerance(solver, kkt, status) -> np.ndarray:
     """Frames reported usable whose measured residuals exceed the solver's declared ``kkt_tolerance``."""
     F = len(status)
     tol = solver.kkt_tolerance
+    if tol is None:
+        return np.zeros(F, dtype=bool)
     usable = Status.usable(status)
-    if tol is None or not usable.any():
+    if not usable.any():
         return np.zeros(F, dtype=bool)
     with np.errstate(invalid="ignore"):
         stat = np.asarray(kkt.stationarity, dtype=float)

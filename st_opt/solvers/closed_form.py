@@ -115,15 +115,19 @@ class StructuralTriangulation(Solver):
             raise ProblemError(f"fallback: expected 'newton' or 'none', got {fallback!r}")
         L = problem.bone_lengths
         F = problem.n_frames
+        from .. import _kernels
         bones, joints, lam, violation = _sca(problem, int(n_steps), interpolation)
         diverged = _diverged(violation)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            relative = np.max(np.abs(np.linalg.norm(bones, axis=-1) - L) / L, axis=-1)      # (F,)
+        relative = _kernels.relative_length_errors(bones, _kernels.frame_major(L))           # (F,)
         # Property 1: where a joint is under-observed or its views are nearly parallel, A is (nearly)
         # singular and the linearisation behind Eq. (14) is not valid: those frames go to the exact solver.
         determined = problem.determined_joints()
         ill = (problem.joint_conditioning() < problem.ILL_CONDITIONED) & determined
-        rule = separable_frames(problem) & ~ill.any(axis=1)          # placed by the single-view rule
+        ill_frames = ill.any(axis=1)
+        if problem.all_determined:                                    # the common case: nothing under-observed
+            rule = np.zeros(F, dtype=bool)
+        else:
+            rule = separable_frames(problem) & ~ill_frames            # placed by the single-view rule
         if rule.any():
             # ST alone on the well-observed part; frames it cannot solve there join the others that go to the
             # exact solver below, in one call (newton's cost is per call as much as per frame)
@@ -133,14 +137,21 @@ class StructuralTriangulation(Solver):
                 rule[placed["frames"][~placed["solved"]]] = False
                 placed = {k: (v[rule[placed["frames"]]] if k != "notices" else v) for k, v in placed.items()}
                 placed["notices"] = [n for n in (_only(n, placed["frames"]) for n in placed["notices"]) if n]
-        singular = (~determined.all(axis=1) | ill.any(axis=1)) & ~rule
-        diverged |= singular & determined.any(axis=1)
-        diverged &= ~rule
+        if problem.all_determined:
+            singular = ill_frames
+            diverged |= singular
+        else:
+            singular = (~determined.all(axis=1) | ill_frames) & ~rule
+            diverged |= singular & determined.any(axis=1)
+            diverged &= ~rule
         # The result is compared with the lengths it was given: a frame that still misses a bone by more
         # than max_violation of its length is not a solution, however smoothly SCA got there.
         missed = ~diverged & (relative > max_violation) & ~rule
-        status = Status.array(np.where(diverged, Status.NUMERICAL_ERROR.value,
-                                       np.where(missed, Status.INACCURATE.value, Status.SOLVED.value)))
+        if (diverged | missed).any():
+            status = Status.array(np.where(diverged, Status.NUMERICAL_ERROR.value,
+                                           np.where(missed, Status.INACCURATE.value, Status.SOLVED.value)))
+        else:
+            status = Status.array(Status.SOLVED, F)
         multipliers = lam[-1].copy()
         extras = {"step_multipliers": lam.transpose(1, 0, 2).copy(), "step_feasibility": violation.T,
                   "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool),
