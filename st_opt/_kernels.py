@@ -2261,4 +2261,4 @@ def _tree(parents: tuple) -> Tree:
 
 def tree(skeleton) -> Tree:
     """The cached :class:`Tree` of a :class:`~st_opt.Skeleton`."""
-    return _tree(tuple(skeleton.parents.tolist()))
+    return _tree(skeleton.parent_tuple)

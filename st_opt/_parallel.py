@@ -63,7 +63,24 @@ def thread_map(fn, items, threads: int):
     return list(pool.map(fn, items))
 
 
-_CONTROLLER = None
+_BLAS = None
+
+
+class _SingleThreadedBlas:
+    """The context of :func:`single_threaded_blas`: each BLAS library (threadpoolctl's controllers of the
+    libraries loaded, found once) set to one thread on entry and given back its count on exit. The same
+    calls as threadpoolctl's ``limit``, without its per-call inspection (a tenth of a one-frame solve)."""
+
+    def __enter__(self):
+        self._restore = [(lib, n) for lib, n in ((lib, lib.get_num_threads()) for lib in _BLAS) if n != 1]
+        for lib, _ in self._restore:
+            lib.set_num_threads(1)
+        return self
+
+    def __exit__(self, *exc):
+        for lib, n in reversed(self._restore):
+            lib.set_num_threads(n)
+        return False
 
 
 def single_threaded_blas():
@@ -73,12 +90,13 @@ def single_threaded_blas():
     bit, are the same for any number of threads and blocks. (Also for a single block: solvers
     that use BLAS, sdp through cvxpy for one, give other last bits with BLAS on two threads.)
     """
-    global _CONTROLLER
-    from threadpoolctl import ThreadpoolController
-    with _LOCK:
-        if _CONTROLLER is None:
-            _CONTROLLER = ThreadpoolController()
-    return _CONTROLLER.limit(limits=1, user_api="blas")
+    global _BLAS
+    if _BLAS is None:
+        from threadpoolctl import ThreadpoolController
+        with _LOCK:
+            if _BLAS is None:
+                _BLAS = ThreadpoolController().select(user_api="blas").lib_controllers
+    return _SingleThreadedBlas()
 
 
 def frame_blocks(n_frames: int, threads: int, min_block: int = 256) -> list[slice]:

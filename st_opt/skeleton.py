@@ -46,6 +46,7 @@ class Skeleton:
         n = parents.size
         self._parents = parents
         self._parents.setflags(write=False)
+        self.parent_tuple = tuple(parents.tolist())         # hashable: the key of caches of compiled plans
         self.name = name
         roots = np.flatnonzero(parents == -1)
         if roots.size != 1:
@@ -216,7 +217,7 @@ class Skeleton:
 
     # -- identity (used as a cache key by compiled solvers) ---------------------------
     def _key(self):
-        return (tuple(self._parents.tolist()), self.names, self.symmetric_pairs)
+        return (self.parent_tuple, self.names, self.symmetric_pairs)
 
     def __eq__(self, other) -> bool:
         return isinstance(other, Skeleton) and self._key() == other._key()

@@ -256,5 +256,5 @@ def _sca(problem, N: int, interpolation: str):
     from ..formulations.reduced import ReducedQuadratic
     bones, joints, lam, violation = _kernels.st_frames(
         problem.projections, problem.keypoints, problem.confidences, problem.bone_lengths,
-        tuple(problem.skeleton.parents.tolist()), N, interpolation == "squared", ReducedQuadratic.PRIOR_WEIGHT)
+        problem.skeleton.parent_tuple, N, interpolation == "squared", ReducedQuadratic.PRIOR_WEIGHT)
     return bones, joints, lam.transpose(1, 0, 2), violation.T
