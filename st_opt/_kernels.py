@@ -25,7 +25,7 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-__all__ = ["frame_major", "normal_blocks", "joint_conditioning", "reduced_form", "joints_from_bones",
+__all__ = ["frame_major", "normal_blocks", "joint_observation", "reduced_form", "joints_from_bones",
            "tree_hessian_apply", "tree_factor", "tree_solve", "tree_quadratic_form", "dual_newton", "kkt_polish",
            "dual_bounds", "rounding_margins", "near_null_space", "quartic_minimisers",
            "dense_hessian",
@@ -112,11 +112,14 @@ def normal_blocks(P, x, w):
 
 
 @_jit
-def joint_conditioning(P, x, w):
-    r"""Per frame and joint, :math:`\det H_i / (\mathrm{tr} H_i / 3)^3` clipped to [0, 1], 0 for a joint
-    that fewer than two views observe (confidence > 0); shape (F, J). See ``Problem.joint_conditioning``."""
+def joint_observation(P, x, w):
+    r"""Per frame and joint, the number of views that observe it (confidence > 0) and
+    :math:`\det H_i / (\mathrm{tr} H_i / 3)^3` clipped to [0, 1], 0 for a joint that fewer than two views
+    observe: two arrays of shape (F, J), int64 and float. See ``Problem.view_counts`` and
+    ``Problem.joint_conditioning``."""
     F = max(P.shape[0], x.shape[0], w.shape[0])
     J = w.shape[2]
+    counts = np.zeros((F, J), dtype=np.int64)
     out = np.zeros((F, J))
     N = np.empty((J, 4, 4))
     for f in range(F):
@@ -127,6 +130,7 @@ def joint_conditioning(P, x, w):
             for k in range(wf.shape[0]):
                 if wf[k, j] > 0.0:
                     views += 1
+            counts[f, j] = views
             if views < 2:
                 continue
             H = N[j]
@@ -137,7 +141,7 @@ def joint_conditioning(P, x, w):
             if mean > 0.0:
                 ratio = det / mean ** 3
                 out[f, j] = ratio if ratio != ratio else min(max(ratio, 0.0), 1.0)   # np.clip keeps NaN
-    return out
+    return counts, out
 
 
 # ----------------------------------------------------------------------------------------------

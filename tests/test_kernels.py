@@ -268,3 +268,25 @@ def test_small_diagnostic_kernels_match_numpy():
     want = (w > 0) & np.isfinite(X).all(axis=-1)[:, None, :] & (depth * np.sign(np.linalg.det(M))[..., None] < 0)
     assert got[1, 0, 4] and not got[1, 2, 4] and not got[2, :, 0].any()
     assert np.array_equal(got, want)
+
+
+def test_joint_observation_matches_numpy():
+    """View counts and the conditioning det(H_i) / (tr(H_i) / 3)^3 of each joint against numpy from the normal blocks
+    of Eq. (4) (to 1e-12 relative: the blocks are summed in another order); zero below two views."""
+    scene = st_opt.synthetic.scene(4, "half", 4.0, 12, seed=5)
+    problem = scene.problem()
+    w = np.array(problem.confidences)
+    w[0, :3, 2] = 0.0                  # one view
+    w[1, :, 5] = 0.0                   # none
+    w[2, 1, 7] = 0.0                   # three views
+    fm = _kernels.frame_major
+    counts, conditioning = _kernels.joint_observation(fm(problem.projections), fm(problem.keypoints), w)
+    assert np.array_equal(counts, np.count_nonzero(w > 0, axis=1))
+    P, x = problem.projections, problem.keypoints
+    rows = x[..., None] * P[:, :, None, 2:3, :] - P[:, :, None, :2, :]             # (F, C, J, 2, 4)
+    N = np.einsum("fcj,fcjrk,fcjrl->fjkl", w, rows, rows)
+    H = N[..., :3, :3]
+    want = np.clip(np.linalg.det(H) / (np.trace(H, axis1=-2, axis2=-1) / 3.0) ** 3, 0.0, 1.0)
+    want[counts < 2] = 0.0
+    assert conditioning[0, 2] == 0.0 and conditioning[1, 5] == 0.0 and conditioning[2, 7] > 0.0
+    assert np.allclose(conditioning, want, rtol=1e-12, atol=1e-15)

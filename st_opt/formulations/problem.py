@@ -230,13 +230,18 @@ class Problem:
 
     def view_counts(self) -> np.ndarray:
         """Number of views that observe each joint (confidence > 0), shape (F, J)."""
-        return self._view_counts
+        return self._observation[0]
 
     @cached_property
-    def _view_counts(self) -> np.ndarray:
-        counts = np.count_nonzero(self.confidences > 0, axis=1)
+    def _observation(self):
+        """(view counts, conditioning), both (F, J) and read-only, from one compiled pass over the frames."""
+        from .. import _kernels
+        fm = _kernels.frame_major
+        counts, conditioning = _kernels.joint_observation(fm(self.projections), fm(self.keypoints),
+                                                          fm(self.confidences))
         counts.setflags(write=False)
-        return counts
+        conditioning.setflags(write=False)
+        return counts, conditioning
 
     #: Below this ``joint_conditioning()`` (about an eigenvalue ratio of 1e-4: rays within ~0.6 deg
     #: of parallel), a joint that two or more views see is still not determined by the data.
@@ -250,13 +255,7 @@ class Problem:
         parallel (for example a joint on the line between two opposite cameras). 0 for joints
         fewer than two views see.
         """
-        return self._conditioning
-
-    @cached_property
-    def _conditioning(self) -> np.ndarray:
-        from .. import _kernels        # compiled, frame by frame, without storing the normal blocks
-        fm = _kernels.frame_major
-        return _kernels.joint_conditioning(fm(self.projections), fm(self.keypoints), fm(self.confidences))
+        return self._observation[1]
 
     def determined_joints(self) -> np.ndarray:
         """Joints that at least two views observe, shape (F, J) bool (Property 1)."""
