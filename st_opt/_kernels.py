@@ -29,8 +29,9 @@ __all__ = ["frame_major", "normal_blocks", "joint_observation", "reduced_form", 
            "tree_hessian_apply", "tree_factor", "tree_solve", "tree_quadratic_form", "dual_newton", "kkt_polish",
            "dual_bounds", "rounding_margins", "near_null_space", "quartic_minimisers",
            "dense_hessian",
-           "algebraic_objective", "objective_and_reprojection", "behind_cameras", "bone_length_violation", "bone_kkt",
-           "structural_triangulation", "st_frames", "relative_length_errors", "median_rows", "sca_diverged", "dlt", "sca_plan", "tree"]
+           "algebraic_objective", "objective_and_reprojection", "behind_cameras", "bone_length_violation",
+           "bone_kkt", "structural_triangulation", "st_frames", "relative_length_errors", "median_rows",
+           "sca_diverged", "dlt", "sca_plan", "tree"]
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
@@ -1941,7 +1942,7 @@ def median_rows(a):
 
 @_jit
 def relative_length_errors(b, L):
-    """Per frame, the largest relative bone-length error :math:`\max_j | \|b_j\| - L_j | / L_j` of bone vectors
+    r"""Per frame, the largest relative bone-length error :math:`\max_j | \|b_j\| - L_j | / L_j` of bone vectors
     ``b`` (F, J-1, 3) against lengths ``L`` (F or 1, J-1), shape (F,); NaN when any bone is not finite."""
     F, nb = b.shape[0], b.shape[1]
     out = np.empty(F)
@@ -1949,7 +1950,8 @@ def relative_length_errors(b, L):
         Lf = L[min(f, L.shape[0] - 1)]
         worst = 0.0
         for k in range(nb):
-            e = np.abs(np.sqrt(b[f, k, 0] * b[f, k, 0] + b[f, k, 1] * b[f, k, 1] + b[f, k, 2] * b[f, k, 2]) - Lf[k]) / Lf[k]
+            norm = np.sqrt(b[f, k, 0] * b[f, k, 0] + b[f, k, 1] * b[f, k, 1] + b[f, k, 2] * b[f, k, 2])
+            e = np.abs(norm - Lf[k]) / Lf[k]
             if e > worst or e != e:
                 worst = e
                 if e != e:

@@ -1,9 +1,9 @@
 """The compiled kernels against independent dense numpy implementations, and their frame independence.
 
 Tolerances: the kernels and the references solve the same small systems in float64 by different
-routes (sparse Cholesky in a fill-reducing order against dense inverses, QR + Jacobi against
-LAPACK's SVD, QR + inverse iteration against the same), so they agree to rounding amplified by the systems' conditioning: 1e-9 relative on
-these well-posed scenes (measured: 1e-13 to 1e-11), far below any change of algorithm (using
+routes (sparse Cholesky in a fill-reducing order against dense inverses, QR + inverse iteration or
+Jacobi against LAPACK's SVD), so they agree to rounding amplified by the systems' conditioning: 1e-9
+relative on these well-posed scenes (measured: 1e-13 to 1e-11), far below any change of algorithm (using
 T^(0) in every SCA step moves joints by ~1e-2 relative, test_official.py). Frame independence is
 exact: a frame's numbers must be bitwise the same alone and inside any batch.
 """
