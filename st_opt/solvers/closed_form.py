@@ -153,7 +153,7 @@ class StructuralTriangulation(Solver):
         else:
             status = Status.array(Status.SOLVED, F)
         multipliers = lam[-1].copy()
-        extras = {"step_multipliers": lam.transpose(1, 0, 2).copy(), "step_feasibility": violation.T,
+        extras = {"step_multipliers": np.ascontiguousarray(lam.transpose(1, 0, 2)), "step_feasibility": violation.T,
                   "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool),
                   "relative_violation": relative, "max_violation": float(max_violation), "single_view_rule": rule}
         message = ""
