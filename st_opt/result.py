@@ -172,6 +172,8 @@ class KKT:
     multipliers = property(lambda self: self._get("multipliers"))
 
     def squeezed(self) -> "KKT":
+        if self._squeeze:                    # already the single-frame form
+            return self
         out = KKT(self.feasibility, self._compute, self.multiplier_source, self.relative_feasibility)
         out._values = self._values          # share the cache with the batched record
         out.feasibility = _one(self.feasibility)
@@ -386,7 +388,9 @@ class Result:
         return replace(self, kkt=self.kkt.with_frames(frames, other.kkt), extras=extras, **fields)
 
     def squeezed(self) -> "Result":
-        """The single-frame form of a one-frame result."""
+        """The single-frame form of a one-frame result (itself when it is one already)."""
+        if isinstance(self.status, Status):
+            return self
         out = copy.copy(self)                # every field carried over, then the per-frame ones unbatched
         for name in ("joints", "objective", "reprojection_error", "iterations", "multipliers", "lower_bound",
                      "certified", "joint_status", "optimality_gap"):

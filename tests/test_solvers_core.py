@@ -194,3 +194,19 @@ def test_st_fallback_keeps_the_sca_steps_in_extras():
     assert np.array_equal(raw.extras["step_multipliers"], fixed.extras["step_multipliers"])
     done = fixed.extras["fallback"]
     assert not np.array_equal(fixed.multipliers[done], raw.multipliers[done])
+
+
+def test_a_single_frame_result_squeezes_to_itself(noisy_scene):
+    """``Result.squeezed()`` of a one-frame result gives the single-frame form; of that form, itself (it used to
+    fail on the KKT record's scalar feasibility); the single-frame numbers are the batched result's frame 0."""
+    problem = noisy_scene.problem()
+    frame = st_opt.Problem(problem.skeleton, problem.projections[0], problem.keypoints[0],
+                           problem.confidences[0], problem.bone_lengths[0])
+    single = st_opt.solve(frame, "st")
+    batched = st_opt.solve(problem.subset([0]), "st")
+    assert single.squeezed() is single and single.kkt.squeezed() is single.kkt
+    again = batched.squeezed()
+    assert isinstance(again.status, st_opt.Status) and again.status == single.status
+    assert np.array_equal(again.joints, single.joints) and again.objective == single.objective
+    assert again.kkt.feasibility == single.kkt.feasibility
+    assert again.kkt.stationarity == single.kkt.stationarity
