@@ -70,6 +70,14 @@ def _inv3(M, out):
     return det
 
 
+@_jit
+def _det3(M):
+    """The determinant of the top-left 3x3 block of ``M``."""
+    return (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
+            - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
+            + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+
+
 # ----------------------------------------------------------------------------------------------
 # Normal blocks of the algebraic objective, Eq. (4)
 # ----------------------------------------------------------------------------------------------
@@ -135,9 +143,7 @@ def joint_observation(P, x, w):
             if views < 2:
                 continue
             H = N[j]
-            det = (H[0, 0] * (H[1, 1] * H[2, 2] - H[1, 2] * H[2, 1])
-                   - H[0, 1] * (H[1, 0] * H[2, 2] - H[1, 2] * H[2, 0])
-                   + H[0, 2] * (H[1, 0] * H[2, 1] - H[1, 1] * H[2, 0]))
+            det = _det3(H)
             mean = (H[0, 0] + H[1, 1] + H[2, 2]) / 3.0
             if mean > 0.0:
                 ratio = det / mean ** 3
@@ -1293,10 +1299,7 @@ def behind_cameras(P, w, X):
         if fp != last:                                    # shared cameras: their signs once
             last = fp
             for k in range(C):
-                M = P[fp, k]
-                d = (M[0, 0] * (M[1, 1] * M[2, 2] - M[1, 2] * M[2, 1])
-                     - M[0, 1] * (M[1, 0] * M[2, 2] - M[1, 2] * M[2, 0])
-                     + M[0, 2] * (M[1, 0] * M[2, 1] - M[1, 1] * M[2, 0]))
+                d = _det3(P[fp, k])
                 sign[k] = 1.0 if d > 0.0 else (-1.0 if d < 0.0 else 0.0)
         wf = w[min(f, w.shape[0] - 1)]
         for j in range(J):

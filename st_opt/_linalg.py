@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["inv3", "det3", "median_rows"]
+__all__ = ["inv3", "det3"]
 
 
 def inv3(M: np.ndarray, with_det: bool = False):
@@ -35,10 +35,3 @@ def det3(M: np.ndarray) -> np.ndarray:
     return (M[..., 0, 0] * (M[..., 1, 1] * M[..., 2, 2] - M[..., 1, 2] * M[..., 2, 1])
             - M[..., 0, 1] * (M[..., 1, 0] * M[..., 2, 2] - M[..., 1, 2] * M[..., 2, 0])
             + M[..., 0, 2] * (M[..., 1, 0] * M[..., 2, 1] - M[..., 1, 1] * M[..., 2, 0]))
-
-
-def median_rows(a: np.ndarray) -> np.ndarray:
-    """The median of each row of a 2-D array of finite numbers (np.median's value, without its overhead)."""
-    s = np.sort(a, axis=1)
-    n = s.shape[1]
-    return s[:, n // 2] if n % 2 else 0.5 * (s[:, n // 2 - 1] + s[:, n // 2])

@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._linalg import median_rows
 from .formulations.constraints import BoneLengths
 from .formulations.objectives import Algebraic
 from .result import KKT
@@ -130,7 +129,8 @@ def length_scale(problem, joints: np.ndarray | None = None) -> np.ndarray:
         L = problem.skeleton.bone_lengths(joints)
     finite = np.isfinite(L)
     if finite.all():
-        ell = median_rows(L)
+        from . import _kernels
+        ell = _kernels.median_rows(np.ascontiguousarray(L, dtype=float))
     else:                                                # frames with no finite bone get the scale 1
         ell = np.nanmedian(np.where(finite.any(axis=1, keepdims=True), L, 1.0), axis=1)
     return np.where(np.isfinite(ell) & (ell > 0), ell, 1.0)

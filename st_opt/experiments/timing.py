@@ -331,7 +331,7 @@ def kernel_scaling_rows(skeletons, frames: int = 1000, repeats: int = 3, seed: i
         P, x, L = _scene_of(skel, frames, seed)
         P3 = np.ascontiguousarray(P[None])
         w = np.ones(x.shape[:-1])
-        parents = tuple(skel.parents.tolist())
+        parents = skel.parent_tuple
         calls = [("st kernel (1 step)", lambda: _kernels.st_frames(P3, x, w, L, parents, 1, False, 1e-6)),
                  ("st kernel (3 steps)", lambda: _kernels.st_frames(P3, x, w, L, parents, 3, False, 1e-6)),
                  ("dlt kernel", lambda: _kernels.dlt(P3, x, w, True))]

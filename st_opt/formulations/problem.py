@@ -284,9 +284,8 @@ class Problem:
             return None
         from .. import _kernels        # compiled: a sort of each frame's few lengths
         L = self.bone_lengths
-        if L.shape[0] > 1 and L.strides[0] == 0:       # lengths shared by every frame: one median
-            return np.repeat(_kernels.median_rows(np.ascontiguousarray(L[:1])), L.shape[0])
-        return _kernels.median_rows(np.ascontiguousarray(L))
+        median = _kernels.median_rows(_kernels.frame_major(L))     # one row when every frame shares the lengths
+        return median if median.shape[0] == L.shape[0] else np.repeat(median, L.shape[0])
 
     @cached_property
     def all_determined(self) -> bool:

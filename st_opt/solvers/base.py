@@ -324,10 +324,10 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
     if broken.any():
         notices.append(Notice(f"method {name!r}: {{count}} frame(s) have no usable solution (frames {{frames}}); "
                               f"they are NaN and flagged in Result.status", np.flatnonzero(broken)))
-    flagged = [(behind_frames, behind, "place a joint behind a camera that observes it", "inaccurate")]
-    if not common:
-        flagged[:0] = [(ill_frames, ill, "have joints whose views are nearly parallel", "ill_conditioned"),
-                       (partial & ~bridged, ~determined, "have joints seen by fewer than two views", "partial")]
+    flagged = [] if common else [
+        (ill_frames, ill, "have joints whose views are nearly parallel", "ill_conditioned"),
+        (partial & ~bridged, ~determined, "have joints seen by fewer than two views", "partial")]
+    flagged.append((behind_frames, behind, "place a joint behind a camera that observes it", "inaccurate"))
     for frames, joints_flagged, what, flag in flagged:
         if frames.any():
             rows = np.flatnonzero(frames)
