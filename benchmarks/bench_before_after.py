@@ -4,12 +4,12 @@
     python benchmarks/bench_before_after.py /tmp/st-opt-before . [--rounds 3] [--repeats 5]
 
 Each round runs one process per checkout (its ``st_opt`` first on ``PYTHONPATH``), one after the
-other, so that both see the same load on a shared machine. A process times, per repeat: the dense
-per-frame ST baseline (``st_opt.experiments.timing.DenseST``, BLAS on one thread, 100 frames), then
-``solve(Problem(...))`` for ``st`` (3 steps) and ``dlt`` one frame at a time (200 calls) and on 4000
-frames in one call (4 cameras, 4 px, 17 joints). Printed: medians over rounds and repeats of the
-microseconds per frame, and of each path's time over the dense time of the same repeat. The first
-process of a checkout compiles its kernels (numba's cache) before timing.
+other, so that both see the same load on a shared machine. A process runs that checkout's
+``st_opt.experiments.timing.speed_rows`` (the table of ``st-opt bench``: the dense per-frame ST
+baseline and whole ``solve(Problem(...))`` calls, timed in each repeat) on four paths: ``st`` (3
+steps) and ``dlt``, one frame at a time (200 calls) and on 4000 frames in one call (4 cameras, 4 px,
+17 joints). Printed: over the rounds, the medians of its microseconds per frame and of its ratios to
+the dense time of the same repeat. The first process of a checkout compiles its kernels (numba's cache).
 """
 
 from __future__ import annotations
@@ -22,53 +22,32 @@ import subprocess
 import sys
 from pathlib import Path
 
+PATHS = ("st one frame", "dlt one frame", "st batched", "dlt batched")
+
+#: Run in each checkout: its own speed_rows on the four paths.
 _CHILD = r"""
-import json, sys, time, warnings
+import json, sys, warnings
 warnings.simplefilter("ignore")
-import numpy as np
-from threadpoolctl import threadpool_limits
-from st_opt import synthetic, Problem, solve
-from st_opt.experiments.timing import DenseST
-repeats = int(sys.argv[1])
-sc = synthetic.scene(4, "round", 4.0, 4000, seed=0)
-skel, P, x, L = sc.skeleton, sc.projections, sc.keypoints, sc.bone_lengths
-w = np.ones(x.shape[:-1])
-dense = DenseST(skel)
-for m in ("st", "dlt"):                                   # load (or compile) the kernels
-    solve(Problem(skel, P, x[0], w[0], L[0]), m)
-    solve(Problem(skel, P, x[:50], w[:50], L[:50]), m)
-out = {k: [] for k in ("dense", "st one frame", "dlt one frame", "st batched", "dlt batched")}
-for _ in range(repeats):
-    with threadpool_limits(1, user_api="blas"):
-        t = time.perf_counter()
-        for i in range(100):
-            dense(P, x[i], w[i], L[i], 3)
-        out["dense"].append((time.perf_counter() - t) / 100)
-    for m in ("st", "dlt"):
-        t = time.perf_counter()
-        for i in range(200):
-            solve(Problem(skel, P, x[i], w[i], L[i]), m)
-        out[m + " one frame"].append((time.perf_counter() - t) / 200)
-        t = time.perf_counter()
-        solve(Problem(skel, P, x, w, L), m)
-        out[m + " batched"].append((time.perf_counter() - t) / 4000)
-"""
-
-_WHICH = r"""
 import st_opt
-out["package"] = st_opt.__file__
-print(json.dumps(out))
+from st_opt.experiments.timing import speed_rows
+paths = [("st one frame", "st", {"n_steps": 3}, "one", None), ("dlt one frame", "dlt", {}, "one", None),
+         ("st batched", "st", {"n_steps": 3}, "batched", None), ("dlt batched", "dlt", {}, "batched", None)]
+rows = speed_rows(frames=4000, one_frame_calls=200, dense_frames=100, repeats=int(sys.argv[1]), paths=paths)
+print(json.dumps({"package": st_opt.__file__, "rows": rows}))
 """
 
 
-def _run(path: Path, repeats: int) -> dict:
+def _run(path: Path, repeats: int) -> list:
     env = dict(os.environ, PYTHONPATH=str(path))
     # run in the checkout: "python -c" puts the working folder first on sys.path, before PYTHONPATH
-    proc = subprocess.run([sys.executable, "-c", _CHILD + _WHICH, str(repeats)], env=env, capture_output=True,
-                          text=True, cwd=path)
+    proc = subprocess.run([sys.executable, "-c", _CHILD, str(repeats)], env=env, capture_output=True, text=True,
+                          cwd=path)
     if proc.returncode != 0:
         raise SystemExit(f"{path}: the timing process failed:\n{proc.stderr[-2000:]}")
-    return json.loads(proc.stdout.strip().splitlines()[-1])
+    out = json.loads(proc.stdout.strip().splitlines()[-1])
+    if not Path(out["package"]).resolve().is_relative_to(path):
+        raise SystemExit(f"{path}: the timing process imported st_opt from {out['package']}")
+    return out["rows"]
 
 
 def main(argv=None):
@@ -85,16 +64,13 @@ def main(argv=None):
     runs = {label: [] for label in trees}
     for _ in range(args.rounds):
         for label, path in trees.items():
-            out = _run(path, args.repeats)
-            if not Path(out.pop("package")).resolve().is_relative_to(path):
-                raise SystemExit(f"{label}: the timing process imported st_opt from outside {path}")
-            runs[label].append(out)
-    paths = ("st one frame", "dlt one frame", "st batched", "dlt batched")
-    print(f"{'checkout':<8} {'dense us':>9} " + " ".join(f"{p + ' us (x dense)':>28}" for p in paths))
+            rows = _run(path, args.repeats)
+            runs[label].append({"dense": rows[0], **{r["label"]: r for r in rows[1:]}})   # the baseline first
+    print(f"{'checkout':<8} {'dense us':>9} " + " ".join(f"{p + ' us (x dense)':>28}" for p in PATHS))
     for label, rs in runs.items():
-        med = {k: statistics.median(v for r in rs for v in r[k]) * 1e6 for k in ("dense",) + paths}
-        ratio = {k: statistics.median(t / d for r in rs for t, d in zip(r[k], r["dense"])) for k in paths}
-        print(f"{label:<8} {med['dense']:>9.0f} " + " ".join(f"{f'{med[p]:.1f} ({ratio[p]:.3g})':>28}" for p in paths))
+        us = {k: statistics.median(r[k]["us_per_frame"] for r in rs) for k in ("dense",) + PATHS}
+        ratio = {k: statistics.median(r[k]["ratio"] for r in rs) for k in PATHS}
+        print(f"{label:<8} {us['dense']:>9.0f} " + " ".join(f"{f'{us[p]:.1f} ({ratio[p]:.3g})':>28}" for p in PATHS))
 
 
 if __name__ == "__main__":
