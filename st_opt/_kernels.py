@@ -35,6 +35,11 @@ __all__ = ["frame_major", "normal_blocks", "joint_observation", "reduced_form", 
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
+# The SCA plan's index arrays are unsigned (uint64): numba checks every signed index for a negative
+# value to wrap around, which costs as much as the arithmetic in the SCA kernels' indirect loops. Index
+# arithmetic on them stays unsigned (numba types uint64 with int64 as float64), with these offsets.
+_ZERO, _ONE, _TWO, _THREE = np.uint64(0), np.uint64(1), np.uint64(2), np.uint64(3)
+
 
 def frame_major(a: np.ndarray) -> np.ndarray:
     """``a`` as a C-contiguous float64 array whose leading axis is F, or 1 when ``a`` is a view
@@ -87,26 +92,32 @@ def _frame_normal(P, x, w, N):
     with :math:`r_u = u\,p_3 - p_1` and :math:`r_v = v\,p_3 - p_2` the two rows of observation
     (i, k) (``P`` (C, 3, 4), ``x`` (C, J, 2), ``w`` (C, J); ``N`` (J, 4, 4) is overwritten)."""
     C, J = w.shape
-    ru = np.empty(4)
-    rv = np.empty(4)
     for j in range(J):
-        for a in range(4):
-            for b in range(4):
-                N[j, a, b] = 0.0
+        # the ten entries of the upper triangle, summed over the views in scalars (in this order)
+        n00 = n01 = n02 = n03 = n11 = n12 = n13 = n22 = n23 = n33 = 0.0
         for k in range(C):
             wk = w[k, j]
             if wk == 0.0:
                 continue
             u, v = x[k, j, 0], x[k, j, 1]
-            for a in range(4):
-                ru[a] = u * P[k, 2, a] - P[k, 0, a]
-                rv[a] = v * P[k, 2, a] - P[k, 1, a]
-            for a in range(4):
-                for b in range(a, 4):
-                    N[j, a, b] += wk * (ru[a] * ru[b] + rv[a] * rv[b])
-        for a in range(4):
-            for b in range(a):
-                N[j, a, b] = N[j, b, a]
+            u0, u1, u2, u3 = u * P[k, 2, 0] - P[k, 0, 0], u * P[k, 2, 1] - P[k, 0, 1], \
+                u * P[k, 2, 2] - P[k, 0, 2], u * P[k, 2, 3] - P[k, 0, 3]
+            v0, v1, v2, v3 = v * P[k, 2, 0] - P[k, 1, 0], v * P[k, 2, 1] - P[k, 1, 1], \
+                v * P[k, 2, 2] - P[k, 1, 2], v * P[k, 2, 3] - P[k, 1, 3]
+            n00 += wk * (u0 * u0 + v0 * v0)
+            n01 += wk * (u0 * u1 + v0 * v1)
+            n02 += wk * (u0 * u2 + v0 * v2)
+            n03 += wk * (u0 * u3 + v0 * v3)
+            n11 += wk * (u1 * u1 + v1 * v1)
+            n12 += wk * (u1 * u2 + v1 * v2)
+            n13 += wk * (u1 * u3 + v1 * v3)
+            n22 += wk * (u2 * u2 + v2 * v2)
+            n23 += wk * (u2 * u3 + v2 * v3)
+            n33 += wk * (u3 * u3 + v3 * v3)
+        N[j, 0, 0], N[j, 0, 1], N[j, 0, 2], N[j, 0, 3] = n00, n01, n02, n03
+        N[j, 1, 0], N[j, 1, 1], N[j, 1, 2], N[j, 1, 3] = n01, n11, n12, n13
+        N[j, 2, 0], N[j, 2, 1], N[j, 2, 2], N[j, 2, 3] = n02, n12, n22, n23
+        N[j, 3, 0], N[j, 3, 1], N[j, 3, 2], N[j, 3, 3] = n03, n13, n23, n33
 
 
 @_jit
@@ -1471,6 +1482,54 @@ class ScaPlan:
         self.perm = np.asarray(perms, dtype=np.int64)                    # (N, nb): position -> bone
         self.pinv = np.argsort(self.perm, axis=1).astype(np.int64)        # bone -> position
         self.lcol_ptr, self.lcol_idx = _flatten(lcols)
+        self._positions(nb)
+
+    def _positions(self, nb: int):
+        """Where every product of a step lands in its (J-1)-square buffer (flat, row-major, elimination
+        order), so that the kernels add into precomputed places instead of looking positions up:
+
+        * ``ypos[i, t]``: the term :math:`b_m \cdot Y_{mj}` of entry t of ``rows`` (level max(i - 1, 0)),
+          or -1 above the diagonal (only the lower triangle is assembled);
+        * ``pair_*``: per step and bone r, the pairs (m, j) of bones in ``rows[q, r]`` (three times their
+          local indices into that list, m first) and the place of :math:`Y_{rm} \cdot Y_{rj}` (lower
+          triangle), one row of ``pair_idx`` each;
+        * ``upd_*``: per step and factor column k, the places of the products of its below-diagonal
+          entries (row t, column s <= t) that the elimination of column k subtracts."""
+        N = self.n_steps
+        ypos = np.full((N, self.rows_idx.size), -1, dtype=np.int64)
+        pairs, updates = [], []
+        for i in range(N):
+            q = max(i - 1, 0)
+            pinv = self.pinv[i]
+            rows = [self.rows_idx[self.rows_ptr[q, j]:self.rows_ptr[q, j + 1]] for j in range(nb)]
+            for j in range(nb):
+                for t in range(self.rows_ptr[q, j], self.rows_ptr[q, j + 1]):
+                    a, c = pinv[self.rows_idx[t]], pinv[j]
+                    if a >= c:
+                        ypos[i, t] = a * nb + c
+            step_pairs = []
+            for r in range(nb):
+                a, c = np.triu_indices(rows[r].size)
+                pa, pc = pinv[rows[r][a]], pinv[rows[r][c]]
+                step_pairs.append(np.stack([3 * a, 3 * c, np.maximum(pa, pc) * nb + np.minimum(pa, pc)], axis=1))
+            pairs.append(step_pairs)
+            step_updates = []
+            for k in range(nb):
+                col = self.lcol_idx[self.lcol_ptr[i, k]:self.lcol_ptr[i, k + 1]]
+                t, u = np.tril_indices(col.size)
+                step_updates.append(col[t] * nb + col[u])
+            updates.append(step_updates)
+        self.ypos = ypos
+        # unsigned, so that the kernels index with them without numba's negative-index wraparound
+        pair_ptr, pair_idx = _flatten(pairs)                 # pair_idx: (pairs, 3)
+        self.pair_ptr, self.pair_idx = pair_ptr.astype(np.uint64), pair_idx.astype(np.uint64)
+        self.upd_ptr, upd_pos = _flatten(updates)
+        self.upd_ptr, self.upd_pos = self.upd_ptr.astype(np.uint64), upd_pos.astype(np.uint64)
+        # the kernels' copies: unsigned (see _ZERO), from here on
+        self.uchild, self.uparent = self.child.astype(np.uint64), self.parent.astype(np.uint64)
+        for name in ("nbr_ptr", "nbr_idx", "reach_ptr", "reach_idx", "rows_ptr", "rows_idx", "perm", "lcol_ptr",
+                     "lcol_idx"):
+            setattr(self, name, getattr(self, name).astype(np.uint64))
 
 
 #: Share of coupled joint pairs from which a level of K is handled as a full matrix (see ScaPlan).
@@ -1531,9 +1590,10 @@ def _apply_T(K, nptr, nidx, q, full, child, parent, v, z, wv, out):
     for r in range(n3):
         z[r] = 0.0
     for k in range(child.shape[0]):
-        for c in range(3):
-            z[3 * child[k] + c] += v[k, c]
-            z[3 * parent[k] + c] -= v[k, c]
+        c3, p3 = _THREE * child[k], _THREE * parent[k]
+        for c in range(_THREE):
+            z[c3 + c] += v[k, c]
+            z[p3 + c] -= v[k, c]
     if full:
         for r in range(n3):
             s = 0.0
@@ -1546,12 +1606,13 @@ def _apply_T(K, nptr, nidx, q, full, child, parent, v, z, wv, out):
                 r = 3 * a + x
                 s = 0.0
                 for t in range(nptr[q, a], nptr[q, a + 1]):
-                    c3 = 3 * nidx[t]
-                    s += K[r, c3] * z[c3] + K[r, c3 + 1] * z[c3 + 1] + K[r, c3 + 2] * z[c3 + 2]
+                    c3 = _THREE * nidx[t]
+                    s += K[r, c3] * z[c3] + K[r, c3 + _ONE] * z[c3 + _ONE] + K[r, c3 + _TWO] * z[c3 + _TWO]
                 wv[r] = s
     for k in range(child.shape[0]):
-        for c in range(3):
-            out[k, c] = wv[3 * child[k] + c] - wv[3 * parent[k] + c]
+        c3, p3 = _THREE * child[k], _THREE * parent[k]
+        for c in range(_THREE):
+            out[k, c] = wv[c3 + c] - wv[p3 + c]
 
 
 @_jit
@@ -1564,35 +1625,36 @@ def _columns_T_D(K, q, full, b, plan_i, Y, wv):
     nb = child.shape[0]
     n3 = wv.shape[0]
     for j in range(nb):
-        c3, p3 = 3 * child[j], 3 * parent[j]
+        c3, p3 = _THREE * child[j], _THREE * parent[j]
         if full:
-            for y in range(3):
+            for y in range(_THREE):
                 by = b[j, y]
                 for col in range(n3):
                     wv[col] += (K[c3 + y, col] - K[p3 + y, col]) * by
         else:
             b0, b1, b2 = b[j, 0], b[j, 1], b[j, 2]
-            for t in range(nptr[q, child[j]], nptr[q, child[j] + 1]):
-                a3 = 3 * nidx[t]
-                for x in range(3):
-                    wv[a3 + x] += K[c3, a3 + x] * b0 + K[c3 + 1, a3 + x] * b1 + K[c3 + 2, a3 + x] * b2
-            for t in range(nptr[q, parent[j]], nptr[q, parent[j] + 1]):
-                a3 = 3 * nidx[t]
-                for x in range(3):
-                    wv[a3 + x] -= K[p3, a3 + x] * b0 + K[p3 + 1, a3 + x] * b1 + K[p3 + 2, a3 + x] * b2
+            for t in range(nptr[q, child[j]], nptr[q, child[j] + _ONE]):
+                a3 = _THREE * nidx[t]
+                for x in range(_THREE):
+                    wv[a3 + x] += K[c3, a3 + x] * b0 + K[c3 + _ONE, a3 + x] * b1 + K[c3 + _TWO, a3 + x] * b2
+            for t in range(nptr[q, parent[j]], nptr[q, parent[j] + _ONE]):
+                a3 = _THREE * nidx[t]
+                for x in range(_THREE):
+                    wv[a3 + x] -= K[p3, a3 + x] * b0 + K[p3 + _ONE, a3 + x] * b1 + K[p3 + _TWO, a3 + x] * b2
         for t in range(yptr[q, j], yptr[q, j + 1]):
             m = yidx[t]
-            for c in range(3):
-                Y[m, j, c] = wv[3 * child[m] + c] - wv[3 * parent[m] + c]
+            cm3, pm3 = _THREE * child[m], _THREE * parent[m]
+            for c in range(_THREE):
+                Y[m, j, c] = wv[cm3 + c] - wv[pm3 + c]
         if full:
             for col in range(n3):
                 wv[col] = 0.0
         else:
             for t in range(rptr[q, j], rptr[q, j + 1]):
-                a3 = 3 * ridx[t]
+                a3 = _THREE * ridx[t]
                 wv[a3] = 0.0
-                wv[a3 + 1] = 0.0
-                wv[a3 + 2] = 0.0
+                wv[a3 + _ONE] = 0.0
+                wv[a3 + _TWO] = 0.0
 
 
 @_jit
@@ -1617,22 +1679,22 @@ def _update_K(Kold, Knew, q, full_old, full_new, lam, child, parent, nptr, nidx,
     else:
         for a in range(J):
             for t in range(nptr[q1, a], nptr[q1, a + 1]):
-                c3 = 3 * nidx[t]
+                c3 = _THREE * nidx[t]
                 for x in range(3):
-                    for y in range(3):
+                    for y in range(_THREE):
                         Knew[3 * a + x, c3 + y] = 0.0
     if not full_old:
         for a in range(J):
             for t in range(nptr[q, a], nptr[q, a + 1]):
-                c3 = 3 * nidx[t]
+                c3 = _THREE * nidx[t]
                 for x in range(3):
-                    for y in range(3):
+                    for y in range(_THREE):
                         Knew[3 * a + x, c3 + y] = Kold[3 * a + x, c3 + y]
     for k in range(child.shape[0]):
-        ck3, pk3 = 3 * child[k], 3 * parent[k]
+        ck3, pk3 = _THREE * child[k], _THREE * parent[k]
         s = -2.0 * lam[k]
         if full_old:
-            for z in range(3):
+            for z in range(_THREE):
                 for col in range(n3):
                     Vt[z, col] = Kold[ck3 + z, col] - Kold[pk3 + z, col]
             for r in range(n3):
@@ -1640,30 +1702,30 @@ def _update_K(Kold, Knew, q, full_old, full_new, lam, child, parent, nptr, nidx,
                 for c in range(r, n3):
                     Knew[r, c] += v0 * Vt[0, c] + v1 * Vt[1, c] + v2 * Vt[2, c]
         else:
-            for t in range(nptr[q, child[k]], nptr[q, child[k] + 1]):
-                a3 = 3 * nidx[t]
-                for z in range(3):
-                    for x in range(3):
+            for t in range(nptr[q, child[k]], nptr[q, child[k] + _ONE]):
+                a3 = _THREE * nidx[t]
+                for z in range(_THREE):
+                    for x in range(_THREE):
                         Vt[z, a3 + x] += Kold[ck3 + z, a3 + x]
-            for t in range(nptr[q, parent[k]], nptr[q, parent[k] + 1]):
-                a3 = 3 * nidx[t]
-                for z in range(3):
-                    for x in range(3):
+            for t in range(nptr[q, parent[k]], nptr[q, parent[k] + _ONE]):
+                a3 = _THREE * nidx[t]
+                for z in range(_THREE):
+                    for x in range(_THREE):
                         Vt[z, a3 + x] -= Kold[pk3 + z, a3 + x]
             for t in range(rptr[q, k], rptr[q, k + 1]):
-                a3 = 3 * ridx[t]
-                for x in range(3):
+                a3 = _THREE * ridx[t]
+                for x in range(_THREE):
                     r = a3 + x
                     v0, v1, v2 = s * Vt[0, r], s * Vt[1, r], s * Vt[2, r]
                     for u in range(t, rptr[q, k + 1]):
-                        c3 = 3 * ridx[u]
-                        for y in range(x if u == t else 0, 3):
+                        c3 = _THREE * ridx[u]
+                        for y in range(x if u == t else _ZERO, _THREE):
                             c = c3 + y
                             Knew[r, c] += v0 * Vt[0, c] + v1 * Vt[1, c] + v2 * Vt[2, c]
             for t in range(rptr[q, k], rptr[q, k + 1]):
-                a3 = 3 * ridx[t]
-                for z in range(3):
-                    for x in range(3):
+                a3 = _THREE * ridx[t]
+                for z in range(_THREE):
+                    for x in range(_THREE):
                         Vt[z, a3 + x] = 0.0
     if full_old:                                         # zero Vt (it was filled densely)
         for z in range(3):
@@ -1676,82 +1738,125 @@ def _update_K(Kold, Knew, q, full_old, full_new, lam, child, parent, nptr, nidx,
     else:
         for a in range(J):
             for t in range(nptr[q1, a], nptr[q1, a + 1]):
-                c3 = 3 * nidx[t]
+                c3 = _THREE * nidx[t]
                 for x in range(3):
-                    for y in range(3):
-                        if c3 + y < 3 * a + x:
-                            Knew[3 * a + x, c3 + y] = Knew[c3 + y, 3 * a + x]
+                    r = np.uint64(3 * a + x)
+                    for y in range(_THREE):
+                        if c3 + y < r:
+                            Knew[r, c3 + y] = Knew[c3 + y, r]
 
 
 @_jit
-def _assemble(b, Y, lam_prev, with_update, q, yptr, yidx, pinv, lower, Mout):
-    r"""The step's system :math:`D_b^T T^{(i)} D_b = D_b^T Y - 2 Y^T \Lambda Y` (the second term
-    only ``with_update``, :math:`\Lambda` = ``lam_prev``), from the entries of Y on its pattern.
-    ``lower``: into the lower triangle of ``Mout`` in elimination order (``pinv``: bone ->
-    position; the caller zeroed it); else the full matrix in bone order."""
+def _update_K_first(K0, K1, full_new, lam, child, parent, V):
+    r""":func:`_update_K` from level 0, where :math:`K^{(0)}` is block-diagonal: :math:`v_k` is
+    :math:`K^{(0)}_{c_k}` on joint :math:`c_k` and :math:`-K^{(0)}_{p_k}` on :math:`p_k`, so
+    :math:`K^{(1)}` is 3x3 block products on the diagonal and on every parent-child pair. The same
+    sums in the same order as :func:`_update_K`, hence the same numbers, without its index lists.
+    ``V`` (3, 3J) is scratch, zero on entry and exit."""
+    n3 = K0.shape[0]
+    if full_new:
+        for r in range(n3):
+            for c in range(n3):
+                K1[r, c] = 0.0
+    for a in range(0, n3, 3):
+        for x in range(3):
+            for y in range(3):
+                K1[a + x, a + y] = K0[a + x, a + y]
+    for k in range(child.shape[0]):
+        c3, p3 = _THREE * child[k], _THREE * parent[k]
+        s = -2.0 * lam[k]
+        for z in range(_THREE):                          # V[:, :3] = K0 block of c, V[:, 3:6] = -(K0 block of p)
+            for x in range(_THREE):
+                V[z, x] = K0[c3 + z, c3 + x]
+                V[z, _THREE + x] = -K0[p3 + z, p3 + x]
+        for a3, o in ((c3, _ZERO), (p3, _THREE)):        # diagonal blocks, upper triangle
+            for x in range(_THREE):
+                v0, v1, v2 = s * V[0, o + x], s * V[1, o + x], s * V[2, o + x]
+                for y in range(x, _THREE):
+                    K1[a3 + x, a3 + y] += v0 * V[0, o + y] + v1 * V[1, o + y] + v2 * V[2, o + y]
+        lo, hi, olo, ohi = (c3, p3, _ZERO, _THREE) if c3 < p3 else (p3, c3, _THREE, _ZERO)
+        for x in range(_THREE):                               # the pair's block, upper triangle, then mirrored
+            v0, v1, v2 = s * V[0, olo + x], s * V[1, olo + x], s * V[2, olo + x]
+            for y in range(_THREE):
+                K1[lo + x, hi + y] = v0 * V[0, ohi + y] + v1 * V[1, ohi + y] + v2 * V[2, ohi + y]
+                K1[hi + y, lo + x] = K1[lo + x, hi + y]
+    for z in range(3):
+        for x in range(6):
+            V[z, x] = 0.0
+    for a in range(0, n3, 3):
+        for x in range(3):
+            for y in range(x + 1, 3):
+                K1[a + y, a + x] = K1[a + x, a + y]
+
+
+@_jit
+def _assemble(b, Y, lam_prev, with_update, q, i, yptr, yidx, ypos, pair_ptr, pair_idx, g, Lb):
+    r"""The lower triangle (elimination order, flat in ``Lb``, which the caller zeroed) of step i's
+    system :math:`D_b^T T^{(i)} D_b = D_b^T Y - 2 Y^T \Lambda Y` (the second term only
+    ``with_update``, :math:`\Lambda` = ``lam_prev``), from the entries of Y on its pattern, added
+    at the places the plan computed (:meth:`ScaPlan._positions`). ``g`` (3(J-1),) is scratch."""
     nb = b.shape[0]
     for j in range(nb):
         for t in range(yptr[q, j], yptr[q, j + 1]):
-            m = yidx[t]
-            val = b[m, 0] * Y[m, j, 0] + b[m, 1] * Y[m, j, 1] + b[m, 2] * Y[m, j, 2]
-            if lower:
-                if pinv[m] >= pinv[j]:
-                    Mout[pinv[m], pinv[j]] += val
-            else:
-                Mout[m, j] += val
+            p = ypos[i, t]
+            if p >= 0:
+                m = yidx[t]
+                Lb[p] += b[m, 0] * Y[m, j, 0] + b[m, 1] * Y[m, j, 1] + b[m, 2] * Y[m, j, 2]
     if with_update:                                      # symmetric: each pair once
         for r in range(nb):
             s = -2.0 * lam_prev[r]
-            for t in range(yptr[q, r], yptr[q, r + 1]):
+            n = 0
+            for t in range(yptr[q, r], yptr[q, r + 1]):  # row r of Y on its pattern, contiguous
                 m = yidx[t]
-                Yr0, Yr1, Yr2 = Y[r, m, 0], Y[r, m, 1], Y[r, m, 2]
-                for u in range(t, yptr[q, r + 1]):
-                    j = yidx[u]
-                    val = s * (Yr0 * Y[r, j, 0] + Yr1 * Y[r, j, 1] + Yr2 * Y[r, j, 2])
-                    if lower:
-                        a, c = pinv[m], pinv[j]
-                        if a >= c:
-                            Mout[a, c] += val
-                        else:
-                            Mout[c, a] += val
-                    else:
-                        Mout[m, j] += val
-                        if j != m:
-                            Mout[j, m] += val
+                g[n] = Y[r, m, 0]
+                g[n + 1] = Y[r, m, 1]
+                g[n + 2] = Y[r, m, 2]
+                n += 3
+            for e in range(pair_ptr[i, r], pair_ptr[i, r + 1]):     # unsigned: no negative-index checks
+                u, v = pair_idx[e, 0], pair_idx[e, 1]
+                Lb[pair_idx[e, 2]] += s * (g[u] * g[v] + g[u + _ONE] * g[v + _ONE] + g[u + _TWO] * g[v + _TWO])
 
 
 @_jit
-def _sparse_cholesky_solve(Lb, lptr, lidx, i, perm, rhs, y, out):
-    r"""Solve with the lower triangle of ``Lb`` (elimination order) by a sparse Cholesky factorisation
-    in place (column k's below-diagonal rows: ``lidx[lptr[i, k]:lptr[i, k + 1]]``, fill included).
-    Returns False, leaving ``out`` untouched, when a pivot is not positive (M not positive definite)."""
+def _sparse_cholesky_solve(Lb, lptr, lidx, upd_ptr, upd_pos, i, perm, rhs, y, col, out):
+    r"""Solve with the lower triangle of ``Lb`` ((J-1)^2, flat, row-major, elimination order) by a sparse
+    Cholesky factorisation in place (column k's below-diagonal rows: ``lidx[lptr[i, k]:lptr[i, k + 1]]``,
+    fill included; the places its elimination updates: ``upd_pos``, see :meth:`ScaPlan._positions`).
+    ``y``, ``col`` (J-1,) are scratch. Returns False, leaving ``out`` untouched, when a pivot is not
+    positive (M not positive definite)."""
     nb = rhs.shape[0]
-    for k in range(nb):
-        d = Lb[k, k]
+    n = np.uint64(nb)
+    for k in range(n):
+        d = Lb[k * n + k]
         if not d > 0.0:
             return False
         d = np.sqrt(d)
-        Lb[k, k] = d
-        for t in range(lptr[i, k], lptr[i, k + 1]):
-            Lb[lidx[t], k] /= d
-        for t in range(lptr[i, k], lptr[i, k + 1]):
-            r = lidx[t]
-            lrk = Lb[r, k]
-            for s in range(lptr[i, k], t + 1):
-                c = lidx[s]
-                Lb[r, c] -= lrk * Lb[c, k]
-    for k in range(nb):
+        Lb[k * n + k] = d
+        m = 0
+        for t in range(lptr[i, k], lptr[i, k + _ONE]):
+            v = Lb[lidx[t] * n + k] / d
+            Lb[lidx[t] * n + k] = v
+            col[m] = v
+            m += 1
+        e = upd_ptr[i, k]
+        for t in range(m):
+            lrk = col[t]
+            for u in range(t + 1):
+                Lb[upd_pos[e]] -= lrk * col[u]
+                e += _ONE
+    for k in range(n):
         y[k] = rhs[perm[k]]
-    for k in range(nb):                                  # L y = rhs
-        y[k] /= Lb[k, k]
-        for t in range(lptr[i, k], lptr[i, k + 1]):
-            y[lidx[t]] -= Lb[lidx[t], k] * y[k]
-    for k in range(nb - 1, -1, -1):                      # L^T x = y
+    for k in range(n):                                   # L y = rhs
+        y[k] /= Lb[k * n + k]
+        for t in range(lptr[i, k], lptr[i, k + _ONE]):
+            y[lidx[t]] -= Lb[lidx[t] * n + k] * y[k]
+    for kk in range(n):                                  # L^T x = y
+        k = n - _ONE - kk
         s = y[k]
-        for t in range(lptr[i, k], lptr[i, k + 1]):
-            s -= Lb[lidx[t], k] * y[lidx[t]]
-        y[k] = s / Lb[k, k]
-    for k in range(nb):
+        for t in range(lptr[i, k], lptr[i, k + _ONE]):
+            s -= Lb[lidx[t] * n + k] * y[lidx[t]]
+        y[k] = s / Lb[k * n + k]
+    for k in range(n):
         out[perm[k]] = y[k]
     return True
 
@@ -1795,7 +1900,8 @@ def _max_length_error(b, L):
 
 
 @_jit
-def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, vec, vec2, vec3, rhs, sol, lam, viol):
+def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, vec, vec2, vec3, rhs, sol, g, col, lam,
+               viol):
     r"""Algorithm 1 (SCA, Eq. 14-16) on one frame, through the tree; ``b`` (J-1, 3) is updated in place.
 
     Step i (0-based) aims at target lengths (``squared``: Eq. 16; else the official code's
@@ -1809,7 +1915,8 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
     pivoting when it is not positive definite (NaN when singular). Writes ``lam`` (N, J-1) and
     ``viol`` (N + 1,), the largest | |b_j| - L_j | before and after each step.
     """
-    (child, parent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full) = plan
+    (child, parent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full, ypos, pair_ptr, pair_idx,
+     upd_ptr, upd_pos) = plan
     nb = child.shape[0]
     J = Hinv.shape[0]
     viol[0] = _max_length_error(b, L)
@@ -1821,7 +1928,9 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
     plan_i = (child, parent, nptr, nidx, rptr, ridx, yptr, yidx)
     for i in range(n_steps):
         q = max(i - 1, 0)
-        if i >= 2:
+        if i == 2:
+            _update_K_first(Kbuf[0], Kbuf[1], full[1] != 0, lam[0], child, parent, V)
+        elif i > 2:
             _update_K(Kbuf[(i - 2) % 2], Kbuf[(i - 1) % 2], i - 2, full[i - 2] != 0, full[i - 1] != 0, lam[i - 2],
                       child, parent, nptr, nidx, rptr, ridx, V)
         K = Kbuf[q % 2]
@@ -1835,15 +1944,16 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
                 target2 = t * t
             rhs[k] = (s2 - target2) / 4.0
         _columns_T_D(K, q, full[q] != 0, b, plan_i, Y, wv)
-        for r in range(nb):
-            for c in range(r + 1):
-                Lb[r, c] = 0.0
-        _assemble(b, Y, lam[i - 1], i >= 1, q, yptr, yidx, pinv[i], True, Lb)
-        if not _sparse_cholesky_solve(Lb, lptr, lidx, i, perm[i], rhs, sol, lam[i]):
+        Lb[:] = 0.0
+        _assemble(b, Y, lam[i - 1], i >= 1, q, i, yptr, yidx, ypos, pair_ptr, pair_idx, g, Lb)
+        if not _sparse_cholesky_solve(Lb, lptr, lidx, upd_ptr, upd_pos, i, perm[i], rhs, sol, col, lam[i]):
+            Lb[:] = 0.0                                  # again (the factorisation overwrote it), mirrored
+            _assemble(b, Y, lam[i - 1], i >= 1, q, i, yptr, yidx, ypos, pair_ptr, pair_idx, g, Lb)
+            pm = perm[i]
             for r in range(nb):
-                for c in range(nb):
-                    Md[r, c] = 0.0
-            _assemble(b, Y, lam[i - 1], i >= 1, q, yptr, yidx, pinv[i], False, Md)
+                for c in range(r + 1):
+                    Md[pm[r], pm[c]] = Lb[r * nb + c]
+                    Md[pm[c], pm[r]] = Lb[r * nb + c]
             _lu_solve(Md, rhs, lam[i])
         li = lam[i]
         for m in range(nb):                              # vec = Y lambda_i
@@ -1877,7 +1987,8 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
 
 @_jit
 def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, child, parent, up, order,
-                             joint_bone, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full):
+                             joint_bone, uchild, uparent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full, ypos,
+                             pair_ptr, pair_idx, upd_ptr, upd_pos):
     """ST with SCA for every frame, from the data: bone vectors (F, J-1, 3), joints (F, J, 3), the
     multipliers of every step (F, N, J-1) and the largest bone-length error before and after each
     step (F, N + 1).
@@ -1902,8 +2013,10 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
     under = np.empty(J)
     Kbuf = np.empty((2, 3 * J, 3 * J))     # every entry is written before it is read (see the plan)
     Y = np.empty((nb, nb, 3))
-    Lb = np.empty((nb, nb))
+    Lb = np.empty(nb * nb)
     Md = np.empty((nb, nb))
+    g = np.empty(3 * nb)
+    col = np.empty(nb)
     wv = np.zeros(3 * J)
     z = np.zeros(3 * J)
     V = np.zeros((3, 3 * J))
@@ -1912,14 +2025,15 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
     vec3 = np.empty((nb, 3))
     rhs = np.empty(nb)
     sol = np.empty(nb)
-    plan = (child, parent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full)
+    plan = (uchild, uparent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full, ypos, pair_ptr,
+            pair_idx, upd_ptr, upd_pos)
     for f in range(F):
         wf = w[min(f, w.shape[0] - 1)]
         _frame_normal(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)], wf, N)
         b = bones[f]
         _frame_reduced(N, wf, regularise, weight, child, parent, H, Hinv, Xhat, RH, RHinv, b, prior, under)
         _frame_sca(Hinv, b, L[min(f, L.shape[0] - 1)], n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V,
-                   vec, vec2, vec3, rhs, sol, lam[f], viol[f])
+                   vec, vec2, vec3, rhs, sol, g, col, lam[f], viol[f])
         _frame_joints(Xhat, H, RHinv, b, order, up, joint_bone, joints[f])
     return bones, joints, lam, viol
 
@@ -2218,8 +2332,9 @@ def st_frames(projections, keypoints, confidences, lengths, parents: tuple, n_st
     return structural_triangulation(
         frame_major(projections), frame_major(keypoints), frame_major(confidences), frame_major(lengths), True,
         float(prior_weight), int(n_steps), bool(squared), plan.child, plan.parent, plan.up, plan.order,
-        plan.joint_bone, plan.nbr_ptr, plan.nbr_idx, plan.reach_ptr, plan.reach_idx, plan.rows_ptr, plan.rows_idx,
-        plan.perm, plan.pinv, plan.lcol_ptr, plan.lcol_idx, plan.full)
+        plan.joint_bone, plan.uchild, plan.uparent, plan.nbr_ptr, plan.nbr_idx, plan.reach_ptr, plan.reach_idx,
+        plan.rows_ptr, plan.rows_idx, plan.perm, plan.pinv, plan.lcol_ptr, plan.lcol_idx, plan.full, plan.ypos, plan.pair_ptr, plan.pair_idx,
+        plan.upd_ptr, plan.upd_pos)
 
 
 class Tree:

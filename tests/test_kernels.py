@@ -55,9 +55,10 @@ def test_step_systems_fall_back_to_lu_when_not_positive_definite():
     for spd in (True, False):
         B = np.where(pattern, rng.standard_normal((nb, nb)), 0.0)
         M = B + B.T + (2 * nb * np.eye(nb) if spd else 0)           # zero off the step's pattern
-        Lb = np.tril(M[np.ix_(plan.perm[i], plan.perm[i])])
+        Lb = np.tril(M[np.ix_(plan.perm[i], plan.perm[i])]).ravel()
         out = np.full(nb, 7.0)
-        ok = _kernels._sparse_cholesky_solve(Lb, plan.lcol_ptr, plan.lcol_idx, i, plan.perm[i], rhs, np.empty(nb), out)
+        ok = _kernels._sparse_cholesky_solve(Lb, plan.lcol_ptr, plan.lcol_idx, plan.upd_ptr, plan.upd_pos, i,
+                                             plan.perm[i], rhs, np.empty(nb), np.empty(nb), out)
         assert ok == spd
         if spd:
             assert relative_error(out, np.linalg.solve(M, rhs)) < TOL
@@ -211,6 +212,38 @@ def test_sca_plan_patterns_cover_the_factor():
         perm = plan.perm[i]
         Lf = np.linalg.cholesky(M[np.ix_(perm, perm)])
         assert not np.any((np.abs(Lf) > 1e-300) & ~allowed), i
+
+
+@pytest.mark.parametrize("skeleton", [st_opt.skeletons.get("h36m"), wholebody_skeleton(face=False), chain_skeleton(6)],
+                         ids=["h36m", "wholebody", "chain"])
+def test_first_K_update_by_blocks_is_the_general_update(skeleton):
+    """The first update of SCA's K (from block-diagonal K^(0)) by 3x3 block products gives exactly the
+    numbers of the general sparse update, on the whole pattern of K^(1) (bit for bit: same sums, same
+    order), whether K^(1) is kept sparse or full."""
+    plan = _kernels.sca_plan(skeleton.parent_tuple, 3)
+    J, nb = skeleton.n_joints, skeleton.n_bones
+    rng = np.random.default_rng(3)
+    K0 = np.full((3 * J, 3 * J), np.nan)                    # off its blocks K^(0) is never read
+    for a in range(J):
+        B = rng.standard_normal((3, 3))
+        K0[3 * a:3 * a + 3, 3 * a:3 * a + 3] = B @ B.T + np.eye(3)
+    lam = rng.standard_normal(nb)
+    near = np.zeros((J, J), dtype=bool)                      # joints at most one edge apart
+    near[np.arange(J), np.arange(J)] = True
+    near[plan.child, plan.parent] = near[plan.parent, plan.child] = True
+    pattern = np.kron(near, np.ones((3, 3), dtype=bool))
+    for full in (False, True):
+        general, blocks = np.zeros((3 * J, 3 * J)), np.full((3 * J, 3 * J), np.nan)
+        V = np.zeros((3, 3 * J))
+        _kernels._update_K(K0, general, 0, False, full, lam, plan.uchild, plan.uparent, plan.nbr_ptr, plan.nbr_idx,
+                           plan.reach_ptr, plan.reach_idx, V)
+        assert not V.any()
+        _kernels._update_K_first(K0, blocks, full, lam, plan.uchild, plan.uparent, V)
+        assert not V.any()
+        assert np.array_equal(blocks[pattern], general[pattern])
+        assert np.all(np.isfinite(general[pattern]))
+        if full:
+            assert np.array_equal(blocks, general)           # zero off the pattern
 
 
 def _step_pattern(plan, i, nb):
