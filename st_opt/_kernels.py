@@ -176,10 +176,11 @@ def _frame_reduced(Nf, wf, regularise, weight, child, parent, H, Hinv, Xhat, RH,
     observed joints and c the centroid of their least-squares points. Then
     :math:`\hat X_i = -H_i^{-1} g_i`, the root Hessian :math:`\sum_i H_i` and its inverse, and
     :math:`b_0 = \hat X_{child} - \hat X_{parent}`. Outputs are overwritten: ``H``, ``Hinv`` (J, 3, 3),
-    ``Xhat`` (J, 3), ``RH``, ``RHinv`` (3, 3), ``b0`` (J-1, 3), ``prior`` (4,) = (mu, c), ``under`` (J,).
+    ``Xhat`` (J, 3), ``RH``, ``RHinv`` (3, 3), ``b0`` (J-1, 3), ``prior`` (4,) = (mu, c), ``under`` (J,);
+    with the prior, so is the g column of ``Nf``.
     """
     C, J = wf.shape
-    g = np.empty((J, 3))
+    g = Nf[:, :3, 3]                                     # a view: the prior below moves g in place
     n_det = 0
     for j in range(J):
         views = 0
@@ -190,7 +191,6 @@ def _frame_reduced(Nf, wf, regularise, weight, child, parent, H, Hinv, Xhat, RH,
         if views >= 2:
             n_det += 1
         for a in range(3):
-            g[j, a] = Nf[j, a, 3]
             for b in range(3):
                 H[j, a, b] = Nf[j, a, b]
     for a in range(4):
