@@ -132,6 +132,29 @@ def normal_blocks(P, x, w):
 
 
 @_jit
+def _joint_hessian(P, x, w, j, H):
+    """The top-left 3x3 block of joint j's normal block (:func:`_frame_normal`, the same sums in the same
+    order, hence the same numbers), into ``H`` (3, 3)."""
+    n00 = n01 = n02 = n11 = n12 = n22 = 0.0
+    for k in range(w.shape[0]):
+        wk = w[k, j]
+        if wk == 0.0:
+            continue
+        u, v = x[k, j, 0], x[k, j, 1]
+        u0, u1, u2 = u * P[k, 2, 0] - P[k, 0, 0], u * P[k, 2, 1] - P[k, 0, 1], u * P[k, 2, 2] - P[k, 0, 2]
+        v0, v1, v2 = v * P[k, 2, 0] - P[k, 1, 0], v * P[k, 2, 1] - P[k, 1, 1], v * P[k, 2, 2] - P[k, 1, 2]
+        n00 += wk * (u0 * u0 + v0 * v0)
+        n01 += wk * (u0 * u1 + v0 * v1)
+        n02 += wk * (u0 * u2 + v0 * v2)
+        n11 += wk * (u1 * u1 + v1 * v1)
+        n12 += wk * (u1 * u2 + v1 * v2)
+        n22 += wk * (u2 * u2 + v2 * v2)
+    H[0, 0], H[0, 1], H[0, 2] = n00, n01, n02
+    H[1, 0], H[1, 1], H[1, 2] = n01, n11, n12
+    H[2, 0], H[2, 1], H[2, 2] = n02, n12, n22
+
+
+@_jit
 def joint_observation(P, x, w):
     r"""Per frame and joint, the number of views that observe it (confidence > 0) and
     :math:`\det H_i / (\mathrm{tr} H_i / 3)^3` clipped to [0, 1], 0 for a joint that fewer than two views
@@ -141,10 +164,10 @@ def joint_observation(P, x, w):
     J = w.shape[2]
     counts = np.zeros((F, J), dtype=np.int64)
     out = np.zeros((F, J))
-    N = np.empty((J, 4, 4))
+    H = np.empty((3, 3))
     for f in range(F):
         wf = w[min(f, w.shape[0] - 1)]
-        _frame_normal(P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)], wf, N)
+        Pf, xf = P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)]
         for j in range(J):
             views = 0
             for k in range(wf.shape[0]):
@@ -153,7 +176,7 @@ def joint_observation(P, x, w):
             counts[f, j] = views
             if views < 2:
                 continue
-            H = N[j]
+            _joint_hessian(Pf, xf, wf, j, H)
             det = _det3(H)
             mean = (H[0, 0] + H[1, 1] + H[2, 2]) / 3.0
             if mean > 0.0:
