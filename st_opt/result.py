@@ -63,13 +63,15 @@ class Status(str, Enum):
             out = np.empty(n, dtype=object)
             out[:] = Status(values)
             return out
-        flat = np.atleast_1d(np.asarray(values, dtype=object)).ravel()
-        try:                                    # a dictionary look-up per value: 6x faster than np.unique on str
-            members = [_BY_VALUE[v] for v in flat.tolist()]
+        items = np.atleast_1d(np.asarray(values, dtype=object)).ravel().tolist()
+        out = np.empty(len(items), dtype=object)
+        try:
+            if items and items.count(items[0]) == len(items):      # one value (list.count runs in C)
+                out[:] = _BY_VALUE[items[0]]
+            else:                               # a dictionary look-up per value: 6x faster than np.unique on str
+                out[:] = [_BY_VALUE[v] for v in items]
         except KeyError as exc:
             raise ValueError(f"{exc.args[0]!r} is not a valid Status") from None
-        out = np.empty(flat.size, dtype=object)
-        out[:] = members
         return out
 
     @staticmethod
@@ -77,13 +79,20 @@ class Status(str, Enum):
         """Per entry of a status array, whether it is ``member``, as a bool array (without numpy's comparison of
         an object array with a string)."""
         flat = np.atleast_1d(np.asarray(statuses, dtype=object))
-        return np.fromiter((s == member for s in flat.tolist()), dtype=bool, count=flat.size)
+        items = flat.ravel().tolist()
+        hits = items.count(member)                                # in C: the common all-or-none case
+        if hits == 0 or hits == len(items):
+            return np.full(flat.shape, hits > 0)
+        return np.fromiter((s == member for s in items), dtype=bool, count=flat.size).reshape(flat.shape)
 
     @staticmethod
     def usable(statuses) -> np.ndarray:
         """Per entry of a status array, whether it holds a usable solution (:attr:`ok`), as a bool array."""
         flat = np.atleast_1d(np.asarray(statuses, dtype=object))
-        return np.fromiter((s in _OK for s in flat.tolist()), dtype=bool, count=flat.size)
+        items = flat.ravel().tolist()
+        if items and items.count(items[0]) == len(items):         # one status for all (list.count runs in C)
+            return np.full(flat.shape, items[0] in _OK)
+        return np.fromiter((s in _OK for s in items), dtype=bool, count=flat.size).reshape(flat.shape)
 
 
 _OK = {Status.SOLVED, Status.OPTIMAL, Status.UNCERTIFIED, Status.PARTIAL}

@@ -210,3 +210,18 @@ def test_a_single_frame_result_squeezes_to_itself(noisy_scene):
     assert np.array_equal(again.joints, single.joints) and again.objective == single.objective
     assert again.kkt.feasibility == single.kkt.feasibility
     assert again.kkt.stationarity == single.kkt.stationarity
+
+
+@settings(max_examples=200, deadline=None)
+@given(hst.lists(hst.sampled_from(list(Status)), min_size=0, max_size=40), hst.booleans())
+def test_status_arrays_match_a_comparison_per_entry(statuses, as_names):
+    """Status.array, usable and equal (with their one-value shortcuts) give, per entry, what comparing that entry
+    gives, for members and for their names, for one status, several and none."""
+    values = [s.value for s in statuses] if as_names else statuses
+    arr = Status.array(values)
+    assert arr.shape == (len(values),) and all(a is s for a, s in zip(arr, statuses))
+    for given_ in (arr, np.array(values, dtype=object)):
+        assert Status.usable(given_).tolist() == [s.ok for s in statuses]
+        for member in Status:
+            assert Status.equal(given_, member).tolist() == [s is member for s in statuses]
+            assert Status.equal(given_, member.value).tolist() == [s is member for s in statuses]
