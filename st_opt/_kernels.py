@@ -1841,6 +1841,18 @@ def _assemble(b, Y, lam_prev, with_update, q, i, yptr, yidx, ypos, pair_ptr, pai
 
 
 @_jit
+def _zero_factor(Lb, lptr, lidx, i):
+    """Zero the places of step i's factor in ``Lb`` ((J-1)^2, flat): its diagonal and the below-diagonal
+    entries of its columns (fill included), where the system is assembled and factored; O(fill), where
+    zeroing the whole buffer would cost O(J^2) a step."""
+    n = np.uint64(lptr.shape[1] - 1)
+    for k in range(n):
+        Lb[k * n + k] = 0.0
+        for t in range(lptr[i, k], lptr[i, k + _ONE]):
+            Lb[lidx[t] * n + k] = 0.0
+
+
+@_jit
 def _sparse_cholesky_solve(Lb, lptr, lidx, upd_ptr, upd_pos, i, perm, rhs, y, col, out):
     r"""Solve with the lower triangle of ``Lb`` ((J-1)^2, flat, row-major, elimination order) by a sparse
     Cholesky factorisation in place (column k's below-diagonal rows: ``lidx[lptr[i, k]:lptr[i, k + 1]]``,
@@ -1967,10 +1979,11 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
                 target2 = t * t
             rhs[k] = (s2 - target2) / 4.0
         _columns_T_D(K, q, full[q] != 0, b, plan_i, Y, wv)
-        Lb[:] = 0.0
+        _zero_factor(Lb, lptr, lidx, i)
         _assemble(b, Y, lam[i - 1], i >= 1, q, i, yptr, yidx, ypos, pair_ptr, pair_idx, g, Lb)
         if not _sparse_cholesky_solve(Lb, lptr, lidx, upd_ptr, upd_pos, i, perm[i], rhs, sol, col, lam[i]):
             Lb[:] = 0.0                                  # again (the factorisation overwrote it), mirrored
+                                                         # from the whole lower triangle
             _assemble(b, Y, lam[i - 1], i >= 1, q, i, yptr, yidx, ypos, pair_ptr, pair_idx, g, Lb)
             pm = perm[i]
             for r in range(nb):
