@@ -91,33 +91,38 @@ def _frame_normal(P, x, w, N):
     r"""The 4x4 normal blocks of one frame: :math:`N_i = \sum_k w_{ik} (r_u r_u^T + r_v r_v^T)`,
     with :math:`r_u = u\,p_3 - p_1` and :math:`r_v = v\,p_3 - p_2` the two rows of observation
     (i, k) (``P`` (C, 3, 4), ``x`` (C, J, 2), ``w`` (C, J); ``N`` (J, 4, 4) is overwritten)."""
-    C, J = w.shape
-    for j in range(J):
-        # the ten entries of the upper triangle, summed over the views in scalars (in this order)
-        n00 = n01 = n02 = n03 = n11 = n12 = n13 = n22 = n23 = n33 = 0.0
-        for k in range(C):
-            wk = w[k, j]
-            if wk == 0.0:
-                continue
-            u, v = x[k, j, 0], x[k, j, 1]
-            u0, u1, u2, u3 = u * P[k, 2, 0] - P[k, 0, 0], u * P[k, 2, 1] - P[k, 0, 1], \
-                u * P[k, 2, 2] - P[k, 0, 2], u * P[k, 2, 3] - P[k, 0, 3]
-            v0, v1, v2, v3 = v * P[k, 2, 0] - P[k, 1, 0], v * P[k, 2, 1] - P[k, 1, 1], \
-                v * P[k, 2, 2] - P[k, 1, 2], v * P[k, 2, 3] - P[k, 1, 3]
-            n00 += wk * (u0 * u0 + v0 * v0)
-            n01 += wk * (u0 * u1 + v0 * v1)
-            n02 += wk * (u0 * u2 + v0 * v2)
-            n03 += wk * (u0 * u3 + v0 * v3)
-            n11 += wk * (u1 * u1 + v1 * v1)
-            n12 += wk * (u1 * u2 + v1 * v2)
-            n13 += wk * (u1 * u3 + v1 * v3)
-            n22 += wk * (u2 * u2 + v2 * v2)
-            n23 += wk * (u2 * u3 + v2 * v3)
-            n33 += wk * (u3 * u3 + v3 * v3)
-        N[j, 0, 0], N[j, 0, 1], N[j, 0, 2], N[j, 0, 3] = n00, n01, n02, n03
-        N[j, 1, 0], N[j, 1, 1], N[j, 1, 2], N[j, 1, 3] = n01, n11, n12, n13
-        N[j, 2, 0], N[j, 2, 1], N[j, 2, 2], N[j, 2, 3] = n02, n12, n22, n23
-        N[j, 3, 0], N[j, 3, 1], N[j, 3, 2], N[j, 3, 3] = n03, n13, n23, n33
+    for j in range(w.shape[1]):
+        _joint_normal(P, x, w, j, N[j])
+
+
+@_jit
+def _joint_normal(P, x, w, j, Nj):
+    """Joint j's normal block (see :func:`_frame_normal`) into ``Nj`` (4, 4): its ten distinct entries summed
+    over the views in scalars, in this order."""
+    n00 = n01 = n02 = n03 = n11 = n12 = n13 = n22 = n23 = n33 = 0.0
+    for k in range(w.shape[0]):
+        wk = w[k, j]
+        if wk == 0.0:
+            continue
+        u, v = x[k, j, 0], x[k, j, 1]
+        u0, u1, u2, u3 = u * P[k, 2, 0] - P[k, 0, 0], u * P[k, 2, 1] - P[k, 0, 1], \
+            u * P[k, 2, 2] - P[k, 0, 2], u * P[k, 2, 3] - P[k, 0, 3]
+        v0, v1, v2, v3 = v * P[k, 2, 0] - P[k, 1, 0], v * P[k, 2, 1] - P[k, 1, 1], \
+            v * P[k, 2, 2] - P[k, 1, 2], v * P[k, 2, 3] - P[k, 1, 3]
+        n00 += wk * (u0 * u0 + v0 * v0)
+        n01 += wk * (u0 * u1 + v0 * v1)
+        n02 += wk * (u0 * u2 + v0 * v2)
+        n03 += wk * (u0 * u3 + v0 * v3)
+        n11 += wk * (u1 * u1 + v1 * v1)
+        n12 += wk * (u1 * u2 + v1 * v2)
+        n13 += wk * (u1 * u3 + v1 * v3)
+        n22 += wk * (u2 * u2 + v2 * v2)
+        n23 += wk * (u2 * u3 + v2 * v3)
+        n33 += wk * (u3 * u3 + v3 * v3)
+    Nj[0, 0], Nj[0, 1], Nj[0, 2], Nj[0, 3] = n00, n01, n02, n03
+    Nj[1, 0], Nj[1, 1], Nj[1, 2], Nj[1, 3] = n01, n11, n12, n13
+    Nj[2, 0], Nj[2, 1], Nj[2, 2], Nj[2, 3] = n02, n12, n22, n23
+    Nj[3, 0], Nj[3, 1], Nj[3, 2], Nj[3, 3] = n03, n13, n23, n33
 
 
 @_jit
@@ -132,29 +137,6 @@ def normal_blocks(P, x, w):
 
 
 @_jit
-def _joint_hessian(P, x, w, j, H):
-    """The top-left 3x3 block of joint j's normal block (:func:`_frame_normal`, the same sums in the same
-    order, hence the same numbers), into ``H`` (3, 3)."""
-    n00 = n01 = n02 = n11 = n12 = n22 = 0.0
-    for k in range(w.shape[0]):
-        wk = w[k, j]
-        if wk == 0.0:
-            continue
-        u, v = x[k, j, 0], x[k, j, 1]
-        u0, u1, u2 = u * P[k, 2, 0] - P[k, 0, 0], u * P[k, 2, 1] - P[k, 0, 1], u * P[k, 2, 2] - P[k, 0, 2]
-        v0, v1, v2 = v * P[k, 2, 0] - P[k, 1, 0], v * P[k, 2, 1] - P[k, 1, 1], v * P[k, 2, 2] - P[k, 1, 2]
-        n00 += wk * (u0 * u0 + v0 * v0)
-        n01 += wk * (u0 * u1 + v0 * v1)
-        n02 += wk * (u0 * u2 + v0 * v2)
-        n11 += wk * (u1 * u1 + v1 * v1)
-        n12 += wk * (u1 * u2 + v1 * v2)
-        n22 += wk * (u2 * u2 + v2 * v2)
-    H[0, 0], H[0, 1], H[0, 2] = n00, n01, n02
-    H[1, 0], H[1, 1], H[1, 2] = n01, n11, n12
-    H[2, 0], H[2, 1], H[2, 2] = n02, n12, n22
-
-
-@_jit
 def joint_observation(P, x, w):
     r"""Per frame and joint, the number of views that observe it (confidence > 0) and
     :math:`\det H_i / (\mathrm{tr} H_i / 3)^3` clipped to [0, 1], 0 for a joint that fewer than two views
@@ -164,7 +146,7 @@ def joint_observation(P, x, w):
     J = w.shape[2]
     counts = np.zeros((F, J), dtype=np.int64)
     out = np.zeros((F, J))
-    H = np.empty((3, 3))
+    H = np.empty((4, 4))
     for f in range(F):
         wf = w[min(f, w.shape[0] - 1)]
         Pf, xf = P[min(f, P.shape[0] - 1)], x[min(f, x.shape[0] - 1)]
@@ -176,7 +158,7 @@ def joint_observation(P, x, w):
             counts[f, j] = views
             if views < 2:
                 continue
-            _joint_hessian(Pf, xf, wf, j, H)
+            _joint_normal(Pf, xf, wf, j, H)                # only observed joints: no normal blocks of the rest
             det = _det3(H)
             mean = (H[0, 0] + H[1, 1] + H[2, 2]) / 3.0
             if mean > 0.0:
@@ -1982,8 +1964,8 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
         _zero_factor(Lb, lptr, lidx, i)
         _assemble(b, Y, lam[i - 1], i >= 1, q, i, yptr, yidx, ypos, pair_ptr, pair_idx, g, Lb)
         if not _sparse_cholesky_solve(Lb, lptr, lidx, upd_ptr, upd_pos, i, perm[i], rhs, sol, col, lam[i]):
-            Lb[:] = 0.0                                  # again (the factorisation overwrote it), mirrored
-                                                         # from the whole lower triangle
+            Lb[:] = 0.0                                  # assembled again (the factorisation overwrote it),
+                                                         # the lower triangle mirrored into the full matrix
             _assemble(b, Y, lam[i - 1], i >= 1, q, i, yptr, yidx, ypos, pair_ptr, pair_idx, g, Lb)
             pm = perm[i]
             for r in range(nb):
@@ -2023,8 +2005,8 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
 
 @_jit
 def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, child, parent, up, order,
-                             joint_bone, uchild, uparent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full, ypos,
-                             pair_ptr, pair_idx, upd_ptr, upd_pos):
+                             joint_bone, uchild, uparent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr,
+                             lidx, full, ypos, pair_ptr, pair_idx, upd_ptr, upd_pos):
     """ST with SCA for every frame, from the data: bone vectors (F, J-1, 3), joints (F, J, 3), the
     multipliers of every step (F, N, J-1) and the largest bone-length error before and after each
     step (F, N + 1).
@@ -2369,8 +2351,8 @@ def st_frames(projections, keypoints, confidences, lengths, parents: tuple, n_st
         frame_major(projections), frame_major(keypoints), frame_major(confidences), frame_major(lengths), True,
         float(prior_weight), int(n_steps), bool(squared), plan.child, plan.parent, plan.up, plan.order,
         plan.joint_bone, plan.uchild, plan.uparent, plan.nbr_ptr, plan.nbr_idx, plan.reach_ptr, plan.reach_idx,
-        plan.rows_ptr, plan.rows_idx, plan.perm, plan.pinv, plan.lcol_ptr, plan.lcol_idx, plan.full, plan.ypos, plan.pair_ptr, plan.pair_idx,
-        plan.upd_ptr, plan.upd_pos)
+        plan.rows_ptr, plan.rows_idx, plan.perm, plan.pinv, plan.lcol_ptr, plan.lcol_idx, plan.full, plan.ypos,
+        plan.pair_ptr, plan.pair_idx, plan.upd_ptr, plan.upd_pos)
 
 
 class Tree:

@@ -68,7 +68,7 @@ class Status(str, Enum):
         try:
             if items and items.count(items[0]) == len(items):      # one value (list.count runs in C)
                 out[:] = _BY_VALUE[items[0]]
-            else:                               # a dictionary look-up per value: 6x faster than np.unique on str
+            else:                               # a dictionary look-up per value
                 out[:] = [_BY_VALUE[v] for v in items]
         except KeyError as exc:
             raise ValueError(f"{exc.args[0]!r} is not a valid Status") from None
