@@ -1490,7 +1490,7 @@ class ScaPlan:
         self._positions(nb)
 
     def _positions(self, nb: int):
-        """Where every product of a step lands in its (J-1)-square buffer (flat, row-major, elimination
+        r"""Where every product of a step lands in its (J-1)-square buffer (flat, row-major, elimination
         order), so that the kernels add into precomputed places instead of looking positions up:
 
         * ``ypos[i, t]``: the term :math:`b_m \cdot Y_{mj}` of entry t of ``rows`` (level max(i - 1, 0)),
