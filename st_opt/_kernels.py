@@ -1932,7 +1932,7 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
     pivoting when it is not positive definite (NaN when singular). Writes ``lam`` (N, J-1) and
     ``viol`` (N + 1,), the largest | |b_j| - L_j | before and after each step.
     """
-    (child, parent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full, ypos, pair_ptr, pair_idx,
+    (child, parent, nptr, nidx, rptr, ridx, yptr, yidx, perm, lptr, lidx, full, ypos, pair_ptr, pair_idx,
      upd_ptr, upd_pos) = plan
     nb = child.shape[0]
     J = Hinv.shape[0]
@@ -2005,7 +2005,7 @@ def _frame_sca(Hinv, b, L, n_steps, squared, plan, Kbuf, Y, Lb, Md, wv, z, V, ve
 
 @_jit
 def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, child, parent, up, order,
-                             joint_bone, uchild, uparent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr,
+                             joint_bone, uchild, uparent, nptr, nidx, rptr, ridx, yptr, yidx, perm, lptr,
                              lidx, full, ypos, pair_ptr, pair_idx, upd_ptr, upd_pos):
     """ST with SCA for every frame, from the data: bone vectors (F, J-1, 3), joints (F, J, 3), the
     multipliers of every step (F, N, J-1) and the largest bone-length error before and after each
@@ -2043,7 +2043,7 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
     vec3 = np.empty((nb, 3))
     rhs = np.empty(nb)
     sol = np.empty(nb)
-    plan = (uchild, uparent, nptr, nidx, rptr, ridx, yptr, yidx, perm, pinv, lptr, lidx, full, ypos, pair_ptr,
+    plan = (uchild, uparent, nptr, nidx, rptr, ridx, yptr, yidx, perm, lptr, lidx, full, ypos, pair_ptr,
             pair_idx, upd_ptr, upd_pos)
     for f in range(F):
         wf = w[min(f, w.shape[0] - 1)]
@@ -2351,7 +2351,7 @@ def st_frames(projections, keypoints, confidences, lengths, parents: tuple, n_st
         frame_major(projections), frame_major(keypoints), frame_major(confidences), frame_major(lengths), True,
         float(prior_weight), int(n_steps), bool(squared), plan.child, plan.parent, plan.up, plan.order,
         plan.joint_bone, plan.uchild, plan.uparent, plan.nbr_ptr, plan.nbr_idx, plan.reach_ptr, plan.reach_idx,
-        plan.rows_ptr, plan.rows_idx, plan.perm, plan.pinv, plan.lcol_ptr, plan.lcol_idx, plan.full, plan.ypos,
+        plan.rows_ptr, plan.rows_idx, plan.perm, plan.lcol_ptr, plan.lcol_idx, plan.full, plan.ypos,
         plan.pair_ptr, plan.pair_idx, plan.upd_ptr, plan.upd_pos)
 
 

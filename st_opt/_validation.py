@@ -58,9 +58,8 @@ def check_finite(arr: np.ndarray, name: str) -> None:
     if np.isfinite(arr).all():
         return
     bad = ~np.isfinite(arr)
-    if bad.any():
-        first = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ProblemError(f"{name}: expected finite values, got {arr[first]} at index {first} ({int(bad.sum())} non-finite entries)")
+    first = tuple(int(i) for i in np.argwhere(bad)[0])
+    raise ProblemError(f"{name}: expected finite values, got {arr[first]} at index {first} ({int(bad.sum())} non-finite entries)")
 
 
 def with_frames(arr: np.ndarray, n_frames: int) -> np.ndarray:
