@@ -23,8 +23,12 @@ def describe(value) -> str:
     return text if len(text) <= 60 else text[:57] + "..."
 
 
-def as_float_array(value, name: str) -> np.ndarray:
-    """Convert ``value`` to a float64 array, refusing text, objects and complex numbers."""
+def as_float_array(value, name: str, owned: bool = False) -> np.ndarray:
+    """Convert ``value`` to a float64 array, refusing text, objects and complex numbers.
+
+    With ``owned``, the array shares no memory with a writeable ``value`` (a copy where it would): whoever
+    keeps it (a :class:`~st_opt.Problem`) is not changed by later writes to the caller's array. Read-only
+    arrays (a problem's own, when it takes a subset of its frames) are taken as they are."""
     if value is None:
         raise ProblemError(f"{name}: expected a numeric array, got None")
     try:
@@ -38,7 +42,10 @@ def as_float_array(value, name: str) -> np.ndarray:
             raise ProblemError(f"{name}: expected a numeric array, got an object array holding non-numbers") from None
     if arr.dtype.kind not in "biuf":
         raise ProblemError(f"{name}: expected a real numeric array, got dtype {arr.dtype}")
-    return np.asarray(arr, dtype=np.float64)
+    out = np.asarray(arr, dtype=np.float64)
+    if owned and isinstance(value, np.ndarray) and value.flags.writeable and np.may_share_memory(out, value):
+        out = out.copy()
+    return out
 
 
 def check_shape(arr: np.ndarray, name: str, allowed: Sequence[tuple], text: str) -> int:

@@ -122,3 +122,27 @@ def test_not_a_problem():
 def test_all_errors_share_the_base():
     for exc in (ProblemError, DegenerateError, SolverNotFound, UnsupportedError, st_opt.DataError, st_opt.SolverError):
         assert issubclass(exc, StOptError)
+
+
+def test_a_problem_keeps_its_data_when_the_callers_arrays_change():
+    """A Problem copies writeable inputs: what the caller writes into its arrays afterwards (a capture loop
+    reusing its buffers) reaches neither the solve nor the diagnostics computed later, on first access (the
+    KKT stationarity and min_eig, from the problem's reduced form). The truth: the same problem built from
+    private copies."""
+    scene = st_opt.synthetic.scene(4, "round", 4.0, 3, seed=2)
+    P, x, L = scene.projections.copy(), scene.keypoints.copy(), scene.bone_lengths.copy()
+    w = np.ones(x.shape[:-1])
+    kept = st_opt.Problem(scene.skeleton, P, x, w, L)
+    fresh = st_opt.Problem(scene.skeleton, P.copy(), x.copy(), w.copy(), L.copy())
+    early = st_opt.solve(kept, "st")
+    x[:] += 50.0
+    w[:] = 0.5
+    P[:, :, 3] += 100.0
+    L *= 1.1
+    late, truth = st_opt.solve(kept, "st"), st_opt.solve(fresh, "st")
+    for res in (early, late):
+        assert np.array_equal(res.joints, truth.joints) and np.array_equal(res.objective, truth.objective)
+        assert np.array_equal(res.kkt.stationarity, truth.kkt.stationarity)
+        assert np.array_equal(res.kkt.min_eig, truth.kkt.min_eig)
+    shared = st_opt.Problem(scene.skeleton, kept.projections, kept.keypoints, kept.confidences, kept.bone_lengths)
+    assert shared.keypoints.base is kept.keypoints.base or np.shares_memory(shared.keypoints, kept.keypoints)

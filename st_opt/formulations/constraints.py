@@ -127,7 +127,7 @@ class BoneLengths(Constraint):
 
     def _declare(self, problem):
         skeleton, n_frames = problem.skeleton, problem.n_frames
-        L = as_float_array(self._raw, "bone_lengths")
+        L = as_float_array(self._raw, "bone_lengths", owned=True)
         nb = skeleton.n_bones
         if L.shape == (nb,):
             L = with_frames(L, n_frames)

@@ -53,6 +53,10 @@ class Problem:
 
     Notes
     -----
+    The problem keeps its own copies of writeable ``projections``, ``keypoints``, ``confidences`` and
+    ``bone_lengths``: writing into your arrays afterwards (reusing a buffer for the next frame) changes
+    neither the problem nor the diagnostics of a result computed later, on first access.
+
     Arrays without the frame axis are shared by all frames. The problem is
     *batched* when any argument has the frame axis; results then keep it.
     Internally every array has the frame axis (shared ones are broadcast views).
@@ -71,18 +75,18 @@ class Problem:
         self.skeleton = skeleton
         J = skeleton.n_joints
 
-        P = as_float_array(projections, "projections")
+        P = as_float_array(projections, "projections", owned=True)
         P_batched = check_shape(P, "projections", [(None, 3, 4), (None, None, 3, 4)],
                                 "(C, 3, 4) or (F, C, 3, 4)") == 1
         C = P.shape[-3]
-        x = as_float_array(keypoints, "keypoints")
+        x = as_float_array(keypoints, "keypoints", owned=True)
         x_batched = check_shape(x, "keypoints", [(C, J, 2), (None, C, J, 2)],
                                 f"(C, J, 2) or (F, C, J, 2) with C={C} cameras (from projections) and J={J} joints") == 1
         if confidences is None:
             w = np.ones(x.shape[:-1])
             w_batched = x_batched
         else:
-            w = as_float_array(confidences, "confidences")
+            w = as_float_array(confidences, "confidences", owned=True)
             w_batched = check_shape(w, "confidences", [(C, J), (None, C, J)],
                                     f"(C, J) or (F, C, J) with C={C}, J={J}") == 1
 
