@@ -5,8 +5,9 @@
 
 1. The table of ``st-opt bench`` (st_opt.experiments.timing.speed_rows): st (3 and 9 steps),
    dlt and newton batched and one frame at a time, ipopt per frame, each a whole
-   ``solve(Problem(...))`` call, against the dense baseline (``DenseST``) timed in the same
-   repeat; then issue 15's four ratios. In the same run, the dense baseline against the
+   ``solve(Problem(...))`` call, st and dlt through a ``FrameSolver`` and their compiled kernels alone
+   on one frame, against the dense baseline (``DenseST``) timed in the same repeat; then issue 15's
+   four ratios (and the FrameSolver's one-frame ratios). In the same run, the dense baseline against the
    official-algorithm reference of benchmarks/dense_reference.py (built from the 3JC-square
    matrices as the official code does), so the baseline's tightness is on record.
 2. ``--scaling PATH``: microseconds per frame of the compiled kernels (ST with 1 and 3 steps, DLT;

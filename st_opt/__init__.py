@@ -17,7 +17,7 @@ from . import constraints, objectives  # noqa: F401
 from .result import KKT, Result, SolverOutput, Status
 from .skeleton import Skeleton
 from .solvers import Solver, available_solvers, register
-from .drivers import Comparison, compare, solve
+from .drivers import Comparison, FrameSolver, compare, solve
 from . import metrics, synthetic  # noqa: E402
 from . import bone_lengths, cameras, detectors, io  # noqa: E402  (real recordings: files, cameras, detectors)
 
@@ -25,7 +25,8 @@ from ._version import __version__  # noqa: E402
 
 __all__ = [
     "Skeleton", "skeletons", "Problem", "BoneLengths", "Symmetry", "SharedLengths", "JointAngle", "BoneLengthPrior",
-    "constraints", "objectives", "solve", "available_solvers", "register", "Solver", "SolverOutput", "Result",
+    "constraints", "objectives", "solve", "FrameSolver", "available_solvers", "register", "Solver", "SolverOutput",
+    "Result",
     "Status", "KKT", "metrics", "synthetic", "compare",
     "Comparison", "io", "cameras", "detectors", "bone_lengths", "StOptError", "ProblemError", "DegenerateError",
     "DataError", "SolverNotFound",

@@ -25,13 +25,13 @@ from functools import lru_cache
 import numpy as np
 from numba import njit
 
-__all__ = ["frame_major", "normal_blocks", "joint_observation", "reduced_form", "joints_from_bones",
-           "tree_hessian_apply", "tree_factor", "tree_solve", "tree_quadratic_form", "dual_newton", "kkt_polish",
-           "dual_bounds", "rounding_margins", "near_null_space", "quartic_minimisers",
-           "dense_hessian",
-           "algebraic_objective", "objective_and_reprojection", "behind_cameras", "bone_length_violation",
-           "bone_kkt", "structural_triangulation", "st_frames", "relative_length_errors", "median_rows",
-           "sca_diverged", "dlt", "sca_plan", "tree"]
+__all__ = ["frame_major", "normal_blocks", "joint_observation", "well_observed", "plain_observations",
+           "observable_frames", "reduced_form", "joints_from_bones", "tree_hessian_apply", "tree_factor", "tree_solve",
+           "tree_quadratic_form", "dual_newton", "kkt_polish", "dual_bounds", "rounding_margins", "near_null_space",
+           "quartic_minimisers", "dense_hessian", "algebraic_objective", "objective_and_reprojection",
+           "behind_cameras", "bone_length_violation", "solution_measures", "bone_kkt", "structural_triangulation",
+           "structural_triangulation_checked", "st_frames", "relative_length_errors", "median_rows", "sca_diverged",
+           "dlt", "sca_plan", "tree"]
 
 _jit = njit(cache=True, nogil=True, error_model="numpy")
 
@@ -165,6 +165,46 @@ def joint_observation(P, x, w):
                 ratio = det / mean ** 3
                 out[f, j] = ratio if ratio != ratio else min(max(ratio, 0.0), 1.0)   # np.clip keeps NaN
     return counts, out
+
+
+@_jit
+def well_observed(P, x, w, threshold):
+    """Whether two views observe every joint of every frame and no joint's conditioning
+    (:func:`joint_observation`) is below ``threshold``: the common case of the diagnostics and of ``st``."""
+    counts, conditioning = joint_observation(P, x, w)
+    for f in range(counts.shape[0]):
+        for j in range(counts.shape[1]):
+            if counts[f, j] < 2 or conditioning[f, j] < threshold:
+                return False
+    return True
+
+
+@_jit
+def observable_frames(P, x, w, size, threshold):
+    """:func:`plain_observations` and :func:`well_observed` of frame-major data, in one call."""
+    C, J = w.shape[1], w.shape[2]
+    return plain_observations(x.ravel(), w.ravel(), size, C, J) and well_observed(P, x, w, threshold)
+
+
+@_jit
+def plain_observations(x, w, size, C, J):
+    """Whether every keypoint is finite (and, given image sizes ``size`` (C, 2), inside its image, bounds
+    included) and every confidence finite and non-negative: nothing a :class:`~st_opt.Problem` marks
+    missing or refuses. ``x`` and ``w`` are the flat (C-order) keypoints (..., C, J, 2) and confidences
+    (..., C, J); ``size`` has no rows when there are no image sizes."""
+    for i in range(w.size):
+        if not (w[i] >= 0.0 and w[i] < np.inf):           # NaN fails both
+            return False
+    bounded = size.shape[0] > 0
+    for i in range(x.size // 2):
+        u, v = x[2 * i], x[2 * i + 1]
+        if not (np.isfinite(u) and np.isfinite(v)):
+            return False
+        if bounded:
+            k = (i // J) % C
+            if u < 0.0 or u > size[k, 0] or v < 0.0 or v > size[k, 1]:
+                return False
+    return True
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1330,6 +1370,27 @@ def behind_cameras(P, w, X):
 
 
 @_jit
+def solution_measures(P, x, w, X, L, child, parent):
+    """The diagnostics' compiled measures of a solution in one call: per frame (F,), whether every joint is
+    finite and in front of every camera that observes it (:func:`behind_cameras`), Eq. (4) and the
+    re-projection error (:func:`objective_and_reprojection`), and the bone-length violation and distance
+    (:func:`bone_length_violation`; zeros when ``child`` is empty)."""
+    F, J, C = X.shape[0], X.shape[1], w.shape[1]
+    behind = behind_cameras(P, w, X)
+    clean = np.ones(F, dtype=np.bool_)
+    for f in range(F):
+        for j in range(J):
+            if not (np.isfinite(X[f, j, 0]) and np.isfinite(X[f, j, 1]) and np.isfinite(X[f, j, 2])):
+                clean[f] = False
+            for k in range(C):
+                if behind[f, k, j]:
+                    clean[f] = False
+    obj, err = objective_and_reprojection(P, x, w, X)
+    feas, dist = bone_length_violation(X, L, child, parent)
+    return clean, obj, err, feas, dist
+
+
+@_jit
 def bone_length_violation(X, L, child, parent):
     r"""Per frame, the largest ``| |x_child - x_parent| - L |`` over bones, and the largest first-order
     distance to a constraint :math:`|\,\|b\|^2 - L^2| / (2\sqrt2\,\|b\|)` (:math:`|c| / \|\nabla c\|_2`);
@@ -1535,6 +1596,11 @@ class ScaPlan:
         for name in ("nbr_ptr", "nbr_idx", "reach_ptr", "reach_idx", "rows_ptr", "rows_idx", "perm", "lcol_ptr",
                      "lcol_idx"):
             setattr(self, name, getattr(self, name).astype(np.uint64))
+        #: The plan's arguments of :func:`structural_triangulation`, in its order (after ``squared``).
+        self.arguments = (self.child, self.parent, self.up, self.order, self.joint_bone, self.uchild, self.uparent,
+                          self.nbr_ptr, self.nbr_idx, self.reach_ptr, self.reach_idx, self.rows_ptr, self.rows_idx,
+                          self.perm, self.lcol_ptr, self.lcol_idx, self.full, self.ypos, self.pair_ptr,
+                          self.pair_idx, self.upd_ptr, self.upd_pos)
 
 
 #: Share of coupled joint pairs from which a level of K is handled as a full matrix (see ScaPlan).
@@ -2057,6 +2123,24 @@ def structural_triangulation(P, x, w, L, regularise, weight, n_steps, squared, c
 
 
 @_jit
+def structural_triangulation_checked(P, x, w, L, regularise, weight, n_steps, squared, max_violation, child,
+                                     parent, up, order, joint_bone, uchild, uparent, nptr, nidx, rptr, ridx, yptr,
+                                     yidx, perm, lptr, lidx, full, ypos, pair_ptr, pair_idx, upd_ptr, upd_pos):
+    """:func:`structural_triangulation` and ``st``'s own checks of its frames in one call: also the relative
+    bone-length errors (F,) (:func:`relative_length_errors`) and whether each frame is solved (F,): SCA did
+    not diverge (:func:`sca_diverged`) and no bone misses its length by more than ``max_violation``."""
+    bones, joints, lam, viol = structural_triangulation(
+        P, x, w, L, regularise, weight, n_steps, squared, child, parent, up, order, joint_bone, uchild, uparent,
+        nptr, nidx, rptr, ridx, yptr, yidx, perm, lptr, lidx, full, ypos, pair_ptr, pair_idx, upd_ptr, upd_pos)
+    relative = relative_length_errors(bones, L)
+    diverged = sca_diverged(viol)
+    solved = np.empty(relative.size, dtype=np.bool_)
+    for f in range(relative.size):
+        solved[f] = not diverged[f] and not relative[f] > max_violation
+    return bones, joints, lam, viol, relative, solved
+
+
+@_jit
 def median_rows(a):
     """The median of each row of a 2-D array of finite numbers (F or 1, n), shape (F,): the middle of the sorted
     row, or the mean of the two middle values (the value of ``np.median``)."""
@@ -2346,13 +2430,9 @@ def st_frames(projections, keypoints, confidences, lengths, parents: tuple, n_st
     Inputs as in :class:`~st_opt.Problem` (leading axis F, or 1 for data shared by all frames);
     returns ``(bones (F, J-1, 3), joints (F, J, 3), step multipliers (F, N, J-1), step feasibility
     (F, N + 1))``."""
-    plan = sca_plan(parents, int(n_steps))
     return structural_triangulation(
         frame_major(projections), frame_major(keypoints), frame_major(confidences), frame_major(lengths), True,
-        float(prior_weight), int(n_steps), bool(squared), plan.child, plan.parent, plan.up, plan.order,
-        plan.joint_bone, plan.uchild, plan.uparent, plan.nbr_ptr, plan.nbr_idx, plan.reach_ptr, plan.reach_idx,
-        plan.rows_ptr, plan.rows_idx, plan.perm, plan.lcol_ptr, plan.lcol_idx, plan.full, plan.ypos,
-        plan.pair_ptr, plan.pair_idx, plan.upd_ptr, plan.upd_pos)
+        float(prior_weight), int(n_steps), bool(squared), *sca_plan(parents, int(n_steps)).arguments)
 
 
 class Tree:

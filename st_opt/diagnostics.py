@@ -37,8 +37,8 @@ from .formulations.objectives import Algebraic
 from .result import KKT
 
 __all__ = ["objective_floor", "objective_value", "reprojection_error", "objective_and_reprojection", "kkt",
-           "general_kkt", "least_squares_multipliers", "bone_length_multipliers", "behind_cameras",
-           "length_scale", "gradient_scale", "min_eigenvalue", "optimality_gap"]
+           "measured_on_the_tree", "tree_kkt", "general_kkt", "least_squares_multipliers", "bone_length_multipliers",
+           "behind_cameras", "length_scale", "gradient_scale", "min_eigenvalue", "optimality_gap"]
 
 
 def _located(joints: np.ndarray):
@@ -215,23 +215,51 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shar
         ``feasibility`` and ``relative_feasibility`` now; ``stationarity``, ``min_eig`` (bone-length
         problems: the smallest eigenvalue of :math:`A + 2\\Lambda`) and the multipliers on first access.
     """
-    only_bones = all(type(c) is BoneLengths for c in problem.constraints)
-    if not (only_bones and isinstance(problem.objective, Algebraic) and not problem.soft_terms):
+    if not measured_on_the_tree(problem):
         return general_kkt(problem, joints, multipliers, shared)
-    constraint = problem.bone_length_constraint
-    if constraint is None:
-        zeros = np.zeros(problem.n_frames)
-        return KKT(zeros, {"stationarity": lambda: _unconstrained_stationarity(problem, joints)}, "none",
+    lengths = problem.bone_lengths
+    return tree_kkt(problem.skeleton, joints, lengths, None if lengths is None else length_scale(problem),
+                    lambda: problem, multipliers)
+
+
+def measured_on_the_tree(problem) -> bool:
+    """Whether :func:`kkt` measures ``problem`` through the tree (:func:`tree_kkt`): Eq. (4) alone, with
+    the bone lengths as its only constraint, or none."""
+    return (all(type(c) is BoneLengths for c in problem.constraints) and isinstance(problem.objective, Algebraic)
+            and not problem.soft_terms)
+
+
+def tree_kkt(skeleton, joints: np.ndarray, lengths: np.ndarray | None, scale: np.ndarray | None, problem,
+             multipliers: np.ndarray | None = None, violation=None) -> KKT:
+    """:func:`kkt` of a problem that :func:`measured_on_the_tree` holds for, from its arrays.
+
+    Parameters
+    ----------
+    skeleton : Skeleton
+    joints : ndarray, shape (F, J, 3)
+    lengths : ndarray, shape (F, J-1) or (1, J-1), or None
+        The problem's fixed bone lengths (calibration units), None without the constraint.
+    scale : ndarray, shape (F,) or (1,), or None
+        The problem's ``length_scale`` (None without lengths).
+    problem : callable
+        Returns the problem; called only for the measures computed on first access.
+    multipliers : ndarray, shape (F, J-1), optional
+    violation : tuple of two ndarrays (F,), optional
+        The joints' ``bone_length_violation`` (:mod:`st_opt._kernels`), when it is already computed.
+    """
+    if lengths is None:
+        zeros = np.zeros(len(joints))
+        return KKT(zeros, {"stationarity": lambda: _unconstrained_stationarity(problem(), joints)}, "none",
                    relative_feasibility=zeros)
     # Compiled, frame by frame (st_opt._kernels): the violation and each frame's largest first-order
     # distance to the constraints |c| / |grad c|_2 = | |b|^2 - L^2 | / (2 sqrt(2) |b|) now; the
     # stationarity and least-squares multipliers on first access.
     from . import _kernels
-    tree = _kernels.tree(problem.skeleton)
+    tree = _kernels.tree(skeleton)
     X = np.ascontiguousarray(joints, dtype=float)
-    feas, distance = _kernels.bone_length_violation(X, _kernels.frame_major(constraint.lengths), tree.child,
-                                                    tree.parent)
-    rel = distance / length_scale(problem)
+    feas, distance = violation if violation is not None else _kernels.bone_length_violation(
+        X, _kernels.frame_major(lengths), tree.child, tree.parent)
+    rel = distance / scale
     state = {}
 
     def residuals():
@@ -239,7 +267,7 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shar
         # root (a solver could return good bones at a wrong place): d f / d root = sum_i grad_i f = 0;
         # relative to max(||grad f||_inf, gradient_scale) = max(||grad f||_inf, ||beta||_inf).
         if "stat" not in state:
-            red = problem.reduced
+            red = problem().reduced
             given = multipliers is not None
             lam_in = np.ascontiguousarray(multipliers, dtype=float) if given else np.zeros((len(X), tree.child.size))
             state["stat"], state["lam"] = _kernels.bone_kkt(
@@ -254,7 +282,7 @@ def kkt(problem, joints: np.ndarray, multipliers: np.ndarray | None = None, shar
         return residuals()[0]
 
     compute = {"stationarity": stationarity, "multipliers": lam,
-               "min_eig": lambda: min_eigenvalue(problem.reduced.A, lam())}
+               "min_eig": lambda: min_eigenvalue(problem().reduced.A, lam())}
     return KKT(feas, compute, "solver" if multipliers is not None else "least_squares", relative_feasibility=rel)
 
 

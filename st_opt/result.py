@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import copy
 from dataclasses import dataclass, field, replace
 from enum import Enum
 from typing import Any
@@ -230,11 +229,7 @@ class KKT:
 def _one(v):
     """Drop a length-1 frame axis (scalars become Python numbers)."""
     if isinstance(v, np.ndarray) and v.ndim >= 1 and v.shape[0] == 1:
-        v = v[0]
-        if isinstance(v, np.ndarray) and v.ndim == 0:
-            v = v.item()
-        elif isinstance(v, np.generic):
-            v = v.item()
+        return v.item() if v.ndim == 1 else v[0]
     return v
 
 
@@ -395,13 +390,13 @@ class Result:
         """The single-frame form of a one-frame result (itself when it is one already)."""
         if isinstance(self.status, Status):
             return self
-        out = copy.copy(self)                # every field carried over, then the per-frame ones unbatched
-        for name in ("joints", "objective", "reprojection_error", "iterations", "multipliers", "lower_bound",
-                     "certified", "joint_status", "optimality_gap"):
-            setattr(out, name, _one(getattr(self, name)))
-        out.status = Status(_one(self.status))
-        out.kkt = self.kkt.squeezed()
-        return out
+        # every field by name (a constructor call costs a fraction of dataclasses.replace)
+        return Result(joints=_one(self.joints), objective=_one(self.objective),
+                      reprojection_error=_one(self.reprojection_error), status=Status(_one(self.status)),
+                      solver=self.solver, iterations=_one(self.iterations), solve_time=self.solve_time,
+                      multipliers=_one(self.multipliers), kkt=self.kkt.squeezed(), lower_bound=_one(self.lower_bound),
+                      certified=_one(self.certified), joint_status=_one(self.joint_status),
+                      optimality_gap=_one(self.optimality_gap), message=self.message, extras=self.extras)
 
     def __repr__(self) -> str:
         counts = ", ".join(f"{k}: {v}" for k, v in self.status_counts().items())

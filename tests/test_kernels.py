@@ -267,7 +267,7 @@ def test_divergence_flags_match_their_definition():
     with np.errstate(invalid="ignore"):
         grew = np.any(v[1:] > 1.5 * np.maximum(v[:-1], 1e-9), axis=0)
         expected = grew | (v[-1] > v[0]) | ~np.all(np.isfinite(v), axis=0)
-    assert np.array_equal(_diverged(v), expected)
+    assert np.array_equal(_diverged(np.ascontiguousarray(v.T)), expected)      # (frames, steps + 1)
 
 
 def test_small_diagnostic_kernels_match_numpy():

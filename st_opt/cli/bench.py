@@ -33,8 +33,9 @@ def run(args) -> int:
                       sigma=args.sigma, seed=args.seed, threads=threads, progress=progress)
     print(f"Per-frame time on {hardware()} (threads={'default' if threads is None else threads}): "
           f"{args.cameras} cameras ({args.layout}), sigma {args.sigma:g} px, 17 joints; whole solve(Problem(...)) "
-          f"calls, medians of {args.repeats} repeats after a warm-up; x dense = time / the dense ST's time in the "
-          f"same repeat (dense: numpy, one frame at a time, BLAS on one thread)")
+          f"calls (FrameSolver rows: whole FrameSolver calls; kernel rows: the compiled kernel alone), medians of "
+          f"{args.repeats} repeats after a warm-up; x dense = time / the dense ST's time in the same repeat (dense: "
+          f"numpy, one frame at a time, BLAS on one thread)")
     print(format_speed(rows))
     for line in four_ratios(rows):
         print(line)

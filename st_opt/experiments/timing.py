@@ -13,6 +13,12 @@ tables show medians over the repeats. "one frame" paths solve single-frame (unba
 distinct frames one call at a time; "batched" paths solve all frames in one call; ipopt solves its
 frames in one call (one NLP per frame). ``Problem`` construction is also timed alone, so a
 one-frame row splits into its ``Problem(...)`` and ``solve()`` parts.
+
+"FrameSolver" rows call a :class:`~st_opt.FrameSolver` per frame, built before the timing (the
+scene's frames are of different people, so each has its own lengths; in a capture session one is
+built per subject): the same frames, the same answers as the "one frame" rows. "kernel alone" rows
+time the method's compiled kernel by itself on one frame (frame-major copies made beforehand, no
+checks, no diagnostics, no Result): the floor under every one-frame path.
 """
 
 from __future__ import annotations
@@ -26,7 +32,7 @@ import numpy as np
 from .. import synthetic
 from ..exceptions import ProblemError
 from ..formulations.problem import Problem
-from ..drivers import solve
+from ..drivers import FrameSolver, solve
 from ..skeleton import Skeleton
 from ..solvers import available_solvers
 
@@ -92,13 +98,19 @@ class DenseST:
 
 
 #: (label, method, options, kind, target) in table order. kind: "batched" (all frames in one call),
-#: "one" (one single-frame call per frame), "slow" (a few frames in one call). A target is
-#: (bound on time / dense time, "<=") as in issue 15's table.
+#: "one" (one single-frame call per frame), "frame" (a :class:`~st_opt.FrameSolver`, built before the
+#: timing, called once per frame), "kernel" (the method's compiled kernel alone on one frame: no Problem, no
+#: checks, no diagnostics, no Result; the floor under the other one-frame rows), "slow" (a few frames in one
+#: call). A target is a bound on time / dense time, as in issue 15's table.
 PATHS = (
     ("st (3 steps), batched", "st", {"n_steps": 3}, "batched", 1 / 40),
     ("st (3 steps), one frame", "st", {"n_steps": 3}, "one", 0.1),
+    ("st (3 steps), FrameSolver", "st", {"n_steps": 3}, "frame", 0.1),
+    ("st (3 steps), kernel alone", "st", {"n_steps": 3}, "kernel", None),
     ("dlt, batched", "dlt", {}, "batched", None),
     ("dlt, one frame", "dlt", {}, "one", 0.05),
+    ("dlt, FrameSolver", "dlt", {}, "frame", 0.05),
+    ("dlt, kernel alone", "dlt", {}, "kernel", None),
     ("newton, batched", "newton", {}, "batched", None),
     ("newton, one frame", "newton", {}, "one", None),
     ("ipopt, per frame", "ipopt", {}, "slow", 3.0),
@@ -149,22 +161,31 @@ def speed_rows(frames: int = 4000, one_frame_calls: int = 200, dense_frames: int
     def one_frame(method, options):
         return lambda i: solve(Problem(skel, P, x[i], w[i], L[i]), method, threads=threads, **options)
 
+    def frame_solver(method, options):
+        # the scene's frames are of different people: a solver per frame, with its lengths, built beforehand
+        fixed = [FrameSolver(skel, P, L[i], method, **options) for i in range(n_one)]
+        return lambda i: fixed[i](x[i], w[i])
+
+    single = {"one": one_frame, "frame": frame_solver, "kernel": _kernel_call(P, x, w, L, skel)}
+
     def run_dense(i):
         dense(P, x[i], w[i], L[i], 3)
 
     times = {"dense": [], "problem": []}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
+        calls = {}
         for label, method, options, kind, _ in paths:                  # warm-up, not counted
-            (one_frame(method, options)(0) if kind == "one" else batched(method, options, 2)())
+            calls[label] = single[kind](method, options) if kind in single else batched(method, options, 2)
+            (calls[label](0) if kind in single else calls[label]())
             times[label] = []
         for _ in range(repeats):
             with threadpool_limits(1, user_api="blas"):
                 times["dense"].append(_per_call(run_dense, n_dense))
             times["problem"].append(_per_call(lambda i: Problem(skel, P, x[i], w[i], L[i]), n_one))
             for label, method, options, kind, _ in paths:
-                if kind == "one":
-                    times[label].append(_per_call(one_frame(method, options), n_one))
+                if kind in single:
+                    times[label].append(_per_call(calls[label], n_one))
                 else:
                     n = frames if kind == "batched" else n_slow
                     call = batched(method, options, n)
@@ -175,21 +196,44 @@ def speed_rows(frames: int = 4000, one_frame_calls: int = 200, dense_frames: int
     rows = [{"label": "dense per-frame ST, 3 steps (numpy, 48x48 inverses)", "frames": 1, "calls": n_dense,
              "us_per_frame": 1e6 * med(times["dense"]), "ratio": 1.0, "target": None, "problem_us": None}]
     for label, method, options, kind, target in paths:
-        n = {"one": 1, "batched": frames, "slow": n_slow}[kind]
-        rows.append({"label": label, "frames": n, "calls": n_one if kind == "one" else 1,
+        n = frames if kind == "batched" else n_slow if kind == "slow" else 1
+        rows.append({"label": label, "frames": n, "calls": n_one if kind in single else 1,
                      "us_per_frame": 1e6 * med(times[label]),
                      "ratio": med([t / d for t, d in zip(times[label], times["dense"])]), "target": target,
                      "problem_us": 1e6 * med(times["problem"]) if kind == "one" else None})
     return rows
 
 
+def _kernel_call(P, x, w, L, skeleton):
+    """``kernel(method, options)``: a call ``fn(i)`` of the method's compiled kernel alone on frame i
+    (frame-major copies made before the timing)."""
+    from .. import _kernels
+    from ..formulations.reduced import ReducedQuadratic
+    Pf, Lf = _kernels.frame_major(P[None]), _kernels.frame_major(L[:1])
+    xs, ws = [np.ascontiguousarray(x[i:i + 1]) for i in range(len(x))], [np.ascontiguousarray(w[i:i + 1])
+                                                                           for i in range(len(w))]
+
+    def kernel(method, options):
+        if method == "dlt":
+            return lambda i: _kernels.dlt(Pf, xs[i], ws[i], True)
+        n = int(options["n_steps"])
+        plan = _kernels.sca_plan(skeleton.parent_tuple, n).arguments
+        weight = float(ReducedQuadratic.PRIOR_WEIGHT)
+        return lambda i: _kernels.structural_triangulation_checked(Pf, xs[i], ws[i], Lf, True, weight, n, False, 0.05,
+                                                                   *plan)
+    return kernel
+
+
 def four_ratios(rows) -> list[str]:
-    """Issue 15's four ratios, as lines of text, from :func:`speed_rows`."""
+    """Issue 15's four ratios, as lines of text, from :func:`speed_rows` (and the one-frame ratios of
+    :class:`~st_opt.FrameSolver`)."""
     by = {r["label"]: r for r in rows}
     out = []
     for label, what in (("st (3 steps), batched", "faster than dense (target >= 40x)"),
                         ("st (3 steps), one frame", "of the dense time (target <= 0.1x)"),
+                        ("st (3 steps), FrameSolver", "of the dense time (target <= 0.1x)"),
                         ("dlt, one frame", "of the dense time (target <= 0.05x)"),
+                        ("dlt, FrameSolver", "of the dense time (target <= 0.05x)"),
                         ("ipopt, per frame", "of the dense time (target <= 3x)")):
         r = by.get(label)
         if r is None:

@@ -126,6 +126,29 @@ class Solver:
     def run(self, problem, **options) -> SolverOutput:  # pragma: no cover - interface
         raise NotImplementedError
 
+    def frame_step(self, problem, options: dict[str, Any]):
+        """A compiled one-frame form of :meth:`run`, for :class:`st_opt.FrameSolver`; None (this default)
+        when the solver has none: every frame then goes through :func:`st_opt.solve`.
+
+        Parameters
+        ----------
+        problem : Problem
+            A single-frame problem of the fixed data (cameras, bone lengths, constraints) that
+            :meth:`check` accepted; its keypoints are placeholders.
+        options : dict
+            The merged options (:meth:`options`). Bad values raise here, as :meth:`run` would.
+
+        Returns
+        -------
+        callable or None
+            ``step(keypoints, confidences)`` for C-contiguous float64 arrays of shape (1, C, J, 2) and
+            (1, C, J) of a frame in which two views observe every joint and no joint is ill-conditioned
+            (``Problem.joint_conditioning``). It returns the :class:`SolverOutput` that :meth:`run` gives
+            for that frame's problem, to the last bit, or None where :meth:`run` would do more than it does
+            for such a frame (a fallback, a flag, a notice): the frame then goes through ``solve``.
+        """
+        return None
+
 
 def _check_tolerance(cls):
     tol = cls.kkt_tolerance
@@ -340,7 +363,7 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
         objective, reproj = diagnostics.objective_and_reprojection(problem, joints)
         kkt = diagnostics.kkt(problem, joints, out.multipliers if out.kkt_multipliers else None,
                               shared=out.extras.get("shared_lengths"))
-    inaccurate = _beyond_tolerance(solver, kkt, status)
+    inaccurate = beyond_tolerance(solver, kkt, status)
     if inaccurate.any():
         tol = solver.kkt_tolerance
         status[inaccurate] = Status.INACCURATE
@@ -348,25 +371,33 @@ def diagnose(problem, solver, out: SolverOutput, with_notices: bool = False):
                               f"beyond the method's declared tolerance (stationarity {tol['stationarity']:g}, "
                               f"relative feasibility {tol['feasibility']:g}; frames {{frames}}); they are flagged "
                               f"'inaccurate'", np.flatnonzero(inaccurate)))
+    result = assemble_result(lambda: problem, solver, out, joints, status, joint_status, objective, reproj, kkt)
+    if with_notices:
+        return result, notices
+    emit(list(out.notices) + notices, F)
+    return result
+
+
+def assemble_result(problem, solver, out: SolverOutput, joints, status, joint_status, objective, reprojection,
+                    kkt) -> Result:
+    """The :class:`Result` of diagnosed frames (:func:`diagnose`): the solver's bound with its gap, and its
+    certificate, which frames the diagnostics demoted lose. ``problem`` is a callable that returns the
+    problem (called only for a gap)."""
+    F = len(joints)
     if out.lower_bound is None:                          # no bound: no gap (NaN)
         lower, gap = np.full(F, np.nan), np.full(F, np.nan)
     else:
         lower = np.asarray(out.lower_bound, dtype=float)
-        gap = diagnostics.optimality_gap(problem, objective, lower, joints)
+        gap = diagnostics.optimality_gap(problem(), objective, lower, joints)
     if out.certified is None:
         cert = np.zeros(F, dtype=bool)
     else:
         cert = np.asarray(out.certified, dtype=bool).copy()
         cert &= Status.usable(status) | Status.equal(status, Status.ILL_CONDITIONED)      # demoted frames lose it
-    result = Result(joints=joints, objective=objective, reprojection_error=reproj, status=status, solver=name,
-                    iterations=_per_frame(out.iterations, F, int),
-                    solve_time=0.0, multipliers=out.multipliers, kkt=kkt, lower_bound=lower,
-                    certified=cert, joint_status=joint_status, message=out.message, extras=dict(out.extras),
-                    optimality_gap=gap)
-    if with_notices:
-        return result, notices
-    emit(list(out.notices) + notices, F)
-    return result
+    return Result(joints=joints, objective=objective, reprojection_error=reprojection, status=status,
+                  solver=solver.name, iterations=_per_frame(out.iterations, F, int), solve_time=0.0,
+                  multipliers=out.multipliers, kkt=kkt, lower_bound=lower, certified=cert, joint_status=joint_status,
+                  message=out.message, extras=dict(out.extras), optimality_gap=gap)
 
 
 def _per_frame(values, F, dtype) -> np.ndarray:
@@ -389,7 +420,7 @@ def _bridged(problem, determined) -> np.ndarray:
     return out
 
 
-def _beyond_tolerance(solver, kkt, status) -> np.ndarray:
+def beyond_tolerance(solver, kkt, status) -> np.ndarray:
     """Frames reported usable whose measured residuals exceed the solver's declared ``kkt_tolerance``."""
     F = len(status)
     tol = solver.kkt_tolerance

@@ -104,15 +104,7 @@ class StructuralTriangulation(Solver):
     parallel_frames = True
 
     def run(self, problem, n_steps=3, interpolation="length", fallback="newton", max_violation=0.05) -> SolverOutput:
-        check_int(n_steps, "n_steps", 1, self.MAX_STEPS)
-        if isinstance(max_violation, bool) or not isinstance(max_violation, (int, float, np.integer, np.floating)) \
-                or not max_violation > 0:
-            raise ProblemError(f"max_violation: expected a relative bone-length error > 0 (0.05 = 5%; inf: no check), "
-                               f"got {max_violation!r}")
-        if interpolation not in ("length", "squared"):
-            raise ProblemError(f"interpolation: expected 'length' or 'squared', got {interpolation!r}")
-        if fallback not in ("newton", "none"):
-            raise ProblemError(f"fallback: expected 'newton' or 'none', got {fallback!r}")
+        n_steps = self._checked(n_steps, interpolation, fallback, max_violation)
         L = problem.bone_lengths
         F = problem.n_frames
         from .. import _kernels
@@ -152,10 +144,8 @@ class StructuralTriangulation(Solver):
                                            np.where(missed, Status.INACCURATE.value, Status.SOLVED.value)))
         else:
             status = Status.array(Status.SOLVED, F)
-        multipliers = lam[-1].copy()
-        extras = {"step_multipliers": np.ascontiguousarray(lam.transpose(1, 0, 2)), "step_feasibility": violation.T,
-                  "n_steps": int(n_steps), "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool),
-                  "relative_violation": relative, "max_violation": float(max_violation), "single_view_rule": rule}
+        out = _output(joints, lam, violation, relative, status, rule, n_steps, interpolation, max_violation)
+        multipliers, extras = out.multipliers, out.extras
         message = ""
         notices = []
         lower = certified = None             # st itself proves nothing; the frames newton re-solves keep its bound
@@ -189,21 +179,58 @@ class StructuralTriangulation(Solver):
                     np.flatnonzero(missed)))
             message = "st: " + " and ".join(parts)
             if fallback == "newton":
-                out = get_solver("newton")
-                out = out.run(problem.subset(idx), **out.defaults)
-                joints[idx], multipliers[idx] = out.joints, out.multipliers
-                status[idx] = Status.array(out.status)
+                newton = get_solver("newton")
+                exact = newton.run(problem.subset(idx), **newton.defaults)
+                joints[idx], multipliers[idx] = exact.joints, exact.multipliers
+                status[idx] = Status.array(exact.status)
                 # newton's bound and certificate of the frames it solved (status 'optimal' means certified)
                 lower = np.full(F, np.nan) if lower is None else lower
                 certified = np.zeros(F, dtype=bool) if certified is None else certified
-                lower[idx] = np.nan if out.lower_bound is None else out.lower_bound
-                certified[idx] = False if out.certified is None else out.certified
+                lower[idx] = np.nan if exact.lower_bound is None else exact.lower_bound
+                certified[idx] = False if exact.certified is None else exact.certified
                 extras["fallback"][idx] = True
-                notices += [n.remapped(idx) for n in out.notices]
+                notices += [n.remapped(idx) for n in exact.notices]
                 message += "; re-solved with newton (extras['fallback'])"
-        return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
-                            multipliers=multipliers, kkt_multipliers=False, message=message, extras=extras,
-                            notices=notices, lower_bound=lower, certified=certified)
+        out.message, out.notices, out.lower_bound, out.certified = message, notices, lower, certified
+        return out
+
+    def _checked(self, n_steps, interpolation, fallback, max_violation) -> int:
+        """Refuse bad option values (naming the option); returns ``n_steps``."""
+        n_steps = check_int(n_steps, "n_steps", 1, self.MAX_STEPS)
+        if isinstance(max_violation, bool) or not isinstance(max_violation, (int, float, np.integer, np.floating)) \
+                or not max_violation > 0:
+            raise ProblemError(f"max_violation: expected a relative bone-length error > 0 (0.05 = 5%; inf: no check), "
+                               f"got {max_violation!r}")
+        if interpolation not in ("length", "squared"):
+            raise ProblemError(f"interpolation: expected 'length' or 'squared', got {interpolation!r}")
+        if fallback not in ("newton", "none"):
+            raise ProblemError(f"fallback: expected 'newton' or 'none', got {fallback!r}")
+        return n_steps
+
+    def frame_step(self, problem, options):
+        """The compiled one-frame ST of :class:`st_opt.FrameSolver` (see :meth:`Solver.frame_step`): the same
+        kernel and checks as :meth:`run`; None for a frame SCA did not solve (diverged, or a bone beyond
+        ``max_violation``), which :meth:`run` hands to the fallback or flags."""
+        n_steps = self._checked(**options)
+        interpolation, max_violation = options["interpolation"], options["max_violation"]
+        from .. import _kernels
+        from ..formulations.reduced import ReducedQuadratic
+        fm = _kernels.frame_major
+        P, L = fm(problem.projections), fm(problem.bone_lengths)
+        fixed = (bool(interpolation == "squared"), float(max_violation)) + \
+            _kernels.sca_plan(problem.skeleton.parent_tuple, n_steps).arguments
+        weight = float(ReducedQuadratic.PRIOR_WEIGHT)
+        status, rule = Status.array(Status.SOLVED, 1), np.zeros(1, dtype=bool)
+
+        def step(keypoints, confidences):
+            # the kernel of _sca, with the checks of run() (diverged, or beyond max_violation) in the same call
+            _, joints, lam, violation, relative, solved = _kernels.structural_triangulation_checked(
+                P, keypoints, confidences, L, True, weight, n_steps, *fixed)
+            if not solved[0]:
+                return None
+            return _output(joints, lam, violation, relative, status.copy(), rule.copy(), n_steps, interpolation,
+                           max_violation)
+        return step
 
 
     def _place(self, problem, rule, joints, relative, options):
@@ -230,6 +257,18 @@ class StructuralTriangulation(Solver):
                 "solved": np.array([st is Status.SOLVED for st in status], dtype=bool)}
 
 
+def _output(joints, lam, violation, relative, status, rule, n_steps, interpolation, max_violation) -> SolverOutput:
+    """ST's output for its frames as SCA left them (joints (F, J, 3), the multipliers of every step (F, N, J-1)
+    and the largest bone-length errors before and after each step (F, N + 1), the relative bone-length
+    errors (F,)), with ``status``; the multipliers are the last step's (a copy: the fallbacks replace some)."""
+    F = len(joints)
+    extras = {"step_multipliers": lam, "step_feasibility": violation, "n_steps": int(n_steps),
+              "interpolation": interpolation, "fallback": np.zeros(F, dtype=bool), "relative_violation": relative,
+              "max_violation": float(max_violation), "single_view_rule": rule}
+    return SolverOutput(joints=joints, status=status, iterations=np.full(F, int(n_steps)),
+                        multipliers=lam[:, -1].copy(), kkt_multipliers=False, extras=extras)
+
+
 def _only(notice, frames):
     """``notice`` restricted to ``frames``, or None when it concerns none of them."""
     keep = np.isin(notice.frames, frames)
@@ -240,21 +279,20 @@ def _only(notice, frames):
 
 
 def _diverged(violation: np.ndarray) -> np.ndarray:
-    """Frames whose SCA went wrong, from the (N + 1, F) largest bone-length errors per step: a step
+    """Frames whose SCA went wrong, from the (F, N + 1) largest bone-length errors per step: a step
     grew the error by more than half, the last ended above the start, or a value is not finite."""
     from .. import _kernels
-    return _kernels.sca_diverged(np.ascontiguousarray(violation.T))
+    return _kernels.sca_diverged(violation)
 
 
 def _sca(problem, N: int, interpolation: str):
     """N steps of Algorithm 1 on every frame, from the data (see the module notes).
 
     Returns the bone vectors (F, J-1, 3), the joints (F, J, 3) with the optimal root, the
-    multipliers of every step (N, F, J-1) and the largest | |b_j| - L_j | before and after each
-    step (N + 1, F)."""
+    multipliers of every step (F, N, J-1) and the largest | |b_j| - L_j | before and after each
+    step (F, N + 1)."""
     from .. import _kernels
     from ..formulations.reduced import ReducedQuadratic
-    bones, joints, lam, violation = _kernels.st_frames(
-        problem.projections, problem.keypoints, problem.confidences, problem.bone_lengths,
-        problem.skeleton.parent_tuple, N, interpolation == "squared", ReducedQuadratic.PRIOR_WEIGHT)
-    return bones, joints, lam.transpose(1, 0, 2), violation.T
+    return _kernels.st_frames(problem.projections, problem.keypoints, problem.confidences, problem.bone_lengths,
+                              problem.skeleton.parent_tuple, N, interpolation == "squared",
+                              ReducedQuadratic.PRIOR_WEIGHT)

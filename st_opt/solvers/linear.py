@@ -12,10 +12,13 @@ __all__ = ["DLT", "LeastSquares"]
 
 def _output(problem, joints: np.ndarray) -> SolverOutput:
     """Joints a baseline cannot determine (fewer than two views) are NaN; ``solve`` flags them."""
-    F = joints.shape[0]
     joints[~problem.determined_joints()] = np.nan
-    return SolverOutput(joints=joints, status=Status.array(Status.SOLVED, F),
-                        iterations=np.zeros(F, dtype=int))
+    return _solved(joints)
+
+
+def _solved(joints: np.ndarray) -> SolverOutput:
+    F = joints.shape[0]
+    return SolverOutput(joints=joints, status=Status.array(Status.SOLVED, F), iterations=np.zeros(F, dtype=int))
 
 
 @register
@@ -54,6 +57,16 @@ class DLT(Solver):
         fm = _kernels.frame_major
         X = _kernels.dlt(fm(problem.projections), fm(problem.keypoints), fm(problem.confidences), bool(normalize))
         return _output(problem, X)
+
+    def frame_step(self, problem, options):
+        """The compiled one-frame DLT of :class:`st_opt.FrameSolver` (see :meth:`Solver.frame_step`): every
+        joint of the frames it is given is determined, so nothing is set to NaN."""
+        from .. import _kernels
+        P, normalize = _kernels.frame_major(problem.projections), bool(options["normalize"])
+
+        def step(keypoints, confidences):
+            return _solved(_kernels.dlt(P, keypoints, confidences, normalize))
+        return step
 
 
 @register
