@@ -54,15 +54,22 @@ def assert_same_result(fast: Result, slow: Result):
             _same(getattr(fast, name), getattr(slow, name), name)
 
 
+def general_path(problem, method, **options) -> Result:
+    """solve's general path for a single-frame problem (the solver's run, diagnose, the cheirality
+    check): the same frame as a batched problem of one frame, solved, then squeezed, as solve squeezes
+    the result of a single-frame problem."""
+    return solve(problem.subset(slice(None)), method, **options).squeezed()
+
+
 def _solved_both_ways(solver: FrameSolver, keypoints, confidences=None, **problem_args):
-    """(FrameSolver's result, solve's result, their warnings as text)."""
+    """(FrameSolver's result, the general path's result, their warnings as text)."""
     with warnings.catch_warnings(record=True) as fast_warnings:
         warnings.simplefilter("always")
         fast = solver(keypoints, confidences)
     with warnings.catch_warnings(record=True) as slow_warnings:
         warnings.simplefilter("always")
-        slow = solve(Problem(solver.skeleton, problem_args.pop("projections"), keypoints, confidences,
-                             **problem_args), solver.method, **solver.options)
+        slow = general_path(Problem(solver.skeleton, problem_args.pop("projections"), keypoints, confidences,
+                                    **problem_args), solver.method, **solver.options)
     return fast, slow, [str(w.message) for w in fast_warnings], [str(w.message) for w in slow_warnings]
 
 
@@ -95,6 +102,32 @@ def test_every_frame_is_what_solve_gives(scene, method, options):
         assert fast_w == slow_w
 
 
+@pytest.mark.parametrize("method, options", [("st", {}), ("st", {"n_steps": 2, "fallback": "none"}), ("dlt", {}),
+                                             ("newton", {})])
+def test_solve_of_a_single_frame_problem_is_the_general_path(scene, method, options):
+    """solve takes a single-frame problem of the common case through the same compiled path as FrameSolver;
+    its Result (and warnings) are the general path's, in and out of the common case."""
+    from st_opt.drivers.solve import _compiled_frame
+    L = scene.bone_lengths[0]
+    frames = [(scene.keypoints[i], scene.confidences[i]) for i in range(8)] + list(_frame_variants(scene).values())
+    compiled = 0
+    for x, w in frames:
+        problem = Problem(scene.skeleton, scene.projections, x, w, L)
+        with warnings.catch_warnings(record=True) as fast_w:
+            warnings.simplefilter("always")
+            fast = solve(problem, method, **options)
+        with warnings.catch_warnings(record=True) as slow_w:
+            warnings.simplefilter("always")
+            slow = general_path(problem, method, **options)
+        assert_same_result(fast, slow)
+        assert [str(w.message) for w in fast_w] == [str(w.message) for w in slow_w]
+        solver = st_opt.solvers.base.get_solver(method)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            compiled += _compiled_frame(problem, solver, solver.options(options)) is not None
+    assert (compiled >= 8) == (method != "newton") and (compiled == 0) == (method == "newton")
+
+
 def test_the_compiled_path_runs_where_it_should(scene):
     """Noisy synthetic frames are the common case (the test above would pass with everything sent through
     solve): the compiled path's own solve time is what the Result reports, and st and dlt have one."""
@@ -103,7 +136,8 @@ def test_the_compiled_path_runs_where_it_should(scene):
         solver = FrameSolver(scene.skeleton, scene.projections, L, method)
         assert "compiled" in repr(solver)
         x, w = scene.keypoints[0][None].copy(), scene.confidences[0][None].copy()
-        assert _kernels.observable_frames(solver._projections, x, w, solver._size, Problem.ILL_CONDITIONED)
+        assert _kernels.observable_frames(solver._compiled_frame.projections, x, w, solver._compiled_frame.size,
+                                          Problem.ILL_CONDITIONED)
         assert solver._compiled(scene.keypoints[0], scene.confidences[0]) is not None
     assert "through solve" in repr(FrameSolver(scene.skeleton, scene.projections, L, "newton"))
 

@@ -3,6 +3,9 @@
 The solvers layer (:func:`st_opt.solvers.base.run`) solves a problem's frames with one
 solver and diagnoses them. This driver adds what sits above a single solver call:
 
+* a single-frame problem of the common case through the compiled one-frame path
+  (:mod:`._one_frame`, shared with :class:`~st_opt.FrameSolver`), with the same Result;
+
 * chunks of frames (``chunk_frames``), run in this process or on a Dask cluster
   (``executor``), with a progress callback: one chunking path for the API, the CLI and
   the experiments;
@@ -20,6 +23,7 @@ import time
 
 import numpy as np
 
+from .._parallel import check_threads
 from .._warnings import Notice, emit
 from ..exceptions import ProblemError, UnsupportedError
 from ..result import JointStatus, Result, SolverOutput, Status
@@ -87,6 +91,11 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
                                    "executor, chunk_frames or progress with it")
         return _solve_robust(problem, solver, opts, threads, None if robust is True else robust)
     chunked = executor is not None or chunk_frames is not None or progress is not None
+    if not (chunked or problem.batched):
+        check_threads(threads)                     # checked as the general path checks it (one frame: one thread)
+        res = _compiled_frame(problem, solver, opts)
+        if res is not None:
+            return res
     notices: list = []
     if chunked:
         res = _chunked(problem, solver, opts, threads, executor, chunk_frames, progress, notices)
@@ -95,6 +104,17 @@ def solve(problem, method: str = "st", threads: int | None = None, robust=None, 
     res = _resolve_behind_cameras(problem, solver, opts, threads, res, notices)
     emit(notices, problem.n_frames)
     return res if problem.batched else res.squeezed()
+
+
+def _compiled_frame(problem, solver, opts) -> Result | None:
+    """A single-frame problem of the common case through the compiled one-frame path (:mod:`._one_frame`,
+    the path of :class:`~st_opt.FrameSolver`): the Result the general path gives, or None."""
+    from ._one_frame import CompiledFrame
+    path = CompiledFrame(solver, opts, problem)
+    if not path.available:
+        return None
+    from .._kernels import frame_major
+    return path(frame_major(problem.keypoints), frame_major(problem.confidences), lambda: problem)
 
 
 def _solve_robust(problem, solver, opts, threads, threshold=None, iterations: int = 0) -> Result:

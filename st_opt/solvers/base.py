@@ -127,14 +127,15 @@ class Solver:
         raise NotImplementedError
 
     def frame_step(self, problem, options: dict[str, Any]):
-        """A compiled one-frame form of :meth:`run`, for :class:`st_opt.FrameSolver`; None (this default)
-        when the solver has none: every frame then goes through :func:`st_opt.solve`.
+        """A compiled one-frame form of :meth:`run`, for the one-frame path of :func:`st_opt.solve` and
+        :class:`st_opt.FrameSolver` (``st_opt.drivers._one_frame``); None (this default) when the solver
+        has none: every frame then takes the general path (:meth:`run`, :func:`diagnose`).
 
         Parameters
         ----------
         problem : Problem
             A single-frame problem of the fixed data (cameras, bone lengths, constraints) that
-            :meth:`check` accepted; its keypoints are placeholders.
+            :meth:`check` accepted; its keypoints are not read (a FrameSolver's are placeholders).
         options : dict
             The merged options (:meth:`options`). Bad values raise here, as :meth:`run` would.
 

@@ -208,9 +208,9 @@ class StructuralTriangulation(Solver):
         return n_steps
 
     def frame_step(self, problem, options):
-        """The compiled one-frame ST of :class:`st_opt.FrameSolver` (see :meth:`Solver.frame_step`): the same
-        kernel and checks as :meth:`run`; None for a frame SCA did not solve (diverged, or a bone beyond
-        ``max_violation``), which :meth:`run` hands to the fallback or flags."""
+        """The compiled one-frame ST (see :meth:`Solver.frame_step`): the same kernel and checks as :meth:`run`;
+        None for a frame SCA did not solve (diverged, or a bone beyond ``max_violation``), which :meth:`run`
+        hands to the fallback or flags."""
         n_steps = self._checked(**options)
         interpolation, max_violation = options["interpolation"], options["max_violation"]
         from .. import _kernels

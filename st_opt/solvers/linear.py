@@ -59,8 +59,8 @@ class DLT(Solver):
         return _output(problem, X)
 
     def frame_step(self, problem, options):
-        """The compiled one-frame DLT of :class:`st_opt.FrameSolver` (see :meth:`Solver.frame_step`): every
-        joint of the frames it is given is determined, so nothing is set to NaN."""
+        """The compiled one-frame DLT (see :meth:`Solver.frame_step`): every joint of the frames it is given is
+        determined, so nothing is set to NaN."""
         from .. import _kernels
         P, normalize = _kernels.frame_major(problem.projections), bool(options["normalize"])
 
