@@ -1,14 +1,14 @@
 """The compiled path of one frame, shared by :func:`st_opt.solve` (a single-frame problem) and
 :class:`st_opt.FrameSolver`.
 
-A frame of the common case takes four compiled steps and a little Python. (1) The observations must be
+A frame of the common case takes three compiled calls and a little Python. (1) The observations must be
 plain: finite, non-negative, inside the images, and every joint seen by two views that are not nearly
 parallel (:func:`st_opt._kernels.observable_frames`). (2) The method's compiled step runs
 (:meth:`st_opt.Solver.frame_step`); it declines a frame that :meth:`~st_opt.Solver.run` would not
 simply solve. (3) The diagnostics' measures follow (:func:`st_opt._kernels.solution_measures`): the
 joints must be finite and in front of every camera that observes them, and Eq. (4), the re-projection
-error and the bone-length violation are computed in the same pass. (4) The KKT record is built
-(:func:`st_opt.diagnostics.tree_kkt`). The Result is then what the general path (the solver's
+error and the bone-length violation are computed in the same pass. The KKT record is then built from
+them (:func:`st_opt.diagnostics.tree_kkt`). The Result is then what the general path (the solver's
 ``run``, :func:`~st_opt.solvers.base.diagnose`, the cheirality check, the squeeze) gives for that
 frame, field for field and to the last bit. Any frame outside the common case gets None, and the
 caller takes the general path, so that frame keeps its flags, re-solves and warnings.

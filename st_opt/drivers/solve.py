@@ -5,7 +5,6 @@ solver and diagnoses them. This driver adds what sits above a single solver call
 
 * a single-frame problem of the common case through the compiled one-frame path
   (:mod:`._one_frame`, shared with :class:`~st_opt.FrameSolver`), with the same Result;
-
 * chunks of frames (``chunk_frames``), run in this process or on a Dask cluster
   (``executor``), with a progress callback: one chunking path for the API, the CLI and
   the experiments;
