@@ -380,3 +380,16 @@ def test_other_trees_and_two_cameras():
                 fast, slow, _, _ = _solved_both_ways(solver, x[i], None, projections=P, bone_lengths=lengths[i])
                 assert_same_result(fast, slow)
 
+
+def test_a_frame_solver_pickles(scene):
+    """A FrameSolver crosses process boundaries (pickle, as multiprocessing and Dask send it): the copy gives
+    the same results, through its own compiled path."""
+    import pickle
+    L = scene.bone_lengths[0]
+    solver = FrameSolver(scene.skeleton, scene.projections, L, "st", n_steps=2, image_size=[4000.0, 4000.0])
+    copy = pickle.loads(pickle.dumps(solver))
+    assert repr(copy) == repr(solver) and copy.options == solver.options
+    for i in range(3):
+        assert_same_result(copy(scene.keypoints[i], scene.confidences[i]), solver(scene.keypoints[i],
+                                                                                  scene.confidences[i]))
+

@@ -93,6 +93,10 @@ class FrameSolver:
         self._compiled_frame = CompiledFrame(solver, self.options, template)
         self._ones = np.ones((self.n_cameras, J))
 
+    def __reduce__(self):
+        # rebuilt from what it was given (its compiled path holds closures): pickles, e.g. to worker processes
+        return _rebuilt, (self._given, self.method, self.options)
+
     def problem(self, keypoints, confidences=None) -> Problem:
         """The single-frame :class:`~st_opt.Problem` of ``keypoints`` (C, J, 2), in pixels, and
         ``confidences`` (C, J): what this solver solves."""
@@ -126,3 +130,8 @@ class FrameSolver:
     def __repr__(self) -> str:
         return (f"FrameSolver({self.method!r}, {self.n_cameras} cameras, {self.n_joints} joints, "
                 f"{'compiled' if self._compiled_frame.available else 'through solve'})")
+
+
+def _rebuilt(given: dict, method: str, options: dict) -> FrameSolver:
+    return FrameSolver(given["skeleton"], given["projections"], given["bone_lengths"], method,
+                       given["constraints"], given["image_size"], given["objective"], **options)
