@@ -130,14 +130,15 @@ def test_solve_of_a_single_frame_problem_is_the_general_path(scene, method, opti
 
 def test_the_compiled_path_runs_where_it_should(scene):
     """Noisy synthetic frames are the common case (the test above would pass with everything sent through
-    solve): the compiled path's own solve time is what the Result reports, and st and dlt have one."""
+    solve): st and dlt have a compiled path, every such frame takes it, and newton has none."""
     L = scene.bone_lengths[0]
     for method in ("st", "dlt"):
         solver = FrameSolver(scene.skeleton, scene.projections, L, method)
         assert "compiled" in repr(solver)
-        x, w = scene.keypoints[0][None].copy(), scene.confidences[0][None].copy()
-        assert _kernels.observable_frames(solver._compiled_frame.projections, x, w, solver._compiled_frame.size,
-                                          Problem.ILL_CONDITIONED)
+        for i in range(4):
+            x, w = scene.keypoints[i][None].copy(), scene.confidences[i][None].copy()
+            assert _kernels.observable_frames(solver._compiled_frame.projections, x, w, solver._compiled_frame.size,
+                                              Problem.ILL_CONDITIONED)
         assert solver._compiled(scene.keypoints[0], scene.confidences[0]) is not None
     assert "through solve" in repr(FrameSolver(scene.skeleton, scene.projections, L, "newton"))
 
