@@ -166,7 +166,10 @@ def speed_rows(frames: int = 4000, one_frame_calls: int = 200, dense_frames: int
         fixed = [FrameSolver(skel, P, L[i], method, **options) for i in range(n_one)]
         return lambda i: fixed[i](x[i], w[i])
 
-    single = {"one": one_frame, "frame": frame_solver, "kernel": _kernel_call(P, x, w, L, skel)}
+    def kernel_alone(method, options):
+        return _kernel_call(P, x[:n_one], w[:n_one], L[:n_one], skel, method, options)
+
+    single = {"one": one_frame, "frame": frame_solver, "kernel": kernel_alone}
 
     def run_dense(i):
         dense(P, x[i], w[i], L[i], 3)
@@ -204,24 +207,25 @@ def speed_rows(frames: int = 4000, one_frame_calls: int = 200, dense_frames: int
     return rows
 
 
-def _kernel_call(P, x, w, L, skeleton):
-    """``kernel(method, options)``: a call ``fn(i)`` of the method's compiled kernel alone on frame i
-    (frame-major copies made before the timing)."""
+def _kernel_call(P, x, w, L, skeleton, method, options):
+    """A call ``fn(i)`` of ``method``'s compiled kernel alone on frame i, with its lengths (frame-major copies
+    made before the timing, read-only as a Problem's arrays are, so that the kernel has their compiled type)."""
     from .. import _kernels
     from ..formulations.reduced import ReducedQuadratic
-    Pf, Lf = _kernels.frame_major(P[None]), _kernels.frame_major(L[:1])
-    xs, ws = [np.ascontiguousarray(x[i:i + 1]) for i in range(len(x))], [np.ascontiguousarray(w[i:i + 1])
-                                                                           for i in range(len(w))]
 
-    def kernel(method, options):
-        if method == "dlt":
-            return lambda i: _kernels.dlt(Pf, xs[i], ws[i], True)
-        n = int(options["n_steps"])
-        plan = _kernels.sca_plan(skeleton.parent_tuple, n).arguments
-        weight = float(ReducedQuadratic.PRIOR_WEIGHT)
-        return lambda i: _kernels.structural_triangulation_checked(Pf, xs[i], ws[i], Lf, True, weight, n, False, 0.05,
-                                                                   *plan)
-    return kernel
+    def frames(a):
+        out = [np.ascontiguousarray(a[i:i + 1], dtype=float) for i in range(len(a))]
+        for v in out:
+            v.flags.writeable = False
+        return out
+    Pf, xs, ws, Ls = frames(P[None])[0], frames(x), frames(w), frames(L)
+    if method == "dlt":
+        return lambda i: _kernels.dlt(Pf, xs[i], ws[i], True)
+    n = int(options["n_steps"])
+    plan = _kernels.sca_plan(skeleton.parent_tuple, n).arguments
+    weight = float(ReducedQuadratic.PRIOR_WEIGHT)
+    return lambda i: _kernels.structural_triangulation_checked(Pf, xs[i], ws[i], Ls[i], True, weight, n, False, 0.05,
+                                                               *plan)
 
 
 def four_ratios(rows) -> list[str]:

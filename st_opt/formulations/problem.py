@@ -16,6 +16,8 @@ from .terms import ObjectiveTerm, Term
 
 __all__ = ["Problem"]
 
+_NO_IMAGES = np.zeros((0, 2))                   # plain_observations without image sizes
+
 
 class Problem:
     """A multi-view pose estimation problem.
@@ -102,15 +104,19 @@ class Problem:
             raise ProblemError(f"projections: expected at least 2 cameras, got {C}")
 
         check_finite(P, "projections")
-        check_finite(w, "confidences")
-        if np.isfinite(x).all():
+        from .. import _kernels                 # one compiled pass: finite keypoints, finite non-negative weights
+        if image_size is None and _kernels.plain_observations(x.ravel(), w.ravel(), _NO_IMAGES, C, J):
             missing = None
-        else:
-            missing = np.isnan(x).any(axis=-1)
-            check_finite(np.where(missing[..., None], 0.0, x), "keypoints")
-        if not (w >= 0).all():
-            idx = tuple(int(i) for i in np.argwhere(w < 0)[0])
-            raise ProblemError(f"confidences: expected non-negative weights, got {w[idx]} at index {idx}")
+        else:                                   # what is missing, or the first bad entry named
+            check_finite(w, "confidences")
+            if np.isfinite(x).all():
+                missing = None
+            else:
+                missing = np.isnan(x).any(axis=-1)
+                check_finite(np.where(missing[..., None], 0.0, x), "keypoints")
+            if not (w >= 0).all():
+                idx = tuple(int(i) for i in np.argwhere(w < 0)[0])
+                raise ProblemError(f"confidences: expected non-negative weights, got {w[idx]} at index {idx}")
 
         self.projections = P if P_batched else with_frames(P, F)
         self.keypoints = x if x_batched else with_frames(x, F)
