@@ -4,7 +4,7 @@
 
 - batched ``newton`` against batched ``st`` (3 steps), microseconds per frame (target: <= 2x);
 - ``ipopt`` per frame against the tight dense per-frame ST baseline (st_opt.experiments.timing.DenseST,
-  BLAS on one thread; target: <= 3x).
+  BLAS on one thread; target: <= 3x), with its default of 16 frames to an NLP and with one NLP per frame.
 Virtual data, 17 joints, 4 cameras. Medians of --repeats runs; each method is timed on a fresh
 Problem, so nothing is cached between methods except IPOPT's compiled solver (built once, as
 in use: the first, compiling call is reported separately).
@@ -55,15 +55,18 @@ def main(argv=None):
     st_opt.solve(mk(slice(0, 1)), "ipopt")
     first = time.perf_counter() - t
     st_opt.solve(mk(slice(0, 10)), "newton")                                    # warm-up
+    for per in (16, 1):                              # every batch size of the timed calls compiled
+        st_opt.solve(mk(slice(0, n)), "ipopt", frames_per_nlp=per)
     w = np.ones(x.shape[:-1])
     dense = DenseST(skel)
     from threadpoolctl import threadpool_limits
     # Each repeat times every method in turn, so each ratio compares timings taken moments apart.
-    times = {k: [] for k in ("st", "newton", "ipopt", "dense")}
+    times = {k: [] for k in ("st", "newton", "ipopt", "ipopt1", "dense")}
     for _ in range(args.repeats):
         times["st"].append(timed(lambda: st_opt.solve(mk(), "st", n_steps=3)) / F)
         times["newton"].append(timed(lambda: st_opt.solve(mk(), "newton")) / F)
         times["ipopt"].append(timed(lambda: st_opt.solve(mk(slice(0, n)), "ipopt")) / n)
+        times["ipopt1"].append(timed(lambda: st_opt.solve(mk(slice(0, n)), "ipopt", frames_per_nlp=1)) / n)
         with threadpool_limits(1, user_api="blas"):
             times["dense"].append(timed(lambda: [dense(P, x[f], w[f], L[f], 3) for f in range(n)]) / n)
     med = statistics.median
@@ -77,6 +80,8 @@ def main(argv=None):
     print(f"dense per-frame st         {med(times['dense']) * 1e6:9.1f} us/frame")
     print(f"ipopt, per frame           {med(times['ipopt']) * 1e6:9.1f} us/frame   ratio to dense st: "
           f"{ratio('ipopt', 'dense'):5.2f}x (target <= 3); first call with compilation {first * 1e3:.0f} ms")
+    print(f"ipopt, one NLP per frame   {med(times['ipopt1']) * 1e6:9.1f} us/frame   ratio to dense st: "
+          f"{ratio('ipopt1', 'dense'):5.2f}x")
 
 
 def real(repeats, with_sdp=False):

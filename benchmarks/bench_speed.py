@@ -167,7 +167,7 @@ def main(argv=None):
     ap.add_argument("--frames", type=int, default=4000)
     ap.add_argument("--one-frame-calls", type=int, default=200)
     ap.add_argument("--dense-frames", type=int, default=200)
-    ap.add_argument("--slow-frames", type=int, default=20)
+    ap.add_argument("--slow-frames", type=int, default=32)
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--threads", type=int, default=0, help="0: the library default")
     ap.add_argument("--scaling", metavar="PATH", help="also measure against joints and frames, draw PATH")

@@ -98,16 +98,16 @@ def test_bench_prints_the_timing_table(capsys):
                  "--repeats", "1"]) == 0
     lines = capsys.readouterr().out.splitlines()
     assert lines[1].split()[:4] == ["path", "frames", "us/frame", "x"]
-    rows = [[c.strip() for c in l.split("  ") if c.strip()] for l in lines[2:15]]
+    rows = [[c.strip() for c in l.split("  ") if c.strip()] for l in lines[2:16]]
     assert [r[0] for r in rows] == ["dense per-frame ST, 3 steps (numpy, 48x48 inverses)", "st (3 steps), batched",
                                     "st (3 steps), one frame", "st (3 steps), FrameSolver",
                                     "st (3 steps), kernel alone", "dlt, batched", "dlt, one frame", "dlt, FrameSolver",
                                     "dlt, kernel alone", "newton, batched", "newton, one frame", "ipopt, per frame",
-                                    "st (9 steps), batched"]
+                                    "ipopt, one NLP per frame", "st (9 steps), batched"]
     assert rows[0][1:4:2] == ["1", "1"]                 # one frame per call; the baseline is its own unit
-    assert rows[1][1] == "20" and rows[2][1] == "1" and rows[3][1] == "1" and rows[11][1] == "2"
+    assert rows[1][1] == "20" and rows[2][1] == "1" and rows[3][1] == "1" and rows[11][1] == "2" and rows[12][1] == "2"
     assert rows[2][-1].endswith(" us")                  # a one-frame row shows its Problem() part
     assert not rows[3][-1].endswith(" us")              # a FrameSolver builds no Problem per frame
-    assert [l.split(":")[0] for l in lines[15:21]] == ["st (3 steps), batched", "st (3 steps), one frame",
+    assert [l.split(":")[0] for l in lines[16:22]] == ["st (3 steps), batched", "st (3 steps), one frame",
                                                        "st (3 steps), FrameSolver", "dlt, one frame",
                                                        "dlt, FrameSolver", "ipopt, per frame"]

@@ -143,6 +143,62 @@ def test_ipopt_cache_reuses_the_compiled_solver(noisy_scene):
     assert len(ipopt._CACHE) == n
 
 
+def test_ipopt_batches_of_frames_reach_each_frames_own_optimum(noisy_scene):
+    """Frames 16 to an NLP (the default; 30 frames: batches of 16 and 14) against one NLP per frame. The
+    batch NLP is separable, so each frame's minimiser is its own; both runs stop at IPOPT's tol 1e-11 on
+    scaled residuals (measured apart by ~2e-9 mm), so 1e-6 mm and 1e-9 relative leave a wide margin and
+    still catch a frame that converged to another point or was mixed up with its neighbour."""
+    problem = noisy_scene.problem()
+    one = st_opt.solve(problem, "ipopt", frames_per_nlp=1)
+    batched = st_opt.solve(problem, "ipopt")
+    assert batched.success and one.success
+    assert_agree(batched, one, atol=1e-6, objective_rtol=1e-9, problem=problem)
+    assert_kkt(batched, stationarity=1e-8)
+    assert np.all(batched.kkt.feasibility <= 1e-6)
+    for frames in (slice(0, 16), slice(16, 30)):             # a frame's iterations are its batch's
+        assert len(set(batched.iterations[frames])) == 1
+    assert len(set(one.iterations)) > 1                      # (frame by frame they differ: 2 or 3)
+
+
+def test_ipopt_batch_that_does_not_converge_is_solved_frame_by_frame(noisy_scene):
+    """With 2 iterations allowed, some frames converge alone and others do not; a batch of all of them needs
+    its hardest frame's iterations, fails, and is solved again one NLP a frame: the per-frame results to the
+    last bit, each frame with its own status (the converged ones are not flagged because of the others)."""
+    problem = noisy_scene.problem().subset(slice(0, 8))
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        one = st_opt.solve(problem, "ipopt", frames_per_nlp=1, max_iterations=2)
+    assert {Status.SOLVED, Status.MAX_ITERATIONS} <= set(one.status)
+    with pytest.warns(RuntimeWarning, match="did not converge"):
+        batched = st_opt.solve(problem, "ipopt", frames_per_nlp=8, max_iterations=2)
+    assert list(batched.status) == list(one.status)
+    assert np.array_equal(batched.joints, one.joints) and np.array_equal(batched.iterations, one.iterations)
+    assert np.array_equal(batched.multipliers, one.multipliers)
+
+
+def test_ipopt_batches_skip_undetermined_frames(noisy_scene):
+    """A frame no two views see is not iterated on (DEGENERATE, NaN); the batches are made of the others,
+    which agree with their one-NLP solutions (tolerances as above)."""
+    base = noisy_scene.problem().subset(slice(0, 6))
+    w = np.array(base.confidences, dtype=float)
+    w[2] = 0.0
+    problem = st_opt.Problem(base.skeleton, base.projections, base.keypoints, w, base.bone_lengths)
+    with pytest.warns(RuntimeWarning, match="no joint seen by two views"):
+        one = st_opt.solve(problem, "ipopt", frames_per_nlp=1)
+    with pytest.warns(RuntimeWarning, match="no joint seen by two views"):
+        batched = st_opt.solve(problem, "ipopt", frames_per_nlp=4)
+    assert batched.status[2] == Status.DEGENERATE and np.isnan(batched.joints[2]).all()
+    others = [0, 1, 3, 4, 5]
+    assert all(batched.status[f] == Status.SOLVED for f in others)
+    assert_agree(batched, one, atol=1e-6, objective_rtol=1e-9, problem=problem, frames=others)
+    assert len(set(batched.iterations[[0, 1, 3, 4]])) == 1   # frames 0, 1, 3, 4: one batch (2 is skipped)
+
+
+@pytest.mark.parametrize("value", [0, -3, 1.5, True, "16"])
+def test_ipopt_frames_per_nlp_must_be_a_positive_integer(noisy_scene, value):
+    with pytest.raises(st_opt.ProblemError, match="frames_per_nlp: expected a positive integer"):
+        st_opt.solve(noisy_scene.problem().subset(slice(0, 2)), "ipopt", frames_per_nlp=value)
+
+
 def test_non_convergence_is_flagged_with_a_warning(noisy_scene):
     problem = noisy_scene.problem().subset(slice(0, 5))
     with pytest.warns(RuntimeWarning, match="did not converge"):

@@ -50,7 +50,8 @@ def register(sub) -> None:
     p.add_argument("--one-frame-calls", type=int, default=200,
                    help="single-frame calls per one-frame path and repeat (default 200)")
     p.add_argument("--dense-frames", type=int, default=200, help="frames of the dense baseline per repeat (default 200)")
-    p.add_argument("--slow-frames", type=int, default=20, help="frames of the ipopt call (default 20)")
+    p.add_argument("--slow-frames", type=int, default=32,
+                   help="frames of the ipopt calls (default 32: two of its batches of 16)")
     p.add_argument("--repeats", type=int, default=5, help="repeats; medians are reported (default 5)")
     p.add_argument("--cameras", type=int, default=4, help="virtual cameras (default 4)")
     p.add_argument("--layout", choices=("round", "half"), default="round",

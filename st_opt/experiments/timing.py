@@ -11,8 +11,10 @@ Problem built inside the timing (so nothing is cached), after one warm-up call t
 every path in turn, so each ratio compares timings taken moments apart on a shared, noisy machine;
 tables show medians over the repeats. "one frame" paths solve single-frame (unbatched) problems of
 distinct frames one call at a time; "batched" paths solve all frames in one call; ipopt solves its
-frames in one call (one NLP per frame). ``Problem`` construction is also timed alone, so a
-one-frame row splits into its ``Problem(...)`` and ``solve()`` parts.
+frames in one call, with its default of 16 frames to an NLP ("per frame") and with one NLP per frame
+(``frames_per_nlp=1``), warmed up on as many frames as are timed (each batch size has its compiled
+NLP). ``Problem`` construction is also timed alone, so a one-frame row splits into its
+``Problem(...)`` and ``solve()`` parts.
 
 "FrameSolver" rows call a :class:`~st_opt.FrameSolver` per frame, built before the timing (the
 scene's frames are of different people, so each has its own lengths; in a capture session one is
@@ -114,6 +116,7 @@ PATHS = (
     ("newton, batched", "newton", {}, "batched", None),
     ("newton, one frame", "newton", {}, "one", None),
     ("ipopt, per frame", "ipopt", {}, "slow", 3.0),
+    ("ipopt, one NLP per frame", "ipopt", {"frames_per_nlp": 1}, "slow", None),
     ("st (9 steps), batched", "st", {"n_steps": 9}, "batched", None),
 )
 
@@ -130,7 +133,7 @@ def _per_call(fn, calls):
     return (time.perf_counter() - t) / calls
 
 
-def speed_rows(frames: int = 4000, one_frame_calls: int = 200, dense_frames: int = 200, slow_frames: int = 20,
+def speed_rows(frames: int = 4000, one_frame_calls: int = 200, dense_frames: int = 200, slow_frames: int = 32,
                repeats: int = 5, cameras: int = 4, layout: str = "round", sigma: float = 4.0, seed: int = 0,
                threads: int | None = None, paths=PATHS, progress=None) -> list[dict]:
     """Time the dense baseline and every path of ``paths`` in one run (see the module notes).
@@ -179,7 +182,8 @@ def speed_rows(frames: int = 4000, one_frame_calls: int = 200, dense_frames: int
         warnings.simplefilter("ignore", RuntimeWarning)
         calls = {}
         for label, method, options, kind, _ in paths:                  # warm-up, not counted
-            calls[label] = single[kind](method, options) if kind in single else batched(method, options, 2)
+            calls[label] = (single[kind](method, options) if kind in single
+                            else batched(method, options, n_slow if kind == "slow" else 2))
             (calls[label](0) if kind in single else calls[label]())
             times[label] = []
         for _ in range(repeats):

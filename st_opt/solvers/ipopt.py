@@ -13,10 +13,18 @@ offsets from the warm start in units of a length scale, the objective is divided
 curvature scale and each constraint row by a row scale (:mod:`st_opt.solvers._shared`),
 so IPOPT works on O(1) numbers.
 
-Frames are independent NLPs, solved one after the other with the same compiled solver,
-unless a term couples them: variables shared by all frames (``SharedLengths``) or an
-objective term of several consecutive frames (``Smoothness``). Then the whole sequence is
-one NLP. It is assembled from per-frame and per-window CasADi functions (SX) and their
+Frames are independent problems unless a term couples them: variables shared by all frames
+(``SharedLengths``) or an objective term of several consecutive frames (``Smoothness``). Then
+the whole sequence is one NLP. Independent frames are solved ``frames_per_nlp`` at a time
+(16 by default): the frames of a batch are one separable NLP, the sum of their (separately
+scaled) objectives under their own constraints, so each frame has its own minimiser, and
+IPOPT's fixed cost of a solve (about half a millisecond through CasADi, more than the
+iterations of a warm-started frame) is paid once per batch. IPOPT's stopping test is the
+largest scaled residual over the batch, so every frame of a converged batch meets the
+tolerance; a batch that does not converge has its frames solved again one NLP each, so that
+a hard frame keeps its own status and does not cost the others theirs. ``frames_per_nlp=1``
+is one NLP per frame throughout. Either NLP is assembled from per-frame and per-window
+CasADi functions (SX) and their
 exact derivatives, each built once for one frame (or one window) and evaluated for every
 frame with CasADi's ``map``; the sequence's gradient, Jacobian and Lagrangian Hessian are
 put together from them as sparse matrices (a block per frame, the shared variables'
@@ -83,6 +91,10 @@ class IpoptSolver(Solver):
     warm_start : {"st", "ls"}, default "st"
         ``st`` needs fixed lengths; without them (or with ``SharedLengths``, which uses the
         per-bone median of the ``ls`` lengths as ST's lengths) ``ls`` is used.
+    frames_per_nlp : int, default 16
+        Independent frames solved as one separable NLP (see the module notes); 1 gives every
+        frame its own NLP. A frame's ``iterations`` and ``ipopt_status`` are its batch's. Frames
+        coupled by a term are one NLP whatever this is.
     """
 
     name = "ipopt"
@@ -90,15 +102,19 @@ class IpoptSolver(Solver):
     supported_objectives = (ObjectiveTerm,)
     kkt_tolerance = {"stationarity": 1e-6, "feasibility": 1e-6}
 
-    def run(self, problem, tol=1e-11, max_iterations=200, warm_start="st") -> SolverOutput:
+    def run(self, problem, tol=1e-11, max_iterations=200, warm_start="st", frames_per_nlp=16) -> SolverOutput:
         if warm_start not in ("st", "ls"):
             raise ProblemError(f"warm_start: expected 'st' or 'ls', got {warm_start!r}")
         if isinstance(tol, bool) or not (isinstance(tol, (int, float)) and 0 < tol < 1):
             raise ProblemError(f"tol: expected a number in (0, 1), got {tol!r}")
         if isinstance(max_iterations, bool) or not isinstance(max_iterations, (int, np.integer)) or max_iterations < 1:
             raise ProblemError(f"max_iterations: expected a positive integer, got {max_iterations!r}")
+        if isinstance(frames_per_nlp, bool) or not isinstance(frames_per_nlp, (int, np.integer)) or frames_per_nlp < 1:
+            raise ProblemError(f"frames_per_nlp: expected a positive integer, got {frames_per_nlp!r}")
         nlp = compiled_nlp(problem, float(tol), int(max_iterations))
         start, shared0 = warm_start_point(problem, warm_start)
+        if isinstance(nlp, _FrameNLP):
+            return nlp.solve(problem, start, int(frames_per_nlp))
         return nlp.solve(problem, start, shared0)
 
 
@@ -215,18 +231,29 @@ def _status(stats):
 
 
 class _FrameNLP:
-    """Independent frames: one compiled per-frame NLP, called frame after frame."""
+    """Independent frames: one compiled per-frame NLP, and separable NLPs of several frames (one per batch
+    size, built on first use), called batch after batch."""
 
     def __init__(self, problem, tol, max_iterations):
         import casadi as ca
         self.fun = _FrameFunctions(problem)
+        self.tol, self.max_iterations = tol, max_iterations
         none = ca.DM.zeros(0, 1)
         nlp = {"x": self.fun.x, "p": self.fun.p, "f": self.fun.f(self.fun.x, self.fun.p, none),
                "g": self.fun.g(self.fun.x, self.fun.p, none)}
         self.solver = ca.nlpsol("st_opt_frame", "ipopt", nlp, _ipopt_options(tol, max_iterations))
         self._lock = threading.Lock()
+        self._batches: dict[int, _SequenceNLP] = {}
 
-    def solve(self, problem, start, shared0=None) -> SolverOutput:
+    def _batch(self, problem, size: int) -> "_SequenceNLP":
+        """The separable NLP of ``size`` frames of ``problem``'s structure (built once per size)."""
+        with self._lock:
+            nlp = self._batches.get(size)
+            if nlp is None:
+                nlp = self._batches[size] = _SequenceNLP(problem, self.tol, self.max_iterations, n_frames=size)
+        return nlp
+
+    def solve(self, problem, start, frames_per_nlp: int = 1) -> SolverOutput:
         F, J = problem.n_frames, problem.n_joints
         ell, fscale, rows = self.fun.scales(problem, start, None)
         P = self.fun.parameters(problem, start, ell, fscale, rows)
@@ -239,20 +266,29 @@ class _FrameNLP:
         # frames with no joint that two views see are not determined: not iterated on (the shared
         # diagnostics flag them DEGENERATE), as in sqp
         degenerate = ~problem.determined_joints().any(axis=1)
-        for f in range(F):
-            if degenerate[f]:
-                native[f], status[f], iterations[f] = "degenerate", Status.DEGENERATE, 0
-                joints[f] = start[f]
-                continue
-            with self._lock:                      # a CasADi function is not re-entrant across threads
-                try:
-                    sol = self.solver(x0=np.zeros(3 * J), p=P[f], lbg=lbg[f], ubg=ubg[f])
-                    stats = self.solver.stats()
-                except RuntimeError as exc:       # CasADi raises RuntimeError for evaluation failures
-                    raise SolverError(f"ipopt: CasADi failed on frame {f}: {exc}") from None
-            native[f], status[f], iterations[f] = _status(stats)
-            joints[f] = start[f] + ell[f] * np.asarray(sol["x"]).reshape(J, 3)
-            scaled[f] = np.asarray(sol["lam_g"]).ravel()
+        native[degenerate], status[degenerate], iterations[degenerate] = "degenerate", Status.DEGENERATE, 0
+        joints[degenerate] = start[degenerate]
+        todo = np.flatnonzero(~degenerate)
+        for first in range(0, todo.size, frames_per_nlp):
+            batch = todo[first:first + frames_per_nlp]
+            if batch.size > 1:
+                nlp = self._batch(problem, batch.size)
+                # the window scale (the last parameter) is read by window terms only: independent frames have none
+                sol, stats = _call(nlp, f"frames {batch[0]}..{batch[-1]}", np.zeros(3 * J * batch.size),
+                                   np.concatenate([P[batch].ravel(), fscale[batch[:1]]]), lbg[batch].ravel(),
+                                   ubg[batch].ravel())
+                name, st, it = _status(stats)
+                if st is Status.SOLVED:
+                    x = np.asarray(sol["x"]).reshape(batch.size, J, 3)
+                    joints[batch] = start[batch] + ell[batch, None, None] * x
+                    scaled[batch] = np.asarray(sol["lam_g"]).reshape(batch.size, self.fun.n_g)
+                    native[batch], status[batch], iterations[batch] = name, st, it
+                    continue
+            for f in batch:                       # one NLP per frame (also a batch that did not converge)
+                sol, stats = _call(self, f"frame {f}", np.zeros(3 * J), P[f], lbg[f], ubg[f])
+                native[f], status[f], iterations[f] = _status(stats)
+                joints[f] = start[f] + ell[f] * np.asarray(sol["x"]).reshape(J, 3)
+                scaled[f] = np.asarray(sol["lam_g"]).ravel()
         return _output(self.fun, joints, status, iterations, scaled, fscale, rows, native, None)
 
 
@@ -265,10 +301,10 @@ class _SequenceNLP:
     the exact gradient, Jacobian and Lagrangian Hessian without CasADi differentiating the sequence.
     """
 
-    def __init__(self, problem, tol, max_iterations):
+    def __init__(self, problem, tol, max_iterations, n_frames=None):
         import casadi as ca
         fun = self.fun = _FrameFunctions(problem)
-        F, J = problem.n_frames, problem.n_joints
+        F, J = problem.n_frames if n_frames is None else n_frames, problem.n_joints
         n, s, m, n_p = 3 * J, fun.n_shared, fun.n_g, int(fun.p.shape[0])
         self.windows = _window_terms(problem)
         frame = _FrameDerivatives(fun)
@@ -335,13 +371,8 @@ class _SequenceNLP:
             mask = np.zeros(F - t.window + 1)
             mask[t.window_starts()] = 1.0
             parts += [t.frame_parameters().ravel(), t.shared_parameters(), mask]
-        with self._lock:
-            try:
-                sol = self.solver(x0=np.concatenate([np.zeros(3 * J * F), np.ones(len(shared0))]),
-                                  p=np.concatenate(parts), lbg=lo.ravel(), ubg=hi.ravel())
-                stats = self.solver.stats()
-            except RuntimeError as exc:
-                raise SolverError(f"ipopt: CasADi failed on the sequence: {exc}") from None
+        sol, stats = _call(self, "the sequence", np.concatenate([np.zeros(3 * J * F), np.ones(len(shared0))]),
+                               np.concatenate(parts), lo.ravel(), hi.ravel())
         native, st, it = _status(stats)
         x = np.asarray(sol["x"]).ravel()
         joints = start + ell[:, None, None] * x[:3 * J * F].reshape(F, J, 3)
@@ -350,6 +381,18 @@ class _SequenceNLP:
         # One NLP: every frame shares its status.
         return _output(self.fun, joints, Status.array(st, F), np.full(F, it), scaled, fscale, rows,
                        np.full(F, native, dtype=object), shared)
+
+
+
+def _call(nlp, what: str, x0, p, lbg, ubg):
+    """IPOPT of the compiled ``nlp`` (a _FrameNLP or _SequenceNLP) from ``x0`` with parameters ``p`` and bounds:
+    its solution and stats (``what``: the frames, for the error)."""
+    with nlp._lock:                               # a CasADi function is not re-entrant across threads
+        try:
+            sol = nlp.solver(x0=x0, p=p, lbg=lbg, ubg=ubg)
+            return sol, nlp.solver.stats()
+        except RuntimeError as exc:               # CasADi raises RuntimeError for evaluation failures
+            raise SolverError(f"ipopt: CasADi failed on {what}: {exc}") from None
 
 
 def _stack(M, k, W):
