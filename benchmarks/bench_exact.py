@@ -4,7 +4,9 @@
 
 - batched ``newton`` against batched ``st`` (3 steps), microseconds per frame (target: <= 2x);
 - ``ipopt`` per frame against the tight dense per-frame ST baseline (st_opt.experiments.timing.DenseST,
-  BLAS on one thread; target: <= 3x), with its default of 16 frames to an NLP and with one NLP per frame.
+  BLAS on one thread; target: <= 3x), with its default of 16 frames to an NLP and with one NLP per frame;
+  and IPOPT's fixed cost per solve through CasADi (a 3-variable QP with one equality, which it solves in
+  one iteration): what batching frames into one NLP saves.
 Virtual data, 17 joints, 4 cameras. Medians of --repeats runs; each method is timed on a fresh
 Problem, so nothing is cached between methods except IPOPT's compiled solver (built once, as
 in use: the first, compiling call is reported separately).
@@ -82,6 +84,22 @@ def main(argv=None):
           f"{ratio('ipopt', 'dense'):5.2f}x (target <= 3); first call with compilation {first * 1e3:.0f} ms")
     print(f"ipopt, one NLP per frame   {med(times['ipopt1']) * 1e6:9.1f} us/frame   ratio to dense st: "
           f"{ratio('ipopt1', 'dense'):5.2f}x")
+    print(f"IPOPT's fixed cost         {ipopt_fixed_cost(args.repeats) * 1e6:9.1f} us/solve (a 3-variable QP, "
+          f"one iteration)")
+
+
+def ipopt_fixed_cost(repeats, calls=50):
+    """Seconds per IPOPT solve (through CasADi, st_opt's IPOPT options) of min |x - 1|^2 s.t. x0 + x1 = 1 (median
+    of ``repeats``): the cost of a solve that is not its iterations."""
+    import casadi as ca
+    from st_opt.solvers.ipopt import _ipopt_options
+    x = ca.SX.sym("x", 3)
+    solver = ca.nlpsol("fixed_cost", "ipopt", {"x": x, "f": ca.sumsqr(x - 1), "g": x[0] + x[1]},
+                       _ipopt_options(1e-11, 200))
+    solver(x0=np.zeros(3), lbg=1, ubg=1)
+    assert solver.stats()["iter_count"] == 1, solver.stats()["return_status"]
+    return statistics.median(timed(lambda: [solver(x0=np.zeros(3), lbg=1, ubg=1) for _ in range(calls)]) / calls
+                             for _ in range(repeats))
 
 
 def real(repeats, with_sdp=False):

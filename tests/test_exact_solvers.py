@@ -193,6 +193,17 @@ def test_ipopt_batches_skip_undetermined_frames(noisy_scene):
     assert len(set(batched.iterations[[0, 1, 3, 4]])) == 1   # frames 0, 1, 3, 4: one batch (2 is skipped)
 
 
+def test_ipopt_frame_independent_options_make_each_frames_numbers_its_own(noisy_scene):
+    """With ``frame_independent_options`` (one NLP per frame) a frame's result is the same to the last bit
+    whichever frames share the call: the whole problem against pieces of 3 frames."""
+    opts = st_opt.solvers.get_solver("ipopt").frame_independent_options
+    problem = noisy_scene.problem().subset(slice(0, 10))
+    whole = st_opt.solve(problem, "ipopt", **opts)
+    pieces = [st_opt.solve(problem.subset(slice(a, a + 3)), "ipopt", **opts) for a in range(0, 10, 3)]
+    assert np.array_equal(whole.joints, np.concatenate([p.joints for p in pieces]))
+    assert np.array_equal(whole.multipliers, np.concatenate([p.multipliers for p in pieces]))
+
+
 @pytest.mark.parametrize("value", [0, -3, 1.5, True, "16"])
 def test_ipopt_frames_per_nlp_must_be_a_positive_integer(noisy_scene, value):
     with pytest.raises(st_opt.ProblemError, match="frames_per_nlp: expected a positive integer"):

@@ -158,7 +158,9 @@ def method_specs(methods: Sequence[str], n_steps: Sequence[int] = (3,)) -> list[
             # SCA as the paper runs it: no fallback to newton, so that divergence shows in the study
             specs += [MethodSpec(f"st{n}", "st", (("n_steps", n), ("fallback", "none")), True, n) for n in steps]
         else:
-            specs.append(MethodSpec(solver.name, solver.name, (), constrained))
+            # the study's numbers do not depend on its chunks: every frame solved independently of the others
+            specs.append(MethodSpec(solver.name, solver.name, tuple(solver.frame_independent_options.items()),
+                                    constrained))
     if not specs:
         raise ProblemError("methods: expected at least one method, got none")
     return specs

@@ -64,6 +64,10 @@ class Solver:
         Whether the solver needs ``bone_lengths``.
     parallel_frames : bool
         Whether blocks of frames may be solved independently on several threads.
+    frame_independent_options : dict
+        Options under which every frame's numbers are independent of the other frames of its call, to
+        the last bit (so of chunk sizes and splits), for a solver whose defaults trade that for speed
+        (``ipopt``: ``{"frames_per_nlp": 1}``). Empty (the default): the defaults already are.
     kkt_tolerance : dict or None
         ``{"stationarity": s, "feasibility": f}``: the relative KKT residuals the solver promises
         for every frame it reports usable (see :mod:`st_opt.diagnostics`). A frame measured beyond
@@ -76,6 +80,7 @@ class Solver:
     ignores_constraints: ClassVar[bool] = False
     requires_bone_lengths: ClassVar[bool] = False
     parallel_frames: ClassVar[bool] = False
+    frame_independent_options: ClassVar[dict] = {}
     kkt_tolerance: ClassVar[dict | None] = None
     defaults = _Defaults()
 

@@ -220,7 +220,8 @@ class DualNewton(Solver):
         if fallback == "ipopt" and left.any():
             idx = np.flatnonzero(left)
             solver = get_solver("ipopt")
-            out = solver.run(problem.subset(idx), **solver.defaults)
+            # each frame alone: newton's numbers do not depend on the other frames of the call
+            out = solver.run(problem.subset(idx), **dict(solver.defaults, **solver.frame_independent_options))
             notices += [n.remapped(idx) for n in out.notices]
             joints[idx] = out.joints
             lam[idx] = out.multipliers

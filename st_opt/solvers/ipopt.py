@@ -15,23 +15,22 @@ so IPOPT works on O(1) numbers.
 
 Frames are independent problems unless a term couples them: variables shared by all frames
 (``SharedLengths``) or an objective term of several consecutive frames (``Smoothness``). Then
-the whole sequence is one NLP. Independent frames are solved ``frames_per_nlp`` at a time
-(16 by default): the frames of a batch are one separable NLP, the sum of their (separately
+the whole sequence is one NLP. Independent frames are solved ``frames_per_nlp`` at a time (16
+by default): the frames of a batch are one separable NLP, the sum of their (separately
 scaled) objectives under their own constraints, so each frame has its own minimiser, and
-IPOPT's fixed cost of a solve (about half a millisecond through CasADi, more than the
-iterations of a warm-started frame) is paid once per batch. IPOPT's stopping test is the
-largest scaled residual over the batch, so every frame of a converged batch meets the
-tolerance; a batch that does not converge has its frames solved again one NLP each, so that
-a hard frame keeps its own status and does not cost the others theirs. ``frames_per_nlp=1``
-is one NLP per frame throughout. Either NLP is assembled from per-frame and per-window
-CasADi functions (SX) and their
-exact derivatives, each built once for one frame (or one window) and evaluated for every
-frame with CasADi's ``map``; the sequence's gradient, Jacobian and Lagrangian Hessian are
-put together from them as sparse matrices (a block per frame, the shared variables'
-border, and the bands of the window terms), and handed to IPOPT as its derivative
-functions. Building a sequence NLP therefore costs about as much as building one frame's
-(0.1 s for the bundled recording, against 8 s for differentiating the expanded sequence),
-and nothing needs caching on disk.
+IPOPT's fixed cost of a solve (about 0.5 ms through CasADi for a 3-variable QP solved in one
+iteration, ``benchmarks/bench_exact.py``: more than the iterations of a warm-started frame)
+is paid once per batch. IPOPT's stopping test is the largest scaled residual over the batch,
+so every frame of a converged batch meets the tolerance; a batch that does not converge has
+its frames solved again one NLP each, so that a hard frame keeps its own status and does not
+cost the others theirs. ``frames_per_nlp=1`` is one NLP per frame throughout. Either NLP is
+assembled from per-frame and per-window CasADi functions (SX) and their exact derivatives,
+each built once for one frame (or one window) and evaluated for every frame with CasADi's
+``map``; the sequence's gradient, Jacobian and Lagrangian Hessian are put together from them
+as sparse matrices (a block per frame, the shared variables' border, and the bands of the
+window terms), and handed to IPOPT as its derivative functions. Building a sequence NLP
+therefore costs about as much as building one frame's (0.1 s for the bundled recording,
+against 8 s for differentiating the expanded sequence), and nothing needs caching on disk.
 
 The symbolic NLP is built once per structure, keyed on the structural keys of its terms
 (their expression graphs and parameter shapes), the tolerances and (for a sequence) the
@@ -93,14 +92,17 @@ class IpoptSolver(Solver):
         per-bone median of the ``ls`` lengths as ST's lengths) ``ls`` is used.
     frames_per_nlp : int, default 16
         Independent frames solved as one separable NLP (see the module notes); 1 gives every
-        frame its own NLP. A frame's ``iterations`` and ``ipopt_status`` are its batch's. Frames
-        coupled by a term are one NLP whatever this is.
+        frame its own NLP. A frame's ``iterations`` and ``ipopt_status`` are its batch's, and its
+        last bits depend on which frames share its NLP (both runs meet the tolerance); with 1 they
+        do not (``frame_independent_options``). Frames coupled by a term are one NLP whatever
+        this is.
     """
 
     name = "ipopt"
     supported_constraints = (Constraint,)
     supported_objectives = (ObjectiveTerm,)
     kkt_tolerance = {"stationarity": 1e-6, "feasibility": 1e-6}
+    frame_independent_options = {"frames_per_nlp": 1}
 
     def run(self, problem, tol=1e-11, max_iterations=200, warm_start="st", frames_per_nlp=16) -> SolverOutput:
         if warm_start not in ("st", "ls"):
@@ -372,7 +374,7 @@ class _SequenceNLP:
             mask[t.window_starts()] = 1.0
             parts += [t.frame_parameters().ravel(), t.shared_parameters(), mask]
         sol, stats = _call(self, "the sequence", np.concatenate([np.zeros(3 * J * F), np.ones(len(shared0))]),
-                               np.concatenate(parts), lo.ravel(), hi.ravel())
+                           np.concatenate(parts), lo.ravel(), hi.ravel())
         native, st, it = _status(stats)
         x = np.asarray(sol["x"]).ravel()
         joints = start + ell[:, None, None] * x[:3 * J * F].reshape(F, J, 3)
@@ -381,7 +383,6 @@ class _SequenceNLP:
         # One NLP: every frame shares its status.
         return _output(self.fun, joints, Status.array(st, F), np.full(F, it), scaled, fscale, rows,
                        np.full(F, native, dtype=object), shared)
-
 
 
 def _call(nlp, what: str, x0, p, lbg, ubg):
