@@ -18,6 +18,8 @@ in use: the first, compiling call is reported separately).
   re-solves the frames that miss a length by more than 5% with newton), timed alternately in one run;
   the share certified before the hard-case completion (``newton`` with ``fallback="none"`` on the dual
   alone is not that: the share the dual certifies is ``certified_by == "dual"``) and after. Target: <= 4x.
+  Then ``ipopt`` on the same problem, 16 frames to an NLP and one NLP per frame, alternately: what batching
+  does on real frames, some of which take many more iterations than others.
 """
 
 from __future__ import annotations
@@ -131,6 +133,17 @@ def real(repeats, with_sdp=False):
           f"{np.mean(by == 'completion'):.0%}, ipopt's point {np.mean(by == 'ipopt'):.0%}); largest relative gap "
           f"certified {np.max(gap[res.certified]):.1e}, uncertified {np.nanmin(gap[~res.certified]):.1e}.."
           f"{np.nanmax(gap[~res.certified]):.1e}")
+    ip = {per: [] for per in (16, 1)}
+    for per in ip:
+        st_opt.solve(rec.problem(lengths), "ipopt", frames_per_nlp=per)          # every batch size compiled
+    for _ in range(repeats):
+        for per in ip:
+            ip[per].append(timed(lambda: st_opt.solve(rec.problem(lengths), "ipopt", frames_per_nlp=per)))
+    its = {per: st_opt.solve(rec.problem(lengths), "ipopt", frames_per_nlp=per).iterations for per in ip}
+    print(f"ipopt, 16 frames to an NLP {med(ip[16]) * 1e3:9.1f} ms   ratio to one NLP per frame: "
+          f"{med([a / b for a, b in zip(ip[16], ip[1])]):5.2f}x; iterations per frame alone "
+          f"{int(its[1].min())}..{int(its[1].max())} (median {np.median(its[1]):g})")
+    print(f"ipopt, one NLP per frame   {med(ip[1]) * 1e3:9.1f} ms")
     if with_sdp:
         t = timed(lambda: st_opt.solve(rec.problem(lengths), "newton", certifier="sdp"))
         r2 = st_opt.solve(rec.problem(lengths), "newton", certifier="sdp")
